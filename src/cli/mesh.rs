@@ -1,0 +1,97 @@
+//! `spaghetti mesh ...`: inspect, convert and preview mesh files.
+
+use anyhow::{Result, bail};
+use clap::Subcommand;
+use spaghetti::mesh_io::{read_mesh, write_mesh};
+use spaghetti::render;
+use std::path::PathBuf;
+
+#[derive(Subcommand)]
+pub enum MeshCommand {
+    /// Validate a mesh and print its statistics.
+    Info {
+        /// Mesh file.
+        file: PathBuf,
+    },
+    /// Convert between formats (the output extension picks .obj, .ply or .glb).
+    Convert {
+        /// Input mesh.
+        input: PathBuf,
+        /// Output mesh.
+        output: PathBuf,
+        /// Colour vertices by part label.
+        #[arg(long)]
+        part_colors: bool,
+    },
+    /// Render a PNG preview of one mesh, or a contact sheet of several.
+    Preview {
+        /// Mesh files.
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+        /// Pixels per image (per tile on a contact sheet).
+        #[arg(long, default_value_t = 512)]
+        size: u32,
+    },
+}
+
+pub fn run(command: MeshCommand) -> Result<()> {
+    match command {
+        MeshCommand::Info { file } => {
+            let m = read_mesh(&file)?;
+            let (lo, hi) = m.bounds().unwrap_or_default();
+            println!("{}", file.display());
+            println!("  vertices    {}", m.positions.len());
+            println!("  faces       {}", m.faces.len());
+            println!("  watertight  {}", m.is_watertight());
+            println!("  components  {}", m.component_count());
+            println!("  area        {:.6}", m.area());
+            println!("  volume      {:.6}", m.signed_volume());
+            println!("  bounds      {lo:?} .. {hi:?}");
+            println!("  colours     {}", m.colors.is_some());
+            if m.face_parts.is_some() {
+                println!(
+                    "  parts       {}",
+                    if m.part_names.is_empty() {
+                        "unnamed".into()
+                    } else {
+                        m.part_names.join(", ")
+                    }
+                );
+            }
+            Ok(())
+        }
+        MeshCommand::Convert {
+            input,
+            output,
+            part_colors,
+        } => {
+            let mut m = read_mesh(&input)?;
+            if part_colors {
+                if m.face_parts.is_none() {
+                    bail!("{}: has no part labels to colour by", input.display());
+                }
+                m.color_by_part();
+            }
+            write_mesh(&output, &m)?;
+            println!("wrote {}", output.display());
+            Ok(())
+        }
+        MeshCommand::Preview { files, out, size } => {
+            let meshes = files
+                .iter()
+                .map(|f| read_mesh(f))
+                .collect::<Result<Vec<_>, _>>()?;
+            let image = if meshes.len() == 1 {
+                render::render(&meshes[0], &render::Camera::default(), size)
+            } else {
+                render::contact_sheet(&meshes, (meshes.len() as f64).sqrt().ceil() as u32, size)
+            };
+            image.save_png(&out)?;
+            println!("wrote {}", out.display());
+            Ok(())
+        }
+    }
+}

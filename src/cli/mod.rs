@@ -1,0 +1,57 @@
+//! Command-line front end: parses arguments, sets up logging and maps errors to a one-line
+//! message and a non-zero exit code. The only place that uses `anyhow`.
+
+mod bench;
+mod data;
+mod mesh;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// Part-aware neural implicit shape editing (SPAGHETTI).
+#[derive(Parser)]
+#[command(name = "spaghetti", version, about, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Synthesise and prepare training data.
+    #[command(subcommand)]
+    Data(data::DataCommand),
+    /// Inspect, convert and preview mesh files.
+    #[command(subcommand)]
+    Mesh(mesh::MeshCommand),
+    /// Benchmarks against peer implementations (libigl, scikit-image).
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
+    /// The main job: synthesise a small chair set and prepare its samples.
+    Demo(data::DemoArgs),
+}
+
+/// Parses arguments, runs the command and reports any error on one line.
+pub fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Data(c) => data::run(c),
+        Command::Mesh(c) => mesh::run(c),
+        Command::Bench(c) => bench::run(c),
+        Command::Demo(a) => data::demo(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {}", format!("{e:#}").replace('\n', " "));
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,110 @@
+//! Writing a procedural data set to a folder: one binary PLY mesh (with face part labels) and
+//! one `*.parts.json` primitive record per shape, a `manifest.json`, and a contact sheet PNG.
+
+use super::synth::{Category, ProceduralShape};
+use crate::mesh_io::{self, MeshIoError};
+use crate::render;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Failure to write a data set.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    /// A file or folder could not be written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// A mesh could not be written.
+    #[error(transparent)]
+    Mesh(#[from] MeshIoError),
+}
+
+/// What a synthesised folder holds (`manifest.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// Category.
+    pub category: Category,
+    /// Data-set seed.
+    pub seed: u64,
+    /// Number of shapes.
+    pub count: u64,
+    /// Part names by label.
+    pub part_names: Vec<String>,
+    /// Mesh file names, in index order.
+    pub meshes: Vec<String>,
+    /// Style summary per shape.
+    pub styles: Vec<String>,
+}
+
+/// File stem of shape `index`.
+pub fn shape_stem(category: Category, index: u64) -> String {
+    format!("{}_{index:05}", category.name())
+}
+
+/// The primitive record path that belongs to a mesh path (`x.ply` -> `x.parts.json`).
+pub fn record_path(mesh: &Path) -> PathBuf {
+    mesh.with_extension("parts.json")
+}
+
+/// Generates `count` shapes of `category` with `seed` into `out` (created if missing), with a
+/// contact sheet of the first `sheet` shapes. Returns the manifest.
+pub fn write_dataset(
+    category: Category,
+    count: u64,
+    seed: u64,
+    out: &Path,
+    sheet: usize,
+) -> Result<Manifest, DatasetError> {
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| DatasetError::Io { path, source }
+    };
+    std::fs::create_dir_all(out).map_err(io(out))?;
+    let shapes: Vec<(String, String)> = (0..count)
+        .into_par_iter()
+        .map(|index| {
+            let shape = ProceduralShape::generate(category, seed, index);
+            let name = format!("{}.ply", shape_stem(category, index));
+            let mesh_path = out.join(&name);
+            mesh_io::write_mesh(&mesh_path, &shape.mesh())?;
+            let record = serde_json::to_vec_pretty(&shape.record()).expect("records serialise");
+            let rp = record_path(&mesh_path);
+            mesh_io::write_atomically(&rp, &record).map_err(io(&rp))?;
+            Ok((name, shape.style))
+        })
+        .collect::<Result<_, DatasetError>>()?;
+    let manifest = Manifest {
+        category,
+        seed,
+        count,
+        part_names: category
+            .part_names()
+            .iter()
+            .map(|s| s.to_string())
+            .collect(),
+        meshes: shapes.iter().map(|(n, _)| n.clone()).collect(),
+        styles: shapes.into_iter().map(|(_, s)| s).collect(),
+    };
+    let path = out.join("manifest.json");
+    mesh_io::write_atomically(
+        &path,
+        &serde_json::to_vec_pretty(&manifest).expect("manifest serialises"),
+    )
+    .map_err(io(&path))?;
+    if sheet > 0 && count > 0 {
+        let meshes: Vec<_> = (0..count.min(sheet as u64))
+            .map(|i| ProceduralShape::generate(category, seed, i).mesh())
+            .collect();
+        let columns = (meshes.len() as f64).sqrt().ceil() as u32;
+        let path = out.join("contact_sheet.png");
+        render::contact_sheet(&meshes, columns, 256)
+            .save_png(&path)
+            .map_err(io(&path))?;
+    }
+    Ok(manifest)
+}

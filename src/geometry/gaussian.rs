@@ -1,0 +1,266 @@
+//! Part Gaussians in the canonical 16-float layout of the design notes.
+//!
+//! Layout: `[mu(3), P row-major(9), phi(1), lambda(3)]`, with `Sigma = P^T diag(lambda) P`: the
+//! rows of `P` are the principal axes and `lambda` the variances along them.
+
+use glam::{Mat3, Vec3};
+
+/// Smallest variance the projection can produce (`lambda = raw^2 + LAMBDA_FLOOR`).
+pub const LAMBDA_FLOOR: f32 = 1e-4;
+
+/// An anisotropic 3D Gaussian with a mixture logit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Gaussian {
+    /// Centre.
+    pub mu: [f32; 3],
+    /// Orthonormal principal axes, one per row.
+    pub axes: [[f32; 3]; 3],
+    /// Mixture logit; mixture weights are `softmax(phi)` over a shape's parts.
+    pub phi: f32,
+    /// Variance along each axis.
+    pub lambda: [f32; 3],
+}
+
+impl Gaussian {
+    /// Number of floats in the canonical layout.
+    pub const FLOATS: usize = 16;
+
+    /// Builds a Gaussian from the raw projection output: `u1 u2 u3` (9), `lambda_raw` (3), `mu`
+    /// (3), `phi` (1). The vectors are Gram-Schmidt orthonormalised into the rows of `P` (no
+    /// determinant fix, as in the reference) and `lambda = lambda_raw^2 + 1e-4`.
+    pub fn from_raw(raw: &[f32; 16]) -> Self {
+        let u = |i: usize| Vec3::new(raw[3 * i], raw[3 * i + 1], raw[3 * i + 2]);
+        let p1 = u(0).normalize_or(Vec3::X);
+        let p2 = (u(1) - p1 * p1.dot(u(1))).normalize_or(p1.any_orthonormal_vector());
+        let p3 = (u(2) - p1 * p1.dot(u(2)) - p2 * p2.dot(u(2))).normalize_or(p1.cross(p2));
+        let lambda = [9, 10, 11].map(|i| raw[i] * raw[i] + LAMBDA_FLOOR);
+        Self {
+            mu: [raw[12], raw[13], raw[14]],
+            axes: [p1.to_array(), p2.to_array(), p3.to_array()],
+            phi: raw[15],
+            lambda,
+        }
+    }
+
+    /// The canonical flattened form `[mu, P row-major, phi, lambda]`.
+    pub fn to_canonical(&self) -> [f32; 16] {
+        let mut out = [0.0; 16];
+        out[..3].copy_from_slice(&self.mu);
+        for (r, row) in self.axes.iter().enumerate() {
+            out[3 + 3 * r..6 + 3 * r].copy_from_slice(row);
+        }
+        out[12] = self.phi;
+        out[13..].copy_from_slice(&self.lambda);
+        out
+    }
+
+    /// Reads the canonical flattened form.
+    pub fn from_canonical(v: &[f32; 16]) -> Self {
+        let row = |r: usize| [v[3 + 3 * r], v[4 + 3 * r], v[5 + 3 * r]];
+        Self {
+            mu: [v[0], v[1], v[2]],
+            axes: [row(0), row(1), row(2)],
+            phi: v[12],
+            lambda: [v[13], v[14], v[15]],
+        }
+    }
+
+    fn p(&self) -> Mat3 {
+        // glam is column-major: the transpose of P has the axes as columns.
+        Mat3::from_cols_array_2d(&self.axes).transpose()
+    }
+
+    /// `Sigma = P^T diag(lambda) P`, row-major.
+    pub fn covariance(&self) -> [[f32; 3]; 3] {
+        let p = self.p();
+        let sigma = p.transpose() * Mat3::from_diagonal(Vec3::from(self.lambda)) * p;
+        sigma.transpose().to_cols_array_2d()
+    }
+
+    /// `Sigma^-1 = P^T diag(1/lambda) P`, row-major.
+    pub fn inverse_covariance(&self) -> [[f32; 3]; 3] {
+        let p = self.p();
+        let inv = p.transpose() * Mat3::from_diagonal(Vec3::from(self.lambda).recip()) * p;
+        inv.transpose().to_cols_array_2d()
+    }
+
+    /// Log density `log N(x | mu, Sigma)` (without the mixture weight).
+    pub fn log_density(&self, x: [f32; 3]) -> f32 {
+        let d = Vec3::from(x) - Vec3::from(self.mu);
+        let local = self.p() * d;
+        let maha: f32 = (0..3).map(|i| local[i] * local[i] / self.lambda[i]).sum();
+        let log_det: f32 = self.lambda.iter().map(|l| l.ln()).sum();
+        -0.5 * (maha + log_det + 3.0 * (std::f32::consts::TAU).ln())
+    }
+
+    /// The Gaussian of the pushed-forward distribution under `x -> A x + t` (`A` row-major,
+    /// invertible). Axes and variances are re-derived from `A Sigma A^T`, so any affine map works,
+    /// including non-uniform scales.
+    pub fn transformed(&self, a: [[f32; 3]; 3], t: [f32; 3]) -> Self {
+        let am = Mat3::from_cols_array_2d(&a).transpose();
+        let mu = am * Vec3::from(self.mu) + Vec3::from(t);
+        let sigma = am * Mat3::from_cols_array_2d(&self.covariance()).transpose() * am.transpose();
+        let (values, vectors) = symmetric_eigen(sigma.transpose().to_cols_array_2d());
+        // Give each old axis the unused eigenvector closest to its image, with the same sign, so
+        // a small edit keeps the meaning of "axis 0".
+        let mut used = [false; 3];
+        let mut axes = [[0.0; 3]; 3];
+        let mut lambda = [0.0; 3];
+        for (slot, row) in self.axes.iter().enumerate() {
+            let image = (am * Vec3::from(*row)).normalize_or_zero();
+            let dot = |k: usize| Vec3::from(vectors[k]).dot(image);
+            let best = (0..3)
+                .filter(|&k| !used[k])
+                .max_by(|&i, &j| dot(i).abs().total_cmp(&dot(j).abs()))
+                .expect("an unused eigenvector remains");
+            used[best] = true;
+            axes[slot] = (Vec3::from(vectors[best]) * dot(best).signum()).to_array();
+            lambda[slot] = values[best].max(LAMBDA_FLOOR);
+        }
+        Self {
+            mu: mu.to_array(),
+            axes,
+            phi: self.phi,
+            lambda,
+        }
+    }
+
+    /// Reflection under `x -> -x`: `mu.x` negated and the first column of `P` negated.
+    pub fn mirrored_x(&self) -> Self {
+        let mut g = *self;
+        g.mu[0] = -g.mu[0];
+        for row in &mut g.axes {
+            row[0] = -row[0];
+        }
+        g
+    }
+}
+
+/// Eigen-decomposition of a symmetric 3x3 matrix by cyclic Jacobi rotations: eigenvalues and
+/// unit eigenvectors (`vectors[k]` belongs to `values[k]`).
+pub fn symmetric_eigen(m: [[f32; 3]; 3]) -> ([f32; 3], [[f32; 3]; 3]) {
+    let mut a = m.map(|r| r.map(f64::from));
+    let mut v = [[1.0f64, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    for _sweep in 0..32 {
+        let off = a[0][1].powi(2) + a[0][2].powi(2) + a[1][2].powi(2);
+        if off < 1e-30 {
+            break;
+        }
+        for (p, q) in [(0, 1), (0, 2), (1, 2)] {
+            if a[p][q].abs() < 1e-300 {
+                continue;
+            }
+            let theta = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
+            let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+            let t = if theta == 0.0 { 1.0 } else { t };
+            let c = 1.0 / (t * t + 1.0).sqrt();
+            let s = t * c;
+            for row in &mut a {
+                let (akp, akq) = (row[p], row[q]);
+                row[p] = c * akp - s * akq;
+                row[q] = s * akp + c * akq;
+            }
+            let (rp, rq) = (a[p], a[q]);
+            a[p] = std::array::from_fn(|k| c * rp[k] - s * rq[k]);
+            a[q] = std::array::from_fn(|k| s * rp[k] + c * rq[k]);
+            for row in &mut v {
+                let (vp, vq) = (row[p], row[q]);
+                row[p] = c * vp - s * vq;
+                row[q] = s * vp + c * vq;
+            }
+        }
+    }
+    let values = [a[0][0] as f32, a[1][1] as f32, a[2][2] as f32];
+    let vectors = [0, 1, 2].map(|k| [v[0][k] as f32, v[1][k] as f32, v[2][k] as f32]);
+    (values, vectors)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> Gaussian {
+        let raw = [
+            0.9, 0.3, 0.1, -0.2, 1.0, 0.4, 0.3, 0.2, 1.1, 0.3, 0.2, 0.1, 0.1, -0.2, 0.3, 0.5,
+        ];
+        Gaussian::from_raw(&raw)
+    }
+
+    fn mat(m: [[f32; 3]; 3]) -> Mat3 {
+        Mat3::from_cols_array_2d(&m).transpose()
+    }
+
+    #[test]
+    fn raw_projection_gives_orthonormal_axes_and_floored_variances() {
+        let g = sample();
+        let p = mat(g.axes);
+        assert!((p * p.transpose()).abs_diff_eq(Mat3::IDENTITY, 1e-5));
+        assert!((g.lambda[0] - (0.09 + 1e-4)).abs() < 1e-7);
+        assert_eq!(Gaussian::from_canonical(&g.to_canonical()), g);
+        assert_eq!(g.to_canonical()[..3], [0.1, -0.2, 0.3]);
+    }
+
+    #[test]
+    fn covariance_and_inverse_are_inverse() {
+        let g = sample();
+        let prod = mat(g.covariance()) * mat(g.inverse_covariance());
+        assert!(prod.abs_diff_eq(Mat3::IDENTITY, 1e-3));
+    }
+
+    #[test]
+    fn log_density_integrates_to_one() {
+        let g = Gaussian {
+            mu: [0.1, 0.0, -0.1],
+            axes: sample().axes,
+            phi: 0.0,
+            lambda: [0.02, 0.01, 0.005],
+        };
+        // Riemann sum over a box that holds all the mass.
+        let n = 80;
+        let h = 1.2 / n as f32;
+        let mut total = 0.0f64;
+        for i in 0..n {
+            for j in 0..n {
+                for k in 0..n {
+                    let x = [
+                        -0.6 + (i as f32 + 0.5) * h,
+                        -0.6 + (j as f32 + 0.5) * h,
+                        -0.6 + (k as f32 + 0.5) * h,
+                    ];
+                    total += f64::from(g.log_density(x).exp()) * f64::from(h * h * h);
+                }
+            }
+        }
+        assert!((total - 1.0).abs() < 0.01, "integral {total}");
+    }
+
+    #[test]
+    fn affine_transform_matches_pushforward_covariance() {
+        let g = sample();
+        let a = [[1.5, 0.2, 0.0], [0.0, 0.7, 0.1], [0.3, 0.0, 1.2]];
+        let t = [0.5, -0.1, 0.2];
+        let h = g.transformed(a, t);
+        let am = mat(a);
+        let expected = am * mat(g.covariance()) * am.transpose();
+        assert!(mat(h.covariance()).abs_diff_eq(expected, 1e-4));
+        let mu = am * Vec3::from(g.mu) + Vec3::from(t);
+        assert!(Vec3::from(h.mu).abs_diff_eq(mu, 1e-6));
+        let p = mat(h.axes);
+        assert!((p * p.transpose()).abs_diff_eq(Mat3::IDENTITY, 1e-4));
+        // A pure rotation keeps the variances in their slots.
+        let r = glam::Mat3::from_rotation_z(0.3);
+        let rot = g.transformed(r.transpose().to_cols_array_2d(), [0.0; 3]);
+        for k in 0..3 {
+            assert!((rot.lambda[k] - g.lambda[k]).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn mirror_reflects_density() {
+        let g = sample();
+        let m = g.mirrored_x();
+        let x = [0.2, 0.1, 0.25];
+        assert!((g.log_density(x) - m.log_density([-x[0], x[1], x[2]])).abs() < 1e-4);
+        assert_eq!(m.mirrored_x(), g);
+    }
+}

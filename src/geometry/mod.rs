@@ -1,0 +1,17 @@
+//! Geometry kernel: meshes, Gaussians, sampling, winding numbers and marching cubes.
+//!
+//! Architecture invariant: no IO and no neural-network code here; everything is plain data in,
+//! plain data out, so every later layer can rely on it.
+
+pub mod gaussian;
+pub mod marching_cubes;
+pub mod mesh;
+pub mod rng;
+pub mod sampling;
+pub mod winding;
+
+pub use gaussian::Gaussian;
+pub use marching_cubes::{GridSpec, extract_cells, marching_cubes};
+pub use mesh::{MeshError, Normalization, TriMesh, part_color};
+pub use rng::SeededRng;
+pub use winding::WindingNumberTree;

@@ -1,0 +1,12 @@
+//! spaghetti: part-aware neural implicit shape editing.
+//!
+//! Modules follow the data flow, each depending only on those before it:
+//! [`geometry`] (meshes, Gaussians, winding numbers, marching cubes) → [`mesh_io`] (reading and
+//! writing mesh files) → [`render`] (CPU previews) → [`data`] (procedural shapes and training
+//! samples). The `spaghetti` binary's `cli` sits on top.
+#![deny(missing_docs)]
+
+pub mod data;
+pub mod geometry;
+pub mod mesh_io;
+pub mod render;
