@@ -9,4 +9,5 @@
 pub mod data;
 pub mod geometry;
 pub mod mesh_io;
+pub mod peers;
 pub mod render;

@@ -1,16 +1,124 @@
-//! `spaghetti bench ...`: our kernels side by side with their peers, in one run.
+//! `spaghetti bench ...`: our kernels side by side with their peers, in one run, printing
+//! ratios (greater than 1 means we are faster).
 
 use anyhow::Result;
 use clap::Subcommand;
+use spaghetti::geometry::{SeededRng, WindingNumberTree, marching_cubes, sampling};
+use spaghetti::peers;
+use std::time::Instant;
 
 #[derive(Subcommand)]
 pub enum BenchCommand {
-    /// Fast winding number against libigl's `fast_winding_number`.
-    Winding,
+    /// Fast winding number against libigl's `fast_winding_number` on a ~31k-face mesh.
+    Winding {
+        /// Query points (uniform in the cube and near the surface, half each).
+        #[arg(long, default_value_t = 200_000)]
+        queries: usize,
+        /// Repeats; the best time of each side counts.
+        #[arg(long, default_value_t = 3)]
+        repeats: u32,
+    },
     /// Marching cubes against scikit-image's `marching_cubes`.
-    Mcubes,
+    Mcubes {
+        /// Grid resolutions to run.
+        #[arg(long, value_delimiter = ',', default_values_t = [128u32, 256])]
+        sizes: Vec<u32>,
+        /// Repeats; the best time of each side counts.
+        #[arg(long, default_value_t = 3)]
+        repeats: u32,
+    },
 }
 
-pub fn run(_command: BenchCommand) -> Result<()> {
-    anyhow::bail!("benchmarks are not built yet")
+fn best_of<T>(repeats: u32, mut f: impl FnMut() -> T) -> (f64, T) {
+    let mut best = f64::INFINITY;
+    let mut out = None;
+    for _ in 0..repeats.max(1) {
+        let t = Instant::now();
+        let r = f();
+        best = best.min(t.elapsed().as_secs_f64());
+        out = Some(r);
+    }
+    (best, out.expect("at least one run"))
+}
+
+pub fn run(command: BenchCommand) -> Result<()> {
+    println!("threads: {} (rayon)", rayon::current_num_threads());
+    match command {
+        BenchCommand::Winding { queries, repeats } => {
+            let mesh = peers::bumpy_sphere_mesh(104);
+            let mut rng = SeededRng::new(1);
+            let mut points = sampling::uniform_cube(queries / 2, 1.0, &mut rng);
+            let mut near =
+                sampling::SurfaceSampler::new(&mesh).points(queries - queries / 2, &mut rng);
+            sampling::perturb(&mut near, 0.02, &mut rng);
+            points.extend(near);
+            let (ours_s, ours) = best_of(repeats, || {
+                WindingNumberTree::new(&mesh).winding_numbers(&points)
+            });
+            let tree = WindingNumberTree::new(&mesh);
+            let (query_s, _) = best_of(repeats, || tree.winding_numbers(&points));
+            let (igl_s, igl) = peers::igl_winding_numbers(&mesh, &points, repeats)?;
+            let max_diff = ours
+                .iter()
+                .zip(&igl)
+                .map(|(a, b)| (f64::from(*a) - b).abs())
+                .fold(0.0, f64::max);
+            let label_agree = ours
+                .iter()
+                .zip(&igl)
+                .filter(|(a, b)| (**a > 0.5) == (**b > 0.5))
+                .count() as f64
+                / points.len() as f64;
+            println!(
+                "fast winding number: {} faces, {} queries",
+                mesh.faces.len(),
+                points.len()
+            );
+            println!(
+                "  ours (build + query) {:>9.4} s  {:>12.0} queries/s",
+                ours_s,
+                points.len() as f64 / ours_s
+            );
+            println!(
+                "  ours (query only)    {:>9.4} s  {:>12.0} queries/s",
+                query_s,
+                points.len() as f64 / query_s
+            );
+            println!(
+                "  libigl               {:>9.4} s  {:>12.0} queries/s",
+                igl_s,
+                points.len() as f64 / igl_s
+            );
+            println!("  ratio ours/libigl (speed): {:.2}x", igl_s / ours_s);
+            println!(
+                "  max |w_ours - w_igl| = {max_diff:.2e}; inside labels agree on {:.4}%",
+                100.0 * label_agree
+            );
+        }
+        BenchCommand::Mcubes { sizes, repeats } => {
+            for n in sizes {
+                let (grid, values) = peers::bumpy_sphere(n);
+                let (ours_s, mesh) = best_of(repeats, || marching_cubes(&values, &grid, 0.0));
+                let peer = peers::skimage_marching_cubes(&grid, &values, 0.0, repeats)?;
+                println!("marching cubes {n}^3:");
+                println!(
+                    "  ours          {:>8.4} s  {:>8} vertices {:>8} faces  area {:.5}",
+                    ours_s,
+                    mesh.positions.len(),
+                    mesh.faces.len(),
+                    mesh.area()
+                );
+                println!(
+                    "  scikit-image  {:>8.4} s  {:>8} vertices {:>8} faces  area {:.5}",
+                    peer.seconds, peer.vertices, peer.faces, peer.area
+                );
+                println!(
+                    "  ratio ours/scikit-image (speed): {:.2}x; watertight: {}",
+                    peer.seconds / ours_s,
+                    mesh.is_watertight()
+                );
+            }
+        }
+    }
+    Ok(())
 }

@@ -2,7 +2,8 @@
 //! our own JSON and binary chunk.
 //!
 //! Written files carry `POSITION` (with min/max), unit `NORMAL`, optional `COLOR_0` (VEC3
-//! float) and, for labelled meshes, a custom `_PART` attribute (the part of each vertex) with
+//! float) and, for labelled meshes, a custom `_PART` attribute (the part of each vertex, as a float scalar since vertex attributes
+//! must be 4-byte aligned) with
 //! the part names in the mesh's `extras`.
 
 use super::ParseFailure;
@@ -12,6 +13,38 @@ use gltf::mesh::Mode;
 use gltf::{Gltf, Semantic};
 use serde_json::json;
 use std::path::Path;
+
+/// Checks the 12-byte GLB header: magic, version and declared length, so that wrong or
+/// truncated files get a precise message.
+pub(super) fn check_glb_header(bytes: &[u8]) -> Result<(), ParseFailure> {
+    if bytes.len() < 12 {
+        return Err(ParseFailure::new(format!(
+            "{} bytes is too short for a GLB header",
+            bytes.len()
+        )));
+    }
+    if &bytes[..4] != b"glTF" {
+        return Err(ParseFailure::new(format!(
+            "not a GLB file: magic is {:?}, expected \"glTF\"",
+            String::from_utf8_lossy(&bytes[..4])
+        )));
+    }
+    let word = |i: usize| u32::from_le_bytes(bytes[i..i + 4].try_into().expect("4 bytes")) as usize;
+    if word(4) != 2 {
+        return Err(ParseFailure::new(format!(
+            "GLB version {} is not supported (expected 2)",
+            word(4)
+        )));
+    }
+    if word(8) > bytes.len() {
+        return Err(ParseFailure::new(format!(
+            "GLB header declares {} bytes but the file has {}: truncated",
+            word(8),
+            bytes.len()
+        )));
+    }
+    Ok(())
+}
 
 pub(super) fn read(bytes: &[u8], base: Option<&Path>) -> Result<TriMesh, ParseFailure> {
     let gltf = Gltf::from_slice(bytes).map_err(|e| ParseFailure::new(format!("glTF: {e}")))?;
@@ -162,12 +195,19 @@ fn read_primitive(
         .filter(|c| c.len() == positions.len());
     let vertex_parts: Option<Vec<u16>> = primitive
         .get(&Semantic::Extras("PART".into()))
+        .filter(|a| {
+            a.data_type() == gltf::accessor::DataType::F32
+                && a.dimensions() == gltf::accessor::Dimensions::Scalar
+        })
         .and_then(|a| {
-            gltf::accessor::Iter::<u16>::new(a, |b: gltf::Buffer| {
+            gltf::accessor::Iter::<f32>::new(a, |b: gltf::Buffer| {
                 buffers.get(b.index()).map(Vec::as_slice)
             })
         })
-        .map(|it| it.collect())
+        .map(|it| {
+            it.map(|l| l.clamp(0.0, f32::from(u16::MAX)) as u16)
+                .collect()
+        })
         .filter(|p: &Vec<u16>| p.len() == positions.len());
     let face_parts = vertex_parts.map(|vp| {
         faces
@@ -232,14 +272,15 @@ pub(super) fn write(mesh: &TriMesh) -> Vec<u8> {
         attributes.insert("COLOR_0".into(), json!(accessors.len() - 1));
     }
     if let Some(labels) = &mesh.face_parts {
-        let mut vertex_parts = vec![0u16; mesh.positions.len()];
+        // Float labels: vertex attributes must be 4-byte aligned, and small integers are exact.
+        let mut vertex_parts = vec![0f32; mesh.positions.len()];
         for (f, &l) in mesh.faces.iter().zip(labels).rev() {
             for &v in f {
-                vertex_parts[v as usize] = l;
+                vertex_parts[v as usize] = f32::from(l);
             }
         }
         let view = push_view(&mut bin, bytemuck::cast_slice(&vertex_parts), 34962);
-        accessors.push(json!({"bufferView": view, "componentType": 5123, "count": vertex_parts.len(), "type": "SCALAR"}));
+        accessors.push(json!({"bufferView": view, "componentType": 5126, "count": vertex_parts.len(), "type": "SCALAR"}));
         attributes.insert("_PART".into(), json!(accessors.len() - 1));
     }
     let view = push_view(&mut bin, bytemuck::cast_slice(&mesh.faces), 34963);

@@ -49,7 +49,7 @@ impl MeshFormat {
 #[derive(Debug, thiserror::Error)]
 pub enum MeshIoProblem {
     /// The file could not be read or written.
-    #[error("{0}")]
+    #[error(transparent)]
     Io(#[from] std::io::Error),
     /// The extension names no format we handle.
     #[error("unsupported mesh format (expected .obj, .ply, .off, .glb or .gltf)")]
@@ -58,7 +58,7 @@ pub enum MeshIoProblem {
     #[error("{0}")]
     Malformed(String),
     /// The file parses but the mesh is unusable.
-    #[error("{0}")]
+    #[error(transparent)]
     Invalid(#[from] MeshError),
 }
 
@@ -69,8 +69,7 @@ pub struct MeshIoError {
     pub path: PathBuf,
     /// 1-based line, for text formats when known.
     pub line: Option<usize>,
-    /// The problem.
-    #[source]
+    /// The problem (already part of this error's message, so not reported as its source).
     pub problem: MeshIoProblem,
 }
 
@@ -139,7 +138,10 @@ pub fn read_mesh_bytes(
         MeshFormat::Obj => obj::read(bytes),
         MeshFormat::Ply => ply::read(bytes),
         MeshFormat::Off => off::read(bytes),
-        MeshFormat::Glb | MeshFormat::Gltf => glb::read(bytes, path.parent()),
+        MeshFormat::Glb => {
+            glb::check_glb_header(bytes).and_then(|()| glb::read(bytes, path.parent()))
+        }
+        MeshFormat::Gltf => glb::read(bytes, path.parent()),
     };
     let mesh = parsed.map_err(|f| MeshIoError {
         path: path.to_path_buf(),
@@ -154,7 +156,8 @@ pub fn read_mesh_bytes(
     Ok(mesh)
 }
 
-/// Writes a mesh in the format named by the extension (OBJ, PLY or GLB), atomically.
+/// Writes a mesh in the format named by the extension (OBJ, PLY or GLB), atomically. The mesh
+/// is validated first, so no writer ever sees dangling indices.
 pub fn write_mesh(path: &Path, mesh: &TriMesh) -> Result<(), MeshIoError> {
     let fail = |problem| MeshIoError {
         path: path.to_path_buf(),

@@ -77,8 +77,27 @@ pub(super) fn read(bytes: &[u8]) -> Result<TriMesh, ParseFailure> {
     if labelled {
         mesh.part_names = names;
     }
+    if mesh.positions.iter().flatten().any(|c| !c.is_finite()) {
+        return Err(non_finite_line(bytes));
+    }
     mesh.weld_identical();
     Ok(mesh)
+}
+
+/// Finds the first vertex line with a NaN or infinite coordinate.
+fn non_finite_line(bytes: &[u8]) -> ParseFailure {
+    let text = String::from_utf8_lossy(bytes);
+    for (n, line) in text.lines().enumerate() {
+        let mut words = line.split_whitespace();
+        if words.next() == Some("v")
+            && words
+                .take(3)
+                .any(|w| w.parse::<f32>().is_ok_and(|c| !c.is_finite()))
+        {
+            return ParseFailure::at(n + 1, format!("non-finite coordinate in '{}'", line.trim()));
+        }
+    }
+    ParseFailure::new("a vertex has a non-finite coordinate")
 }
 
 /// Finds the first line that explains a tobj error.
@@ -129,7 +148,12 @@ pub(super) fn write(mesh: &TriMesh) -> Vec<u8> {
             .unwrap_or_else(|| format!("part{label}"))
     };
     if let Some(labels) = &mesh.face_parts {
-        let count = labels.iter().copied().max().map_or(0, |m| m + 1);
+        let count = labels
+            .iter()
+            .copied()
+            .max()
+            .map_or(0, |m| m + 1)
+            .max(mesh.part_names.len() as u16);
         let names: Vec<String> = (0..count).map(part_name).collect();
         let _ = writeln!(out, "{PARTS_COMMENT}{}", names.join(" "));
     }

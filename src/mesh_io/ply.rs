@@ -12,9 +12,19 @@ const PARTS_COMMENT: &str = "parts: ";
 pub(super) fn read(bytes: &[u8]) -> Result<TriMesh, ParseFailure> {
     let parser = Parser::<DefaultElement>::new();
     let mut cursor = std::io::Cursor::new(bytes);
-    let ply = parser.read_ply(&mut cursor).map_err(|e| match e.line() {
-        Some(line) => ParseFailure::at(line, format!("PLY: {e}")),
-        None => ParseFailure::new(format!("PLY: {e}")),
+    let ply = parser.read_ply(&mut cursor).map_err(|e| {
+        // The parser's message repeats the line and uses tabs; keep one clean line.
+        let text = e.to_string().replace(['\t', '\n'], " ");
+        let text = match e.line() {
+            Some(line) => text
+                .trim_start_matches(&format!("Line {line}: "))
+                .to_string(),
+            None => text,
+        };
+        ParseFailure {
+            line: e.line(),
+            problem: super::MeshIoProblem::Malformed(format!("PLY: {text}")),
+        }
     })?;
     let vertices = ply
         .payload

@@ -1,0 +1,177 @@
+//! Side-by-side runs with peer implementations (libigl, scikit-image) for benchmarks and
+//! comparison tests. The peers live in a Python venv that `tools/setup-peers` creates; their
+//! scripts are under `benches/peers/`. Data crosses as raw little-endian arrays in a temporary
+//! folder and results come back as one JSON line.
+
+use crate::geometry::{GridSpec, TriMesh, marching_cubes};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// A peer run that failed.
+#[derive(Debug, thiserror::Error)]
+pub enum PeerError {
+    /// The venv is missing.
+    #[error("peer Python not found at {0}: run `bash tools/setup-peers`")]
+    Missing(PathBuf),
+    /// The script failed or printed something unexpected.
+    #[error("peer script {script} failed: {message}")]
+    Failed {
+        /// Script name.
+        script: String,
+        /// What went wrong.
+        message: String,
+    },
+    /// Exchanging files failed.
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+}
+
+/// The project root (where `benches/peers` is): `SPAGHETTI_ROOT`, else the build's manifest
+/// folder when it still exists, else the current folder.
+pub fn project_root() -> PathBuf {
+    if let Some(root) = std::env::var_os("SPAGHETTI_ROOT") {
+        return PathBuf::from(root);
+    }
+    let built = Path::new(env!("CARGO_MANIFEST_DIR"));
+    if built.join("benches/peers").exists() {
+        built.to_path_buf()
+    } else {
+        PathBuf::from(".")
+    }
+}
+
+/// Runs `benches/peers/SCRIPT` with the venv's Python and parses its last stdout line as JSON.
+pub fn run_peer(script: &str, args: &[String]) -> Result<serde_json::Value, PeerError> {
+    let root = project_root();
+    let python = root.join("benches/peers/.venv/bin/python");
+    if !python.exists() {
+        return Err(PeerError::Missing(python));
+    }
+    let out = Command::new(&python)
+        .arg(root.join("benches/peers").join(script))
+        .args(args)
+        .output()?;
+    let fail = |message: String| PeerError::Failed {
+        script: script.to_string(),
+        message,
+    };
+    if !out.status.success() {
+        return Err(fail(
+            String::from_utf8_lossy(&out.stderr).trim().to_string(),
+        ));
+    }
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let last = stdout.lines().last().unwrap_or_default();
+    serde_json::from_str(last).map_err(|e| fail(format!("bad output '{last}': {e}")))
+}
+
+/// A sphere of radius 0.55 with sine bumps, sampled on an `n^3` grid over `[-1, 1]^3`: a
+/// smooth closed surface with some detail, inside where the value is positive.
+pub fn bumpy_sphere(n: u32) -> (GridSpec, Vec<f32>) {
+    let grid = GridSpec::cube(n, 1.0);
+    let mut values = vec![0.0; grid.len()];
+    for k in 0..n {
+        for j in 0..n {
+            for i in 0..n {
+                let [x, y, z] = grid.position(i, j, k);
+                let r = (x * x + y * y + z * z).sqrt();
+                values[grid.index(i, j, k)] =
+                    0.55 + 0.08 * (7.0 * x).sin() * (7.0 * y).sin() * (7.0 * z).sin() - r;
+            }
+        }
+    }
+    (grid, values)
+}
+
+/// The mesh of [`bumpy_sphere`] (about 31k faces at `n = 104`).
+pub fn bumpy_sphere_mesh(n: u32) -> TriMesh {
+    let (grid, values) = bumpy_sphere(n);
+    marching_cubes(&values, &grid, 0.0)
+}
+
+/// Writes a slice of plain numbers as raw little-endian bytes.
+pub fn write_raw<T: bytemuck::Pod>(path: &Path, data: &[T]) -> std::io::Result<()> {
+    std::fs::write(path, bytemuck::cast_slice(data))
+}
+
+/// scikit-image's marching cubes on our grid: (seconds, vertices, faces, area).
+pub fn skimage_marching_cubes(
+    grid: &GridSpec,
+    values: &[f32],
+    level: f32,
+    repeats: u32,
+) -> Result<PeerMesh, PeerError> {
+    let dir = tempfile_dir()?;
+    let path = dir.join("grid.f32");
+    write_raw(&path, values)?;
+    let [nx, ny, nz] = grid.dims;
+    let args = [
+        path.display().to_string(),
+        nx.to_string(),
+        ny.to_string(),
+        nz.to_string(),
+        grid.spacing.to_string(),
+        level.to_string(),
+        repeats.to_string(),
+    ];
+    let v = run_peer("mcubes.py", &args);
+    let _ = std::fs::remove_dir_all(&dir);
+    let v = v?;
+    let num = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    Ok(PeerMesh {
+        seconds: num("seconds"),
+        vertices: num("vertices") as usize,
+        faces: num("faces") as usize,
+        area: num("area"),
+    })
+}
+
+/// What a peer's mesh extraction reported.
+#[derive(Clone, Copy, Debug)]
+pub struct PeerMesh {
+    /// Best wall time.
+    pub seconds: f64,
+    /// Vertex count.
+    pub vertices: usize,
+    /// Face count.
+    pub faces: usize,
+    /// Surface area.
+    pub area: f64,
+}
+
+/// libigl's fast winding number: (best seconds, values).
+pub fn igl_winding_numbers(
+    mesh: &TriMesh,
+    queries: &[[f32; 3]],
+    repeats: u32,
+) -> Result<(f64, Vec<f64>), PeerError> {
+    let dir = tempfile_dir()?;
+    write_raw(&dir.join("vertices.f32"), &mesh.positions)?;
+    write_raw(&dir.join("faces.u32"), &mesh.faces)?;
+    write_raw(&dir.join("queries.f32"), queries)?;
+    let v = run_peer(
+        "winding.py",
+        &[dir.display().to_string(), repeats.to_string()],
+    );
+    let values = std::fs::read(dir.join("igl_values.f64"));
+    let _ = std::fs::remove_dir_all(&dir);
+    let v = v?;
+    let values = values?
+        .chunks_exact(8)
+        .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+        .collect();
+    Ok((v["seconds"].as_f64().unwrap_or(f64::NAN), values))
+}
+
+/// A fresh, uniquely named folder under the system temp dir.
+fn tempfile_dir() -> std::io::Result<PathBuf> {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let dir = std::env::temp_dir().join(format!(
+        "spaghetti-peer-{}-{}",
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    ));
+    std::fs::create_dir_all(&dir)?;
+    Ok(dir)
+}

@@ -1,0 +1,235 @@
+//! The `spaghetti` binary end to end: the acceptance commands, resumption, bad input.
+
+use spaghetti::data::samples::{ShapeSamples, UNKNOWN_PART};
+use spaghetti::data::synth::PrimitiveRecord;
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn spaghetti(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_spaghetti"))
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("binary runs")
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = spaghetti(args);
+    assert!(
+        out.status.success(),
+        "{args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+#[test]
+fn help_is_everywhere() {
+    for args in [
+        &["--help"][..],
+        &["data", "--help"],
+        &["data", "synth", "--help"],
+        &["data", "prepare", "--help"],
+        &["bench", "--help"],
+        &["mesh", "info", "--help"],
+    ] {
+        assert!(ok(args).contains("Usage"), "{args:?}");
+    }
+}
+
+#[test]
+fn failures_exit_non_zero_with_one_line() {
+    let out = spaghetti(&["mesh", "info", "tests/corpus/truncated.glb"]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.contains("truncated.glb") && stderr.contains("truncated"),
+        "{stderr}"
+    );
+    let out = spaghetti(&["data", "synth", "--category", "sofa", "--out", "x"]);
+    assert!(!out.status.success());
+    let out = spaghetti(&[
+        "data",
+        "prepare",
+        "--in",
+        "/nonexistent-folder",
+        "--out",
+        "/tmp/never",
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent-folder"));
+}
+
+#[test]
+fn every_category_synthesises_with_a_contact_sheet() {
+    let dir = tempfile::tempdir().unwrap();
+    for category in ["chair", "table", "airplane", "lamp"] {
+        let out = dir.path().join(format!("s-{category}"));
+        let stdout = ok(&[
+            "data",
+            "synth",
+            "--category",
+            category,
+            "--count",
+            "64",
+            "--seed",
+            "7",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(stdout.contains("wrote 64"), "{stdout}");
+        let meshes = std::fs::read_dir(&out)
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .path()
+                    .extension()
+                    .is_some_and(|x| x == "ply")
+            })
+            .count();
+        assert_eq!(meshes, 64);
+        let png = std::fs::read(out.join("contact_sheet.png")).unwrap();
+        let info = png::Decoder::new(std::io::Cursor::new(png))
+            .read_info()
+            .unwrap()
+            .info()
+            .clone();
+        assert!(info.width >= 512 && info.height >= 512);
+        let manifest: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("manifest.json")).unwrap()).unwrap();
+        assert_eq!(manifest["count"], 64);
+    }
+}
+
+#[test]
+fn prepare_agrees_with_exact_occupancy_resumes_and_skips_broken_meshes() {
+    let dir = tempfile::tempdir().unwrap();
+    let shapes = dir.path().join("s-chair");
+    let samples = dir.path().join("p-chair");
+    let (s, p) = (shapes.to_str().unwrap(), samples.to_str().unwrap());
+    ok(&[
+        "data",
+        "synth",
+        "--category",
+        "chair",
+        "--count",
+        "12",
+        "--seed",
+        "7",
+        "--out",
+        s,
+        "--sheet",
+        "0",
+    ]);
+    std::fs::copy(
+        "tests/corpus/face_out_of_range.obj",
+        shapes.join("broken.obj"),
+    )
+    .unwrap();
+    let stdout = ok(&[
+        "data",
+        "prepare",
+        "--in",
+        s,
+        "--out",
+        p,
+        "--interior",
+        "2000",
+        "--uniform",
+        "4000",
+        "--near",
+        "4000",
+    ]);
+    assert!(
+        stdout.contains("12 prepared, 0 already done, 1 skipped"),
+        "{stdout}"
+    );
+    let agreement: f64 = stdout
+        .split("agree with exact primitive occupancy on ")
+        .nth(1)
+        .and_then(|rest| rest.split('%').next())
+        .and_then(|x| x.parse().ok())
+        .unwrap_or_else(|| panic!("no agreement line in {stdout}"));
+    assert!(agreement >= 99.5, "agreement {agreement}%");
+    let report = std::fs::read_to_string(samples.join("report.tsv")).unwrap();
+    assert_eq!(report.lines().count(), 1 + 13);
+    let broken = report
+        .lines()
+        .find(|l| l.starts_with("broken.obj"))
+        .unwrap();
+    assert!(
+        broken.contains("failed") && broken.contains(":5:"),
+        "{broken}"
+    );
+
+    // Samples: counts as asked, interior points inside the exact shape with its part labels.
+    let sample = ShapeSamples::read(&samples.join("chair_00003.spgs")).unwrap();
+    assert_eq!(sample.interior.len(), 2000);
+    assert_eq!(sample.points.len(), 4000 + 2 * 4000);
+    let record: PrimitiveRecord =
+        serde_json::from_slice(&std::fs::read(shapes.join("chair_00003.parts.json")).unwrap())
+            .unwrap();
+    let n = sample.header.normalization;
+    for (p, &label) in sample.interior.iter().zip(&sample.interior_parts) {
+        assert_ne!(label, UNKNOWN_PART);
+        assert_eq!(record.part_at(n.invert(*p)), Some(u16::from(label)));
+    }
+    let near_inside = sample.labels[4000..].iter().filter(|&&l| l == 1).count() as f64 / 8000.0;
+    assert!(
+        near_inside > 0.3 && near_inside < 0.7,
+        "near-surface inside fraction {near_inside}"
+    );
+
+    // A rerun skips finished shapes and leaves their files untouched.
+    let before = std::fs::metadata(samples.join("chair_00003.spgs"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    let stdout = ok(&[
+        "data",
+        "prepare",
+        "--in",
+        s,
+        "--out",
+        p,
+        "--interior",
+        "2000",
+        "--uniform",
+        "4000",
+        "--near",
+        "4000",
+    ]);
+    assert!(
+        stdout.contains("0 prepared, 12 already done, 1 skipped"),
+        "{stdout}"
+    );
+    assert_eq!(
+        std::fs::metadata(samples.join("chair_00003.spgs"))
+            .unwrap()
+            .modified()
+            .unwrap(),
+        before
+    );
+    // A removed sample file is prepared again.
+    std::fs::remove_file(samples.join("chair_00005.spgs")).unwrap();
+    assert!(
+        ok(&[
+            "data",
+            "prepare",
+            "--in",
+            s,
+            "--out",
+            p,
+            "--interior",
+            "2000",
+            "--uniform",
+            "4000",
+            "--near",
+            "4000"
+        ])
+        .contains("1 prepared")
+    );
+    assert!(Path::new(&samples.join("chair_00005.spgs")).exists());
+}
