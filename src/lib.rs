@@ -9,5 +9,6 @@
 pub mod data;
 pub mod geometry;
 pub mod mesh_io;
+pub mod model;
 pub mod peers;
 pub mod render;

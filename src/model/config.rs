@@ -1,0 +1,143 @@
+//! Every size and loss weight of the network, as burn `Config`s. Presets live in `configs/`.
+
+use burn::config::Config;
+
+/// How the decomposition network f_a maps the m initial tokens to part codes.
+#[derive(Config, Debug, PartialEq)]
+pub enum DecompositionKind {
+    /// A shared MLP with one hidden layer (the paper).
+    Mlp {
+        /// Hidden width (1024 in the paper).
+        hidden: usize,
+    },
+    /// A transformer over the m tokens (the reference implementation).
+    Transformer {
+        /// Layers (4 in the reference).
+        layers: usize,
+        /// Attention heads.
+        heads: usize,
+    },
+}
+
+/// The whole SPAGHETTI network.
+#[derive(Config, Debug, PartialEq)]
+pub struct SpaghettiConfig {
+    /// Shape code width (`dim_z`).
+    pub dim_z: usize,
+    /// Number of parts `m` (even when `symmetric`).
+    pub parts: usize,
+    /// Part code width (`dim_h`).
+    pub dim_h: usize,
+    /// Decomposition network f_a.
+    pub decomposition: DecompositionKind,
+    /// Mirror symmetry in x: the first m/2 Gaussians are predicted, the rest are reflections.
+    #[config(default = true)]
+    pub symmetric: bool,
+    /// Mixing network f_b on (`false`: the no-enc ablation).
+    #[config(default = true)]
+    pub mixing: bool,
+    /// Mixing transformer layers.
+    pub mixing_layers: usize,
+    /// Mixing transformer heads.
+    pub mixing_heads: usize,
+    /// Frequencies of the sine encoding of each (detached) Gaussian centre added to the part
+    /// code before mixing (0: off). Lets the decoder read positions under augmentation.
+    #[config(default = 4)]
+    pub center_frequencies: usize,
+    /// Query-point encoding width `d_pe` (3 raw coordinates plus `d_pe - 3` sines).
+    pub d_pe: usize,
+    /// Occupancy cross-attention layers `T`.
+    pub occupancy_layers: usize,
+    /// Occupancy attention heads.
+    pub occupancy_heads: usize,
+    /// Feed-forward width as a multiple of `d_pe` (2 in the reference).
+    #[config(default = 2)]
+    pub ffn_ratio: usize,
+    /// Hidden widths of the occupancy head MLP on `concat(PE(x), x_T)`.
+    pub head_hidden: Vec<usize>,
+    /// Index of the head layer whose input gets the head input concatenated again
+    /// (DeepSDF-style skip); `None` for no skip.
+    #[config(default = "None")]
+    pub head_skip: Option<usize>,
+    /// SIREN frequency of the query encoding.
+    #[config(default = 30.0)]
+    pub pe_frequency: f64,
+}
+
+/// Loss weights and the disentanglement pass.
+#[derive(Config, Debug, PartialEq)]
+pub struct LossConfig {
+    /// Weight of the GMM negative log-likelihood.
+    #[config(default = 0.1)]
+    pub gmm_weight: f64,
+    /// Weight of the latent regulariser `mean ||z_a||`.
+    #[config(default = 1e-4)]
+    pub latent_weight: f64,
+    /// Disentanglement pass on (`false`: the no-dis ablation).
+    #[config(default = true)]
+    pub disentangle: bool,
+    /// Fewest parts kept in the disentanglement pass.
+    #[config(default = 4)]
+    pub dis_min_parts: usize,
+    /// One more than the most parts kept.
+    #[config(default = 12)]
+    pub dis_max_parts: usize,
+    /// Random similarity augmentation: scale range `1 +/- scale`.
+    #[config(default = 0.2)]
+    pub augment_scale: f64,
+    /// Translation range `+/- translate` per axis.
+    #[config(default = 0.3)]
+    pub augment_translate: f64,
+    /// Random rotation about y up to this angle (radians; 0 = none).
+    #[config(default = 0.0)]
+    pub augment_rotate: f64,
+}
+
+impl SpaghettiConfig {
+    /// Checks that the sizes fit together (even part count when symmetric, widths divisible by
+    /// head counts, room for the sine encoding).
+    pub fn validate(&self) -> Result<(), String> {
+        let mut problems = Vec::new();
+        if self.symmetric && !self.parts.is_multiple_of(2) {
+            problems.push(format!(
+                "symmetric models need an even part count, got {}",
+                self.parts
+            ));
+        }
+        if self.d_pe <= 3 {
+            problems.push(format!(
+                "d_pe must exceed 3 (3 coordinates plus sines), got {}",
+                self.d_pe
+            ));
+        }
+        if self.occupancy_heads == 0 || !self.d_pe.is_multiple_of(self.occupancy_heads) {
+            problems.push(format!(
+                "d_pe {} is not divisible by occupancy_heads {}",
+                self.d_pe, self.occupancy_heads
+            ));
+        }
+        if self.mixing && (self.mixing_heads == 0 || !self.dim_h.is_multiple_of(self.mixing_heads))
+        {
+            problems.push(format!(
+                "dim_h {} is not divisible by mixing_heads {}",
+                self.dim_h, self.mixing_heads
+            ));
+        }
+        if let DecompositionKind::Transformer { heads, .. } = self.decomposition
+            && (heads == 0 || !self.dim_h.is_multiple_of(heads))
+        {
+            problems.push(format!(
+                "dim_h {} is not divisible by decomposition heads {heads}",
+                self.dim_h
+            ));
+        }
+        if self.head_skip.is_some_and(|s| s >= self.head_hidden.len()) {
+            problems.push("head_skip must index a hidden head layer".to_string());
+        }
+        if problems.is_empty() {
+            Ok(())
+        } else {
+            Err(problems.join("; "))
+        }
+    }
+}

@@ -1,0 +1,166 @@
+//! Training losses: occupancy BCE, GMM likelihood, the disentanglement pass and the latent
+//! regulariser, with random similarity augmentation of Gaussians and queries together.
+
+use super::config::LossConfig;
+use super::gaussians::Similarity;
+use super::network::Spaghetti;
+use crate::geometry::SeededRng;
+use burn::tensor::{Int, Tensor, TensorData};
+
+/// One training batch of `B` shapes.
+#[derive(Clone, Debug)]
+pub struct Batch {
+    /// Interior points for the GMM loss `[B, Ni, 3]`.
+    pub interior: Tensor<3>,
+    /// Occupancy query points `[B, No, 3]`.
+    pub points: Tensor<3>,
+    /// Inside (1) or outside (0) per query point `[B, No]`.
+    pub labels: Tensor<2>,
+}
+
+/// The loss terms of one step (each already weighted) and their sum.
+#[derive(Clone, Debug)]
+pub struct LossTerms {
+    /// Occupancy BCE with logits.
+    pub occupancy: Tensor<1>,
+    /// Weighted GMM negative log-likelihood.
+    pub gmm: Tensor<1>,
+    /// Disentanglement BCE (zero when off).
+    pub disentangle: Tensor<1>,
+    /// Weighted latent regulariser.
+    pub latent: Tensor<1>,
+    /// Sum of the terms.
+    pub total: Tensor<1>,
+}
+
+/// Mean binary cross-entropy with logits, in the stable form
+/// `max(x, 0) - x y + log(1 + exp(-|x|))`.
+pub fn bce_with_logits(logits: Tensor<2>, labels: Tensor<2>) -> Tensor<1> {
+    let pos = logits.clone().clamp_min(0.0);
+    let soft = logits.clone().abs().neg().exp().log1p();
+    (pos - logits * labels + soft).mean()
+}
+
+/// Random similarity augmentations for `b` shapes.
+pub fn random_similarity(
+    b: usize,
+    c: &LossConfig,
+    rng: &mut SeededRng,
+    device: &burn::tensor::Device,
+) -> Similarity {
+    let parts: Vec<(f32, f32, [f32; 3])> = (0..b)
+        .map(|_| {
+            let angle = rng.range(-1.0, 1.0) * c.augment_rotate as f32;
+            let scale = 1.0 + rng.range(-1.0, 1.0) * c.augment_scale as f32;
+            let t = c.augment_translate as f32;
+            (
+                angle,
+                scale,
+                [rng.range(-t, t), rng.range(-t, t), rng.range(-t, t)],
+            )
+        })
+        .collect();
+    Similarity::from_parts(&parts, device)
+}
+
+/// Which parts the disentanglement pass keeps: sort centres along a random direction and keep
+/// the first `L` (`L` uniform in `[min, max)`). `mu` is `[B, m, 3]` row-major. Returns `[B, m]`
+/// as 1 (kept) and 0.
+pub fn disentangle_keep(
+    mu: &[f32],
+    b: usize,
+    m: usize,
+    c: &LossConfig,
+    rng: &mut SeededRng,
+) -> Vec<f32> {
+    let mut keep = vec![0.0f32; b * m];
+    for s in 0..b {
+        let dir = loop {
+            let d = [rng.normal(), rng.normal(), rng.normal()];
+            let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            if n > 1e-3 {
+                break d.map(|x| x / n);
+            }
+        };
+        let mut order: Vec<(f32, usize)> = (0..m)
+            .map(|j| {
+                let p = &mu[3 * (s * m + j)..3 * (s * m + j) + 3];
+                (p[0] * dir[0] + p[1] * dir[1] + p[2] * dir[2], j)
+            })
+            .collect();
+        order.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let hi = c.dis_max_parts.min(m + 1).max(c.dis_min_parts + 1);
+        let kept = rng.int(c.dis_min_parts.min(m) as u32, (hi - 1).min(m) as u32) as usize;
+        for &(_, j) in order.iter().take(kept.max(1)) {
+            keep[s * m + j] = 1.0;
+        }
+    }
+    keep
+}
+
+/// All loss terms for shape codes `z_a` `[B, dim_z]` on `batch`.
+pub fn losses(
+    model: &Spaghetti,
+    z_a: Tensor<2>,
+    batch: &Batch,
+    c: &LossConfig,
+    rng: &mut SeededRng,
+) -> LossTerms {
+    let device = z_a.device();
+    let [b, _] = z_a.dims();
+    let latent = z_a.clone().powi_scalar(2).sum_dim(1).sqrt().mean() * c.latent_weight;
+    let parts = model.decompose(z_a);
+    let gmm = parts
+        .gaussians
+        .negative_log_likelihood(batch.interior.clone())
+        * c.gmm_weight;
+
+    // The decoder must follow the Gaussians: move Gaussians and queries together.
+    let sim = random_similarity(b, c, rng, &device);
+    let moved = parts.gaussians.transformed(&sim);
+    let points = sim.apply(batch.points.clone());
+    let contextual = model.mix(parts.codes.clone(), &moved, None);
+    let kv = model.keys_values(contextual);
+    let logits = model.occupancy(points.clone(), &kv, None);
+    let occupancy = bce_with_logits(logits, batch.labels.clone());
+
+    let disentangle = if c.disentangle {
+        let m = moved.dims()[1];
+        let mu: Vec<f32> = moved
+            .mu
+            .clone()
+            .into_data()
+            .try_into_vec::<f32>()
+            .expect("f32 centres");
+        let keep = Tensor::<2>::from_data(
+            TensorData::new(disentangle_keep(&mu, b, m, c, rng), [b, m]),
+            &device,
+        );
+        // Points whose most likely Gaussian was dropped become outside.
+        let n = points.dims()[1];
+        let owner: Tensor<3, Int> = moved
+            .detach()
+            .log_weighted_density(points.clone().detach())
+            .argmax(1);
+        let owner_kept = keep
+            .clone()
+            .reshape([b, m, 1])
+            .expand([b, m, n])
+            .gather(1, owner)
+            .reshape([b, n]);
+        let labels = batch.labels.clone() * owner_kept;
+        let contextual = model.mix(parts.codes, &moved, Some(keep.clone()));
+        let kv = model.keys_values(contextual);
+        bce_with_logits(model.occupancy(points, &kv, Some(keep)), labels)
+    } else {
+        Tensor::zeros([1], &device)
+    };
+    let total = occupancy.clone() + gmm.clone() + disentangle.clone() + latent.clone();
+    LossTerms {
+        occupancy,
+        gmm,
+        disentangle,
+        latent,
+        total,
+    }
+}

@@ -1,0 +1,13 @@
+//! The SPAGHETTI network in burn: configuration, part Gaussians, layers, losses.
+//!
+//! Architecture invariant: no IO and no SQL here; tensors and configs in, tensors out.
+
+pub mod config;
+pub mod gaussians;
+pub mod layers;
+pub mod losses;
+pub mod network;
+pub mod train;
+
+pub use config::{DecompositionKind, LossConfig, SpaghettiConfig};
+pub use network::{Parts, Spaghetti};

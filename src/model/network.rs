@@ -1,0 +1,132 @@
+//! The SPAGHETTI network: decomposition into parts, mixing, and occupancy.
+
+use super::config::SpaghettiConfig;
+use super::gaussians::GaussianSet;
+use super::layers::{Decomposition, KeysValues, OccupancyDecoder, set_transformer};
+use burn::module::Module;
+use burn::nn::transformer::{TransformerEncoder, TransformerEncoderInput};
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::{Device, Tensor};
+
+/// A shape as parts: intrinsic codes and Gaussians.
+#[derive(Clone, Debug)]
+pub struct Parts {
+    /// Intrinsic surface codes `s_j`: `[B, m, dim_h]`.
+    pub codes: Tensor<3>,
+    /// Extrinsic Gaussians (m per shape).
+    pub gaussians: GaussianSet,
+}
+
+/// The network (f_a, f_b, f_c).
+#[derive(Module, Debug)]
+pub struct Spaghetti {
+    decomposition: Decomposition,
+    gaussian_embedding: Linear,
+    center_embedding: Option<Linear>,
+    mixing: Option<TransformerEncoder>,
+    occupancy: OccupancyDecoder,
+    symmetric: bool,
+    center_frequencies: usize,
+}
+
+/// Per-part bias for attention masks: `keep` `[B, m]` (1 keep, 0 drop) to `[B, 1, 1, m]` with
+/// 0 for kept parts and -1e9 for dropped ones.
+pub fn mask_bias(keep: Tensor<2>) -> Tensor<4> {
+    let [b, m] = keep.dims();
+    ((keep - 1.0) * 1e9).reshape([b, 1, 1, m])
+}
+
+impl Spaghetti {
+    /// Builds the network with fresh weights (the config must pass
+    /// [`SpaghettiConfig::validate`]).
+    pub fn new(c: &SpaghettiConfig, device: &Device) -> Self {
+        debug_assert!(c.validate().is_ok(), "invalid config: {:?}", c.validate());
+        Self {
+            decomposition: Decomposition::new(c, device),
+            gaussian_embedding: LinearConfig::new(16, c.dim_h).init(device),
+            center_embedding: (c.center_frequencies > 0)
+                .then(|| LinearConfig::new(6 * c.center_frequencies, c.dim_h).init(device)),
+            mixing: c
+                .mixing
+                .then(|| set_transformer(c.dim_h, c.mixing_heads, c.mixing_layers, device)),
+            occupancy: OccupancyDecoder::new(c, device),
+            symmetric: c.symmetric,
+            center_frequencies: c.center_frequencies,
+        }
+    }
+
+    /// f_a: shape codes `[B, dim_z]` to parts.
+    pub fn decompose(&self, z_a: Tensor<2>) -> Parts {
+        let tokens = self.decomposition.tokens(z_a);
+        self.parts_from_tokens(tokens)
+    }
+
+    /// Part tokens `z_b` `[B, m, dim_h]` (the inversion's second-stage variables) to parts.
+    pub fn parts_from_tokens(&self, tokens: Tensor<3>) -> Parts {
+        let (codes, raw) = self.decomposition.project(tokens);
+        let gaussians = if self.symmetric {
+            let m = raw.dims()[1];
+            GaussianSet::from_raw(raw.narrow(1, 0, m / 2)).with_mirror()
+        } else {
+            GaussianSet::from_raw(raw)
+        };
+        Parts { codes, gaussians }
+    }
+
+    /// f_b: contextual part codes `[B, m, dim_h]` from codes and (possibly edited) Gaussians.
+    /// The Gaussians enter detached, so they learn only from the GMM loss. `keep` `[B, m]`
+    /// masks parts out of the mixing attention.
+    pub fn mix(
+        &self,
+        codes: Tensor<3>,
+        gaussians: &GaussianSet,
+        keep: Option<Tensor<2>>,
+    ) -> Tensor<3> {
+        let g = gaussians.detach();
+        let mut x = codes + self.gaussian_embedding.forward(g.canonical());
+        if let Some(embed) = &self.center_embedding {
+            x = x + embed.forward(self.center_features(g.mu));
+        }
+        match &self.mixing {
+            Some(t) => {
+                let mut input = TransformerEncoderInput::new(x);
+                if let Some(keep) = keep {
+                    input = input.mask_pad(keep.lower_elem(0.5));
+                }
+                t.forward(input)
+            }
+            None => x,
+        }
+    }
+
+    /// Sine and cosine features of the centres at `center_frequencies` octaves: `[B, m, 6F]`.
+    fn center_features(&self, mu: Tensor<3>) -> Tensor<3> {
+        let mut feats = Vec::with_capacity(2 * self.center_frequencies);
+        for k in 0..self.center_frequencies {
+            let scaled = mu.clone() * (std::f64::consts::PI * f64::from(1u32 << k));
+            feats.push(scaled.clone().sin());
+            feats.push(scaled.cos());
+        }
+        Tensor::cat(feats, 2)
+    }
+
+    /// Keys and values of every occupancy layer for contextual codes.
+    pub fn keys_values(&self, contextual: Tensor<3>) -> Vec<KeysValues> {
+        self.occupancy.keys_values(contextual)
+    }
+
+    /// f_c: occupancy logits `[B, N]` at points `[B, N, 3]`.
+    pub fn occupancy(
+        &self,
+        points: Tensor<3>,
+        kv: &[KeysValues],
+        keep: Option<Tensor<2>>,
+    ) -> Tensor<2> {
+        self.occupancy.forward(points, kv, keep.map(mask_bias))
+    }
+
+    /// The occupancy decoder (for attention read-outs).
+    pub fn decoder(&self) -> &OccupancyDecoder {
+        &self.occupancy
+    }
+}

@@ -1,0 +1,234 @@
+//! Auto-decoder training: the network and a latent table trained jointly with Adam, linear
+//! warm-up then cosine decay, random subsets of each shape's samples per step.
+
+use super::config::{LossConfig, SpaghettiConfig};
+use super::losses::{Batch, losses};
+use super::network::Spaghetti;
+use crate::data::samples::ShapeSamples;
+use crate::geometry::SeededRng;
+use burn::config::Config;
+use burn::module::{Module, Param};
+use burn::nn::Initializer;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Int, Tensor, TensorData};
+
+/// Training schedule and batch sizes, with the model and loss configs.
+#[derive(Config, Debug)]
+pub struct TrainConfig {
+    /// The network.
+    pub model: SpaghettiConfig,
+    /// Loss weights.
+    pub loss: LossConfig,
+    /// Optimisation steps.
+    pub steps: usize,
+    /// Shapes per step.
+    #[config(default = 16)]
+    pub batch_shapes: usize,
+    /// Occupancy points per shape and step.
+    #[config(default = 1000)]
+    pub occupancy_points: usize,
+    /// Interior points per shape and step (GMM loss).
+    #[config(default = 500)]
+    pub interior_points: usize,
+    /// Peak learning rate of the network.
+    #[config(default = 1e-3)]
+    pub lr: f64,
+    /// Peak learning rate of the latent codes.
+    #[config(default = 1e-2)]
+    pub latent_lr: f64,
+    /// Linear warm-up steps.
+    #[config(default = 100)]
+    pub warmup: usize,
+    /// Final learning rate as a fraction of the peak (cosine decay).
+    #[config(default = 0.05)]
+    pub final_lr_fraction: f64,
+    /// Seed for initialisation, batches and augmentation.
+    #[config(default = 0)]
+    pub seed: u64,
+}
+
+impl TrainConfig {
+    /// Learning-rate multiplier at `step`: linear warm-up, then cosine decay to
+    /// `final_lr_fraction`.
+    pub fn schedule(&self, step: usize) -> f64 {
+        if step < self.warmup {
+            return (step + 1) as f64 / self.warmup as f64;
+        }
+        let t =
+            (step - self.warmup) as f64 / (self.steps.saturating_sub(self.warmup)).max(1) as f64;
+        let f = self.final_lr_fraction;
+        f + (1.0 - f) * 0.5 * (1.0 + (std::f64::consts::PI * t.min(1.0)).cos())
+    }
+}
+
+/// The auto-decoder's shape codes, one row per training shape, initialised N(0, 1/dim_z).
+#[derive(Module, Debug)]
+pub struct LatentTable {
+    /// Codes `[shapes, dim_z]`.
+    pub codes: Param<Tensor<2>>,
+}
+
+impl LatentTable {
+    /// A fresh table.
+    pub fn new(shapes: usize, dim_z: usize, device: &Device) -> Self {
+        let std = (1.0 / dim_z as f64).sqrt();
+        Self {
+            codes: Initializer::Normal { mean: 0.0, std }.init([shapes, dim_z], device),
+        }
+    }
+
+    /// Rows `indices` as `[len, dim_z]`.
+    pub fn select(&self, indices: &[usize], device: &Device) -> Tensor<2> {
+        let idx: Vec<i64> = indices.iter().map(|&i| i as i64).collect();
+        let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [indices.len()]), device);
+        self.codes.val().select(0, idx)
+    }
+}
+
+/// Loss values of one step, for logging.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepLosses {
+    /// Occupancy BCE.
+    pub occupancy: f32,
+    /// Weighted GMM NLL.
+    pub gmm: f32,
+    /// Disentanglement BCE.
+    pub disentangle: f32,
+    /// Weighted latent regulariser.
+    pub latent: f32,
+    /// Total.
+    pub total: f32,
+}
+
+/// Draws a batch: for each chosen shape, random subsets of its samples.
+pub fn sample_batch(
+    data: &[ShapeSamples],
+    shapes: &[usize],
+    occupancy: usize,
+    interior: usize,
+    rng: &mut SeededRng,
+    device: &Device,
+) -> Batch {
+    let b = shapes.len();
+    let mut inner = Vec::with_capacity(b * interior * 3);
+    let mut points = Vec::with_capacity(b * occupancy * 3);
+    let mut labels = Vec::with_capacity(b * occupancy);
+    for &s in shapes {
+        let d = &data[s];
+        for _ in 0..interior {
+            inner.extend_from_slice(&d.interior[rng.int(0, d.interior.len() as u32 - 1) as usize]);
+        }
+        for _ in 0..occupancy {
+            let i = rng.int(0, d.points.len() as u32 - 1) as usize;
+            points.extend_from_slice(&d.points[i]);
+            labels.push(f32::from(d.labels[i]));
+        }
+    }
+    Batch {
+        interior: Tensor::from_data(TensorData::new(inner, [b, interior, 3]), device),
+        points: Tensor::from_data(TensorData::new(points, [b, occupancy, 3]), device),
+        labels: Tensor::from_data(TensorData::new(labels, [b, occupancy]), device),
+    }
+}
+
+/// The training state: network, latents, their optimisers and the step counter.
+pub struct Trainer {
+    /// The network.
+    pub model: Spaghetti,
+    /// The latent table.
+    pub latents: LatentTable,
+    /// Steps taken.
+    pub step: usize,
+    config: TrainConfig,
+    model_optimizer: ModuleOptimizer,
+    latent_optimizer: ModuleOptimizer,
+    rng: SeededRng,
+    device: Device,
+}
+
+impl Trainer {
+    /// A fresh run for `shapes` training shapes on `device` (which must have autodiff).
+    pub fn new(config: TrainConfig, shapes: usize, device: &Device) -> Self {
+        device.seed(config.seed);
+        let model = Spaghetti::new(&config.model, device);
+        let latents = LatentTable::new(shapes, config.model.dim_z, device);
+        Self {
+            model,
+            latents,
+            step: 0,
+            model_optimizer: AdamConfig::new().init(),
+            latent_optimizer: AdamConfig::new().init(),
+            rng: SeededRng::new(config.seed ^ 0x5eed),
+            config,
+            device: device.clone(),
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &TrainConfig {
+        &self.config
+    }
+
+    /// One optimisation step on a random batch of `data` (indexed like the latent table).
+    pub fn train_step(&mut self, data: &[ShapeSamples]) -> StepLosses {
+        let c = &self.config;
+        let n = data.len();
+        let shapes: Vec<usize> = (0..c.batch_shapes.min(n))
+            .map(|_| self.rng.int(0, n as u32 - 1) as usize)
+            .collect();
+        let batch = sample_batch(
+            data,
+            &shapes,
+            c.occupancy_points,
+            c.interior_points,
+            &mut self.rng,
+            &self.device,
+        );
+        let z = self.latents.select(&shapes, &self.device);
+        let terms = losses(&self.model, z, &batch, &c.loss, &mut self.rng);
+        let value = |t: &Tensor<1>| t.clone().into_scalar::<f32>();
+        let report = StepLosses {
+            occupancy: value(&terms.occupancy),
+            gmm: value(&terms.gmm),
+            disentangle: value(&terms.disentangle),
+            latent: value(&terms.latent),
+            total: value(&terms.total),
+        };
+        let mut grads = terms.total.backward();
+        let model_grads = GradientsParams::from_module(&mut grads, &self.model);
+        let latent_grads = GradientsParams::from_module(&mut grads, &self.latents);
+        let scale = c.schedule(self.step);
+        self.model = self
+            .model_optimizer
+            .step(c.lr * scale, self.model.clone(), model_grads);
+        self.latents =
+            self.latent_optimizer
+                .step(c.latent_lr * scale, self.latents.clone(), latent_grads);
+        self.step += 1;
+        report
+    }
+}
+
+/// A training config that cannot be read.
+#[derive(Debug, thiserror::Error)]
+#[error("{path}: {message}")]
+pub struct ConfigFileError {
+    /// The file.
+    pub path: String,
+    /// What is wrong (with line and column for YAML errors).
+    pub message: String,
+}
+
+impl TrainConfig {
+    /// Reads a preset such as `configs/small.yaml`.
+    pub fn from_yaml_file(path: &std::path::Path) -> Result<Self, ConfigFileError> {
+        let fail = |message: String| ConfigFileError {
+            path: path.display().to_string(),
+            message,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| fail(e.to_string()))?;
+        let config: Self = serde_saphyr::from_str(&text).map_err(|e| fail(e.to_string()))?;
+        config.model.validate().map_err(fail)?;
+        Ok(config)
+    }
+}

@@ -1,0 +1,137 @@
+//! The network trains: the tiny preset on a handful of procedural chairs, for a few hundred
+//! steps. Each loss term falls, training shapes are reconstructed, and the decoder follows its
+//! Gaussians (equivariance).
+
+use burn::tensor::{Device, Tensor, TensorData};
+use spaghetti::data::dataset::write_dataset;
+use spaghetti::data::prepare::{PrepareOptions, list_meshes, prepare_one};
+use spaghetti::data::samples::ShapeSamples;
+use spaghetti::data::synth::Category;
+use spaghetti::model::train::{StepLosses, TrainConfig, Trainer};
+use std::path::Path;
+
+fn tiny_samples(count: u64) -> Vec<ShapeSamples> {
+    let dir = tempfile::tempdir().unwrap();
+    write_dataset(Category::Chair, count, 3, dir.path(), 0).unwrap();
+    let options = PrepareOptions {
+        interior: 2000,
+        uniform: 3000,
+        near: 3000,
+        ..Default::default()
+    };
+    list_meshes(dir.path())
+        .unwrap()
+        .iter()
+        .map(|p| prepare_one(p, &options).unwrap())
+        .collect()
+}
+
+fn mean(window: &[StepLosses], f: impl Fn(&StepLosses) -> f32) -> f32 {
+    window.iter().map(f).sum::<f32>() / window.len() as f32
+}
+
+fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().try_into_vec::<f32>().unwrap()
+}
+
+#[test]
+fn tiny_model_learns_and_follows_its_gaussians() {
+    let data = tiny_samples(4);
+    let config = TrainConfig::from_yaml_file(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/tiny.yaml"),
+    )
+    .unwrap();
+    let steps = config.steps;
+    let device = Device::flex().autodiff();
+    let mut trainer = Trainer::new(config, data.len(), &device);
+    let history: Vec<StepLosses> = (0..steps).map(|_| trainer.train_step(&data)).collect();
+    let (first, last) = (&history[..30], &history[steps - 30..]);
+    for (name, f) in [
+        (
+            "occupancy",
+            (|s: &StepLosses| s.occupancy) as fn(&StepLosses) -> f32,
+        ),
+        ("gmm", |s| s.gmm),
+        ("disentangle", |s| s.disentangle),
+        ("total", |s| s.total),
+    ] {
+        let (a, b) = (mean(first, f), mean(last, f));
+        assert!(b < a, "{name} did not fall: {a} -> {b}");
+    }
+
+    // Reconstruction IoU on the training shapes' own labelled points.
+    let model = &trainer.model;
+    let (mut inter, mut union) = (0usize, 0usize);
+    for (i, d) in data.iter().enumerate() {
+        let z = trainer.latents.select(&[i], &device);
+        let parts = model.decompose(z);
+        let kv = model.keys_values(model.mix(parts.codes.clone(), &parts.gaussians, None));
+        let n = d.points.len();
+        let flat: Vec<f32> = d.points.iter().flatten().copied().collect();
+        let pts = Tensor::<3>::from_data(TensorData::new(flat, [1, n, 3]), &device);
+        let logits = to_vec(model.occupancy(pts, &kv, None));
+        for (l, &y) in logits.iter().zip(&d.labels) {
+            let (p, y) = (*l > 0.0, y == 1);
+            inter += usize::from(p && y);
+            union += usize::from(p || y);
+        }
+    }
+    let iou = inter as f64 / union as f64;
+    assert!(iou > 0.15, "reconstruction IoU {iou}");
+
+    // Equivariance: moving every Gaussian by t moves the decoded occupancy by t.
+    let z = trainer.latents.select(&[0], &device);
+    let parts = model.decompose(z);
+    let kv = model.keys_values(model.mix(parts.codes.clone(), &parts.gaussians, None));
+    let shift = [0.15f32, 0.0, 0.1];
+    let sim = spaghetti::model::gaussians::Similarity::from_parts(&[(0.0, 1.0, shift)], &device);
+    let moved = parts.gaussians.transformed(&sim);
+    let kv_moved = model.keys_values(model.mix(parts.codes, &moved, None));
+    let d = &data[0];
+    let n = d.points.len();
+    let flat: Vec<f32> = d.points.iter().flatten().copied().collect();
+    let pts = Tensor::<3>::from_data(TensorData::new(flat, [1, n, 3]), &device);
+    let before = to_vec(model.occupancy(pts.clone(), &kv, None));
+    let after_same = to_vec(model.occupancy(pts.clone(), &kv_moved, None));
+    let after_moved = to_vec(model.occupancy(sim.apply(pts), &kv_moved, None));
+    let agree = |a: &[f32], b: &[f32]| {
+        let (mut i, mut u) = (0usize, 0usize);
+        for (x, y) in a.iter().zip(b) {
+            i += usize::from(*x > 0.0 && *y > 0.0);
+            u += usize::from(*x > 0.0 || *y > 0.0);
+        }
+        i as f64 / u.max(1) as f64
+    };
+    let followed = agree(&before, &after_moved);
+    let stayed = agree(&before, &after_same);
+    assert!(
+        followed > stayed + 0.1,
+        "occupancy did not follow the Gaussians: IoU moved {followed}, in place {stayed}"
+    );
+}
+
+#[test]
+fn every_preset_loads_and_bad_configs_are_refused() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+    for preset in ["tiny", "small", "paper"] {
+        let c = TrainConfig::from_yaml_file(&dir.join(format!("{preset}.yaml"))).unwrap();
+        assert!(c.steps > 0 && c.model.parts > 0, "{preset}");
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let odd = tmp.path().join("odd.yaml");
+    let text = std::fs::read_to_string(dir.join("tiny.yaml"))
+        .unwrap()
+        .replace("parts: 8", "parts: 7");
+    std::fs::write(&odd, text).unwrap();
+    let err = TrainConfig::from_yaml_file(&odd).unwrap_err().to_string();
+    assert!(
+        err.contains("odd.yaml") && err.contains("even part count"),
+        "{err}"
+    );
+    let broken = tmp.path().join("broken.yaml");
+    std::fs::write(&broken, "model:\n  dim_z: [unclosed\n").unwrap();
+    let err = TrainConfig::from_yaml_file(&broken)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("broken.yaml") && err.contains("line"), "{err}");
+}
