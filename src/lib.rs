@@ -6,6 +6,7 @@
 //! samples). The `spaghetti` binary's `cli` sits on top.
 #![deny(missing_docs)]
 
+pub mod checkpoint;
 pub mod data;
 pub mod geometry;
 pub mod mesh_io;

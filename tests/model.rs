@@ -3,6 +3,7 @@
 //! Gaussians (equivariance).
 
 use burn::tensor::{Device, Tensor, TensorData};
+use spaghetti::checkpoint::{load_checkpoint, save_checkpoint};
 use spaghetti::data::dataset::write_dataset;
 use spaghetti::data::prepare::{PrepareOptions, list_meshes, prepare_one};
 use spaghetti::data::samples::ShapeSamples;
@@ -103,6 +104,55 @@ fn tiny_model_learns_and_follows_its_gaussians() {
         i as f64 / u.max(1) as f64
     };
     let followed = agree(&before, &after_moved);
+
+    // A checkpoint folder reloads to the same decoder; a config that does not fit is refused.
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("model");
+    let names: Vec<String> = data.iter().map(|d| d.header.source.clone()).collect();
+    save_checkpoint(
+        &dir,
+        trainer.config(),
+        model,
+        &trainer.latents,
+        &names,
+        trainer.step,
+    )
+    .unwrap();
+    let loaded = load_checkpoint(&dir, &device).unwrap();
+    assert_eq!(loaded.shapes, names);
+    assert_eq!(loaded.manifest.step, steps);
+    let parts = loaded.model.decompose(loaded.latents.select(&[0], &device));
+    let kv = loaded.model.keys_values(loaded.model.mix(
+        parts.codes.clone(),
+        &parts.gaussians,
+        None,
+    ));
+    let pts = Tensor::<3>::from_data(
+        TensorData::new(
+            d.points.iter().flatten().copied().collect::<Vec<f32>>(),
+            [1, n, 3],
+        ),
+        &device,
+    );
+    assert_eq!(
+        to_vec(loaded.model.occupancy(pts, &kv, None)),
+        before,
+        "reloaded model decodes differently"
+    );
+    let config = std::fs::read_to_string(dir.join("config.json")).unwrap();
+    std::fs::write(
+        dir.join("config.json"),
+        config.replace("\"dim_h\": 32", "\"dim_h\": 48"),
+    )
+    .unwrap();
+    let err = load_checkpoint(&dir, &device)
+        .err()
+        .expect("mismatched weights are refused")
+        .to_string();
+    assert!(
+        err.contains("model.bpk") && err.contains("do not match"),
+        "{err}"
+    );
     let stayed = agree(&before, &after_same);
     assert!(
         followed > stayed + 0.1,

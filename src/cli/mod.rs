@@ -4,6 +4,7 @@
 mod bench;
 mod data;
 mod mesh;
+mod train;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -27,6 +28,8 @@ enum Command {
     /// Benchmarks against peer implementations (libigl, scikit-image).
     #[command(subcommand)]
     Bench(bench::BenchCommand),
+    /// Train the SPAGHETTI auto-decoder on prepared samples.
+    Train(train::TrainArgs),
     /// The main job: synthesise a small chair set and prepare its samples.
     Demo(data::DemoArgs),
 }
@@ -45,6 +48,7 @@ pub fn main() -> ExitCode {
         Command::Data(c) => data::run(c),
         Command::Mesh(c) => mesh::run(c),
         Command::Bench(c) => bench::run(c),
+        Command::Train(a) => train::run(a),
         Command::Demo(a) => data::demo(a),
     };
     match result {

@@ -208,27 +208,3 @@ impl Trainer {
         report
     }
 }
-
-/// A training config that cannot be read.
-#[derive(Debug, thiserror::Error)]
-#[error("{path}: {message}")]
-pub struct ConfigFileError {
-    /// The file.
-    pub path: String,
-    /// What is wrong (with line and column for YAML errors).
-    pub message: String,
-}
-
-impl TrainConfig {
-    /// Reads a preset such as `configs/small.yaml`.
-    pub fn from_yaml_file(path: &std::path::Path) -> Result<Self, ConfigFileError> {
-        let fail = |message: String| ConfigFileError {
-            path: path.display().to_string(),
-            message,
-        };
-        let text = std::fs::read_to_string(path).map_err(|e| fail(e.to_string()))?;
-        let config: Self = serde_saphyr::from_str(&text).map_err(|e| fail(e.to_string()))?;
-        config.model.validate().map_err(fail)?;
-        Ok(config)
-    }
-}

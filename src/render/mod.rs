@@ -172,6 +172,61 @@ pub fn contact_sheet(meshes: &[TriMesh], columns: u32, tile: u32) -> Image {
     sheet
 }
 
+/// A line chart of several series over a shared x axis (index), each scaled to the common
+/// y range, on a white background with a light frame. For loss curves; no text.
+pub fn line_chart(series: &[(&[f32], [u8; 3])], width: u32, height: u32) -> Image {
+    let mut image = Image::filled(width, height, [255, 255, 255]);
+    let margin = 8u32;
+    let finite = series
+        .iter()
+        .flat_map(|(v, _)| v.iter().copied())
+        .filter(|v| v.is_finite());
+    let (lo, hi) = finite.fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), v| {
+        (lo.min(v), hi.max(v))
+    });
+    let len = series.iter().map(|(v, _)| v.len()).max().unwrap_or(0);
+    if len < 2 || lo >= hi {
+        return image;
+    }
+    let (w, h) = ((width - 2 * margin) as f32, (height - 2 * margin) as f32);
+    let mut put = |x: f32, y: f32, c: [u8; 3]| {
+        let (px, py) = (x.round() as i64, y.round() as i64);
+        if px >= 0 && py >= 0 && (px as u32) < width && (py as u32) < height {
+            let i = 3 * (py as usize * width as usize + px as usize);
+            image.pixels[i..i + 3].copy_from_slice(&c);
+        }
+    };
+    for k in 0..=w as u32 {
+        put(
+            margin as f32 + k as f32,
+            (height - margin) as f32,
+            [180, 180, 180],
+        );
+    }
+    for k in 0..=h as u32 {
+        put(margin as f32, margin as f32 + k as f32, [180, 180, 180]);
+    }
+    for (values, color) in series {
+        let at = |i: usize| {
+            let x = margin as f32 + w * i as f32 / (len - 1) as f32;
+            let y = margin as f32 + h * (1.0 - (values[i] - lo) / (hi - lo));
+            (x, y)
+        };
+        for i in 1..values.len() {
+            if !(values[i - 1].is_finite() && values[i].is_finite()) {
+                continue;
+            }
+            let ((x0, y0), (x1, y1)) = (at(i - 1), at(i));
+            let steps = ((x1 - x0).abs().max((y1 - y0).abs()).ceil() as usize).max(1);
+            for s in 0..=steps {
+                let t = s as f32 / steps as f32;
+                put(x0 + (x1 - x0) * t, y0 + (y1 - y0) * t, *color);
+            }
+        }
+    }
+    image
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

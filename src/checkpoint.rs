@@ -1,0 +1,225 @@
+//! Training configs and checkpoint folders: the one place model weights meet the file system
+//! (the `model` layer itself does no IO).
+//!
+//! A checkpoint is a folder:
+//! - `checkpoint.json`: format version, step, parameter count, and what the other files are;
+//! - `config.json`: the resolved [`TrainConfig`] (model sizes, losses, schedule);
+//! - `model.bpk`: network weights (burnpack);
+//! - `latents.bpk`: the latent table, one row per training shape;
+//! - `shapes.json`: the training shapes' sample files, in latent-table order;
+//! - `latent_distribution.json`: mean and full covariance of the trained `z_a`, for generation.
+//!
+//! Folders are written under a temporary name and renamed into place.
+
+use crate::model::Spaghetti;
+use crate::model::train::{LatentTable, TrainConfig};
+use burn::config::Config;
+use burn::module::Module;
+use burn::tensor::Device;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Version of the checkpoint folder layout.
+pub const CHECKPOINT_VERSION: u32 = 1;
+
+/// A config, checkpoint or weights problem, naming the file.
+#[derive(Debug, thiserror::Error)]
+#[error("{path}: {message}")]
+pub struct CheckpointError {
+    /// The file or folder.
+    pub path: PathBuf,
+    /// What is wrong.
+    pub message: String,
+}
+
+fn fail(path: &Path, message: impl std::fmt::Display) -> CheckpointError {
+    CheckpointError {
+        path: path.to_path_buf(),
+        message: message.to_string(),
+    }
+}
+
+impl TrainConfig {
+    /// Reads a preset such as `configs/small.yaml` and checks that its sizes fit together.
+    pub fn from_yaml_file(path: &Path) -> Result<Self, CheckpointError> {
+        let text = std::fs::read_to_string(path).map_err(|e| fail(path, e))?;
+        let config: Self = serde_saphyr::from_str(&text).map_err(|e| fail(path, e))?;
+        config.model.validate().map_err(|e| fail(path, e))?;
+        Ok(config)
+    }
+}
+
+/// The fitted normal distribution of trained shape codes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LatentDistribution {
+    /// Mean `[dim_z]`.
+    pub mean: Vec<f64>,
+    /// Full covariance, row-major `[dim_z * dim_z]`.
+    pub covariance: Vec<f64>,
+}
+
+impl LatentDistribution {
+    /// Fits mean and covariance (with a small ridge so it stays positive definite) to rows of
+    /// `codes` (`[n, dim]` row-major).
+    pub fn fit(codes: &[f32], dim: usize) -> Self {
+        let n = (codes.len() / dim).max(1);
+        let mut mean = vec![0.0f64; dim];
+        for row in codes.chunks_exact(dim) {
+            for (m, &x) in mean.iter_mut().zip(row) {
+                *m += f64::from(x) / n as f64;
+            }
+        }
+        let mut covariance = vec![0.0f64; dim * dim];
+        for row in codes.chunks_exact(dim) {
+            for i in 0..dim {
+                let di = f64::from(row[i]) - mean[i];
+                for j in 0..dim {
+                    covariance[i * dim + j] +=
+                        di * (f64::from(row[j]) - mean[j]) / (n.max(2) - 1) as f64;
+                }
+            }
+        }
+        for i in 0..dim {
+            covariance[i * dim + i] += 1e-6;
+        }
+        Self { mean, covariance }
+    }
+}
+
+/// What `checkpoint.json` records.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointManifest {
+    /// Folder layout version.
+    pub version: u32,
+    /// Training steps taken.
+    pub step: usize,
+    /// Number of network parameters.
+    pub parameters: usize,
+    /// Number of training shapes (rows of the latent table).
+    pub shapes: usize,
+}
+
+/// A model loaded from a checkpoint folder.
+pub struct Checkpoint {
+    /// The resolved training config.
+    pub config: TrainConfig,
+    /// The network.
+    pub model: Spaghetti,
+    /// The latent table.
+    pub latents: LatentTable,
+    /// Training shapes in latent order.
+    pub shapes: Vec<String>,
+    /// The fitted latent distribution.
+    pub distribution: LatentDistribution,
+    /// The manifest.
+    pub manifest: CheckpointManifest,
+}
+
+/// Writes a checkpoint folder at `dir` (replacing an older one).
+pub fn save_checkpoint(
+    dir: &Path,
+    config: &TrainConfig,
+    model: &Spaghetti,
+    latents: &LatentTable,
+    shapes: &[String],
+    step: usize,
+) -> Result<(), CheckpointError> {
+    let name = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "checkpoint".into());
+    let parent = dir
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).map_err(|e| fail(parent, e))?;
+    let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).map_err(|e| fail(&tmp, e))?;
+    let codes: Vec<f32> = latents
+        .codes
+        .val()
+        .into_data()
+        .try_into_vec::<f32>()
+        .map_err(|e| fail(dir, format!("{e:?}")))?;
+    let distribution = LatentDistribution::fit(&codes, config.model.dim_z);
+    let manifest = CheckpointManifest {
+        version: CHECKPOINT_VERSION,
+        step,
+        parameters: model.num_params(),
+        shapes: shapes.len(),
+    };
+    write_json(&tmp.join("checkpoint.json"), &manifest)?;
+    write_json(&tmp.join("shapes.json"), &shapes)?;
+    write_json(&tmp.join("latent_distribution.json"), &distribution)?;
+    config
+        .save(tmp.join("config.json"))
+        .map_err(|e| fail(&tmp.join("config.json"), e))?;
+    model
+        .clone()
+        .save_file(tmp.join("model.bpk"))
+        .map_err(|e| fail(&tmp.join("model.bpk"), format!("{e:?}")))?;
+    latents
+        .clone()
+        .save_file(tmp.join("latents.bpk"))
+        .map_err(|e| fail(&tmp.join("latents.bpk"), format!("{e:?}")))?;
+    let _ = std::fs::remove_dir_all(dir);
+    std::fs::rename(&tmp, dir).map_err(|e| fail(dir, e))
+}
+
+fn write_json<T: Serialize + ?Sized>(path: &Path, value: &T) -> Result<(), CheckpointError> {
+    let bytes = serde_json::to_vec_pretty(value).expect("checkpoint metadata serialises");
+    std::fs::write(path, bytes).map_err(|e| fail(path, e))
+}
+
+/// Loads a checkpoint folder onto `device`, checking that the weights match the config.
+pub fn load_checkpoint(dir: &Path, device: &Device) -> Result<Checkpoint, CheckpointError> {
+    let read = |file: &str| -> Result<Vec<u8>, CheckpointError> {
+        let path = dir.join(file);
+        std::fs::read(&path).map_err(|e| fail(&path, e))
+    };
+    let manifest: CheckpointManifest = serde_json::from_slice(&read("checkpoint.json")?)
+        .map_err(|e| fail(&dir.join("checkpoint.json"), e))?;
+    if manifest.version != CHECKPOINT_VERSION {
+        return Err(fail(
+            dir,
+            format!(
+                "checkpoint version {} is not supported (expected {CHECKPOINT_VERSION})",
+                manifest.version
+            ),
+        ));
+    }
+    let config_path = dir.join("config.json");
+    let config =
+        TrainConfig::load(&config_path).map_err(|e| fail(&config_path, format!("{e:?}")))?;
+    config.model.validate().map_err(|e| fail(&config_path, e))?;
+    let shapes: Vec<String> = serde_json::from_slice(&read("shapes.json")?)
+        .map_err(|e| fail(&dir.join("shapes.json"), e))?;
+    let distribution: LatentDistribution =
+        serde_json::from_slice(&read("latent_distribution.json")?)
+            .map_err(|e| fail(&dir.join("latent_distribution.json"), e))?;
+    let model = Spaghetti::new(&config.model, device)
+        .try_load_file(dir.join("model.bpk"))
+        .map_err(|e| {
+            fail(
+                &dir.join("model.bpk"),
+                format!("weights do not match config.json: {e:?}"),
+            )
+        })?;
+    let latents = LatentTable::new(shapes.len(), config.model.dim_z, device)
+        .try_load_file(dir.join("latents.bpk"))
+        .map_err(|e| {
+            fail(
+                &dir.join("latents.bpk"),
+                format!("latent table does not match the config and shape list: {e:?}"),
+            )
+        })?;
+    Ok(Checkpoint {
+        config,
+        model,
+        latents,
+        shapes,
+        distribution,
+        manifest,
+    })
+}

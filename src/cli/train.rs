@@ -1,0 +1,157 @@
+//! `spaghetti train`: the auto-decoder on a folder of sample files.
+
+use anyhow::{Context, Result, bail};
+use burn::tensor::Device;
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use spaghetti::checkpoint::save_checkpoint;
+use spaghetti::data::samples::ShapeSamples;
+use spaghetti::model::train::{StepLosses, TrainConfig, Trainer};
+use spaghetti::render::line_chart;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Training preset (YAML), e.g. configs/small.yaml.
+    #[arg(long)]
+    config: PathBuf,
+    /// Folder of `.spgs` sample files (from `spaghetti data prepare`).
+    #[arg(long)]
+    data: PathBuf,
+    /// Output folder: `model/` (final checkpoint), `checkpoints/step-N/`, `loss.csv`, `loss.png`.
+    #[arg(long)]
+    out: PathBuf,
+    /// Override the preset's step count.
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Write a checkpoint every this many steps (0: only at the end).
+    #[arg(long, default_value_t = 500)]
+    checkpoint_every: usize,
+}
+
+pub fn run(a: TrainArgs) -> Result<()> {
+    let mut config = TrainConfig::from_yaml_file(&a.config)?;
+    if let Some(steps) = a.steps {
+        config.steps = steps;
+    }
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&a.data)
+        .with_context(|| format!("reading {}", a.data.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "spgs"))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        bail!(
+            "{}: no .spgs sample files (run `spaghetti data prepare` first)",
+            a.data.display()
+        );
+    }
+    let data = files
+        .iter()
+        .map(|f| ShapeSamples::read(f))
+        .collect::<Result<Vec<_>, _>>()?;
+    let names: Vec<String> = files
+        .iter()
+        .map(|f| {
+            f.file_name()
+                .unwrap_or_default()
+                .to_string_lossy()
+                .into_owned()
+        })
+        .collect();
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let device = Device::flex().autodiff();
+    let steps = config.steps;
+    let mut trainer = Trainer::new(config, data.len(), &device);
+    tracing::info!(
+        shapes = data.len(),
+        steps,
+        parameters = burn::module::Module::num_params(&trainer.model),
+        "training"
+    );
+    let bar = ProgressBar::new(steps as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} {elapsed} eta {eta} {msg}")
+            .expect("valid template"),
+    );
+    let mut history: Vec<StepLosses> = Vec::with_capacity(steps);
+    let mut csv = String::from("step,total,occupancy,gmm,disentangle,latent\n");
+    for step in 0..steps {
+        let l = trainer.train_step(&data);
+        let _ = writeln!(
+            csv,
+            "{step},{},{},{},{},{}",
+            l.total, l.occupancy, l.gmm, l.disentangle, l.latent
+        );
+        history.push(l);
+        if step % 10 == 0 {
+            bar.set_message(format!(
+                "occ {:.4} gmm {:.4} dis {:.4}",
+                l.occupancy, l.gmm, l.disentangle
+            ));
+        }
+        if step % 100 == 0 {
+            tracing::debug!(
+                step,
+                total = l.total,
+                occupancy = l.occupancy,
+                gmm = l.gmm,
+                disentangle = l.disentangle,
+                "loss"
+            );
+        }
+        bar.inc(1);
+        if a.checkpoint_every > 0 && (step + 1) % a.checkpoint_every == 0 && step + 1 < steps {
+            let dir = a
+                .out
+                .join("checkpoints")
+                .join(format!("step-{:06}", step + 1));
+            save_checkpoint(
+                &dir,
+                trainer.config(),
+                &trainer.model,
+                &trainer.latents,
+                &names,
+                trainer.step,
+            )?;
+        }
+    }
+    bar.finish_and_clear();
+    let final_dir = a.out.join("model");
+    save_checkpoint(
+        &final_dir,
+        trainer.config(),
+        &trainer.model,
+        &trainer.latents,
+        &names,
+        trainer.step,
+    )?;
+    std::fs::write(a.out.join("loss.csv"), csv)
+        .with_context(|| format!("writing {}", a.out.join("loss.csv").display()))?;
+    let total: Vec<f32> = history.iter().map(|l| l.total).collect();
+    let occupancy: Vec<f32> = history.iter().map(|l| l.occupancy).collect();
+    line_chart(
+        &[(&total, [30, 90, 200]), (&occupancy, [220, 80, 40])],
+        800,
+        400,
+    )
+    .save_png(&a.out.join("loss.png"))?;
+    let tail = &history[history.len().saturating_sub(50)..];
+    let mean =
+        |f: fn(&StepLosses) -> f32| tail.iter().map(f).sum::<f32>() / tail.len().max(1) as f32;
+    println!(
+        "trained {steps} steps on {} shapes: occupancy {:.4}, gmm {:.4}, disentangle {:.4} (mean of the last {} steps)",
+        data.len(),
+        mean(|l| l.occupancy),
+        mean(|l| l.gmm),
+        mean(|l| l.disentangle),
+        tail.len()
+    );
+    println!(
+        "model: {}; loss curve: {}",
+        final_dir.display(),
+        a.out.join("loss.png").display()
+    );
+    Ok(())
+}
