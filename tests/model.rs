@@ -8,6 +8,7 @@ use spaghetti::data::dataset::write_dataset;
 use spaghetti::data::prepare::{PrepareOptions, list_meshes, prepare_one};
 use spaghetti::data::samples::ShapeSamples;
 use spaghetti::data::synth::Category;
+use spaghetti::model::metrics::{PartGroundTruth, PartScores, mean_scores, part_scores};
 use spaghetti::model::train::{StepLosses, TrainConfig, Trainer};
 use std::path::Path;
 
@@ -79,6 +80,32 @@ fn tiny_model_learns_and_follows_its_gaussians() {
     }
     let iou = inter as f64 / union as f64;
     assert!(iou > 0.15, "reconstruction IoU {iou}");
+
+    // Part metrics on the same model: every score is a fraction, reconstruction is learned.
+    let scores: Vec<PartScores> = data
+        .iter()
+        .enumerate()
+        .map(|(i, d)| {
+            let truth = PartGroundTruth {
+                interior: &d.interior,
+                interior_parts: &d.interior_parts,
+                uniform: &d.points[..d.header.uniform],
+                uniform_labels: &d.labels[..d.header.uniform],
+                parts: d.header.part_names.len(),
+            };
+            part_scores(
+                &trainer.model,
+                trainer.latents.select(&[i], &device),
+                &truth,
+                &device,
+            )
+        })
+        .collect();
+    let mean = mean_scores(&scores);
+    for v in [mean.reconstruction, mean.correspondence, mean.coverage] {
+        assert!((0.0..=1.0).contains(&v), "{mean:?}");
+    }
+    assert!(mean.reconstruction > 0.15, "{mean:?}");
 
     // Equivariance: moving every Gaussian by t moves the decoded occupancy by t.
     let z = trainer.latents.select(&[0], &device);

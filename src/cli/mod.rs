@@ -3,6 +3,7 @@
 
 mod bench;
 mod data;
+mod eval;
 mod mesh;
 mod train;
 
@@ -28,6 +29,9 @@ enum Command {
     /// Benchmarks against peer implementations (libigl, scikit-image).
     #[command(subcommand)]
     Bench(bench::BenchCommand),
+    /// Evaluate trained models.
+    #[command(subcommand)]
+    Eval(eval::EvalCommand),
     /// Train the SPAGHETTI auto-decoder on prepared samples.
     Train(train::TrainArgs),
     /// The main job: synthesise a small chair set and prepare its samples.
@@ -48,6 +52,7 @@ pub fn main() -> ExitCode {
         Command::Data(c) => data::run(c),
         Command::Mesh(c) => mesh::run(c),
         Command::Bench(c) => bench::run(c),
+        Command::Eval(c) => eval::run(c),
         Command::Train(a) => train::run(a),
         Command::Demo(a) => data::demo(a),
     };

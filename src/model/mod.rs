@@ -6,6 +6,7 @@ pub mod config;
 pub mod gaussians;
 pub mod layers;
 pub mod losses;
+pub mod metrics;
 pub mod network;
 pub mod train;
 
