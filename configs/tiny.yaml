@@ -17,7 +17,7 @@ model:
   ffn_ratio: 2
   head_hidden: [64, 64]
   head_skip: null
-  pe_frequency: 30.0
+  pe_frequency: 8.0
 loss:
   gmm_weight: 0.1
   latent_weight: 0.0001

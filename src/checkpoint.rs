@@ -7,14 +7,18 @@
 //! - `model.bpk`: network weights (burnpack);
 //! - `latents.bpk`: the latent table, one row per training shape;
 //! - `shapes.json`: the training shapes' sample files, in latent-table order;
-//! - `latent_distribution.json`: mean and full covariance of the trained `z_a`, for generation.
+//! - `latent_distribution.json`: mean and full covariance of the trained `z_a`, for generation;
+//! - `training/`: what `--resume` needs beyond weights: both Adam states (`model_optimizer.bpk`,
+//!   `latent_optimizer.bpk`) and the random stream (`rng.json`).
 //!
 //! Folders are written under a temporary name and renamed into place.
 
+use crate::geometry::SeededRng;
 use crate::model::Spaghetti;
-use crate::model::train::{LatentTable, TrainConfig};
+use crate::model::train::{LatentTable, TrainConfig, Trainer, TrainingState};
 use burn::config::Config;
 use burn::module::Module;
+use burn::optim::OptimizerRecord;
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -113,17 +117,37 @@ pub struct Checkpoint {
     pub distribution: LatentDistribution,
     /// The manifest.
     pub manifest: CheckpointManifest,
+    /// Optimiser and random state, when the folder was written by training.
+    pub training: Option<TrainingState>,
 }
 
-/// Writes a checkpoint folder at `dir` (replacing an older one).
+impl Checkpoint {
+    /// A trainer that continues this checkpoint's run (`None` without training state).
+    pub fn into_trainer(self, device: &Device) -> Option<Trainer> {
+        let state = self.training?;
+        Some(Trainer::resume(
+            self.config,
+            self.model,
+            self.latents,
+            state,
+            device,
+        ))
+    }
+}
+
+/// Writes a training run's checkpoint folder at `dir` (replacing an older one).
 pub fn save_checkpoint(
     dir: &Path,
-    config: &TrainConfig,
-    model: &Spaghetti,
-    latents: &LatentTable,
+    trainer: &Trainer,
     shapes: &[String],
-    step: usize,
 ) -> Result<(), CheckpointError> {
+    let (config, model, latents, step) = (
+        trainer.config(),
+        &trainer.model,
+        &trainer.latents,
+        trainer.step,
+    );
+    let state = trainer.state();
     let name = dir
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
@@ -163,6 +187,18 @@ pub fn save_checkpoint(
         .clone()
         .save_file(tmp.join("latents.bpk"))
         .map_err(|e| fail(&tmp.join("latents.bpk"), format!("{e:?}")))?;
+    let training = tmp.join("training");
+    std::fs::create_dir_all(&training).map_err(|e| fail(&training, e))?;
+    write_json(&training.join("rng.json"), &state.rng)?;
+    for (file, record) in [
+        ("model_optimizer.bpk", state.model_optimizer),
+        ("latent_optimizer.bpk", state.latent_optimizer),
+    ] {
+        let path = training.join(file);
+        record
+            .save(&path)
+            .map_err(|e| fail(&path, format!("{e:?}")))?;
+    }
     let _ = std::fs::remove_dir_all(dir);
     std::fs::rename(&tmp, dir).map_err(|e| fail(dir, e))
 }
@@ -214,6 +250,7 @@ pub fn load_checkpoint(dir: &Path, device: &Device) -> Result<Checkpoint, Checkp
                 format!("latent table does not match the config and shape list: {e:?}"),
             )
         })?;
+    let training = load_training_state(&dir.join("training"), manifest.step)?;
     Ok(Checkpoint {
         config,
         model,
@@ -221,5 +258,25 @@ pub fn load_checkpoint(dir: &Path, device: &Device) -> Result<Checkpoint, Checkp
         shapes,
         distribution,
         manifest,
+        training,
     })
+}
+
+fn load_training_state(dir: &Path, step: usize) -> Result<Option<TrainingState>, CheckpointError> {
+    if !dir.exists() {
+        return Ok(None);
+    }
+    let rng_path = dir.join("rng.json");
+    let bytes = std::fs::read(&rng_path).map_err(|e| fail(&rng_path, e))?;
+    let rng: SeededRng = serde_json::from_slice(&bytes).map_err(|e| fail(&rng_path, e))?;
+    let load = |file: &str| -> Result<OptimizerRecord, CheckpointError> {
+        let path = dir.join(file);
+        OptimizerRecord::load(&path).map_err(|e| fail(&path, format!("{e:?}")))
+    };
+    Ok(Some(TrainingState {
+        step,
+        rng,
+        model_optimizer: load("model_optimizer.bpk")?,
+        latent_optimizer: load("latent_optimizer.bpk")?,
+    }))
 }

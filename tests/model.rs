@@ -136,15 +136,7 @@ fn tiny_model_learns_and_follows_its_gaussians() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("model");
     let names: Vec<String> = data.iter().map(|d| d.header.source.clone()).collect();
-    save_checkpoint(
-        &dir,
-        trainer.config(),
-        model,
-        &trainer.latents,
-        &names,
-        trainer.step,
-    )
-    .unwrap();
+    save_checkpoint(&dir, &trainer, &names).unwrap();
     let loaded = load_checkpoint(&dir, &device).unwrap();
     assert_eq!(loaded.shapes, names);
     assert_eq!(loaded.manifest.step, steps);
@@ -211,4 +203,46 @@ fn every_preset_loads_and_bad_configs_are_refused() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("broken.yaml") && err.contains("line"), "{err}");
+}
+
+#[test]
+fn a_seeded_run_is_reproducible_and_resumes_exactly() {
+    let data = tiny_samples(3);
+    let mut config = TrainConfig::from_yaml_file(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/tiny.yaml"),
+    )
+    .unwrap();
+    config.steps = 24;
+    config.warmup = 4;
+    let device = Device::flex().autodiff();
+    let run = |config: &TrainConfig| {
+        let mut t = Trainer::new(config.clone(), data.len(), &device);
+        (0..config.steps)
+            .map(|_| t.train_step(&data).total)
+            .collect::<Vec<f32>>()
+    };
+    let straight = run(&config);
+    assert_eq!(run(&config), straight, "same seed, different run");
+    let mut other = config.clone();
+    other.seed += 1;
+    assert_ne!(run(&other), straight, "the seed has no effect");
+
+    // Half the run, a checkpoint, then the rest from the reloaded folder.
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("half");
+    let names: Vec<String> = (0..data.len()).map(|i| format!("s{i}.spgs")).collect();
+    let mut first = Trainer::new(config.clone(), data.len(), &device);
+    let mut resumed: Vec<f32> = (0..12).map(|_| first.train_step(&data).total).collect();
+    save_checkpoint(&dir, &first, &names).unwrap();
+    drop(first);
+    let mut second = load_checkpoint(&dir, &device)
+        .unwrap()
+        .into_trainer(&device)
+        .expect("training state saved");
+    assert_eq!(second.step, 12);
+    resumed.extend((12..24).map(|_| second.train_step(&data).total));
+    assert_eq!(
+        resumed, straight,
+        "a resumed run differs from an uninterrupted one"
+    );
 }

@@ -4,12 +4,12 @@ use anyhow::{Context, Result, bail};
 use burn::tensor::Device;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use spaghetti::checkpoint::save_checkpoint;
+use spaghetti::checkpoint::{CheckpointManifest, load_checkpoint, save_checkpoint};
 use spaghetti::data::samples::ShapeSamples;
 use spaghetti::model::train::{StepLosses, TrainConfig, Trainer};
 use spaghetti::render::line_chart;
 use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Args)]
 pub struct TrainArgs {
@@ -28,6 +28,30 @@ pub struct TrainArgs {
     /// Write a checkpoint every this many steps (0: only at the end).
     #[arg(long, default_value_t = 500)]
     checkpoint_every: usize,
+    /// Continue the run in `--out` from its newest checkpoint (weights, Adam state, random
+    /// stream), so the result equals an uninterrupted run of the same length.
+    #[arg(long)]
+    resume: bool,
+}
+
+/// The checkpoint with the most steps under `out` (`model/` or `checkpoints/step-N/`).
+fn newest_checkpoint(out: &Path) -> Result<PathBuf> {
+    let mut candidates = vec![out.join("model")];
+    if let Ok(entries) = std::fs::read_dir(out.join("checkpoints")) {
+        candidates.extend(entries.filter_map(|e| e.ok().map(|e| e.path())));
+    }
+    let step = |dir: &Path| -> Option<usize> {
+        let bytes = std::fs::read(dir.join("checkpoint.json")).ok()?;
+        serde_json::from_slice::<CheckpointManifest>(&bytes)
+            .ok()
+            .map(|m| m.step)
+    };
+    candidates
+        .into_iter()
+        .filter_map(|d| step(&d).map(|s| (s, d)))
+        .max_by_key(|(s, _)| *s)
+        .map(|(_, d)| d)
+        .with_context(|| format!("{}: no checkpoint to resume from", out.display()))
 }
 
 pub fn run(a: TrainArgs) -> Result<()> {
@@ -63,7 +87,45 @@ pub fn run(a: TrainArgs) -> Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let device = Device::flex().autodiff();
     let steps = config.steps;
-    let mut trainer = Trainer::new(config, data.len(), &device);
+    let mut csv = String::from("step,total,occupancy,gmm,disentangle,latent\n");
+    let mut trainer = if a.resume {
+        let dir = newest_checkpoint(&a.out)?;
+        let mut ckpt = load_checkpoint(&dir, &device)?;
+        if ckpt.config.model != config.model || ckpt.config.loss != config.loss {
+            bail!(
+                "{}: the model or loss settings differ from {}",
+                a.config.display(),
+                dir.join("config.json").display()
+            );
+        }
+        if ckpt.shapes != names {
+            bail!(
+                "{}: the sample files differ from the run's shapes.json",
+                a.data.display()
+            );
+        }
+        ckpt.config.steps = config.steps;
+        let resumed_at = ckpt.manifest.step;
+        // Keep the loss curve of the steps already taken.
+        if let Ok(old) = std::fs::read_to_string(a.out.join("loss.csv")) {
+            for line in old.lines().skip(1) {
+                if line
+                    .split(',')
+                    .next()
+                    .and_then(|s| s.parse::<usize>().ok())
+                    .is_some_and(|s| s < resumed_at)
+                {
+                    csv.push_str(line);
+                    csv.push('\n');
+                }
+            }
+        }
+        tracing::info!(from = %dir.display(), step = resumed_at, "resuming");
+        ckpt.into_trainer(&device)
+            .with_context(|| format!("{}: has no training state to resume", dir.display()))?
+    } else {
+        Trainer::new(config, data.len(), &device)
+    };
     tracing::info!(
         shapes = data.len(),
         steps,
@@ -76,8 +138,8 @@ pub fn run(a: TrainArgs) -> Result<()> {
             .expect("valid template"),
     );
     let mut history: Vec<StepLosses> = Vec::with_capacity(steps);
-    let mut csv = String::from("step,total,occupancy,gmm,disentangle,latent\n");
-    for step in 0..steps {
+    bar.set_position(trainer.step as u64);
+    for step in trainer.step..steps {
         let l = trainer.train_step(&data);
         let _ = writeln!(
             csv,
@@ -107,30 +169,22 @@ pub fn run(a: TrainArgs) -> Result<()> {
                 .out
                 .join("checkpoints")
                 .join(format!("step-{:06}", step + 1));
-            save_checkpoint(
-                &dir,
-                trainer.config(),
-                &trainer.model,
-                &trainer.latents,
-                &names,
-                trainer.step,
-            )?;
+            save_checkpoint(&dir, &trainer, &names)?;
         }
     }
     bar.finish_and_clear();
     let final_dir = a.out.join("model");
-    save_checkpoint(
-        &final_dir,
-        trainer.config(),
-        &trainer.model,
-        &trainer.latents,
-        &names,
-        trainer.step,
-    )?;
-    std::fs::write(a.out.join("loss.csv"), csv)
+    save_checkpoint(&final_dir, &trainer, &names)?;
+    std::fs::write(a.out.join("loss.csv"), &csv)
         .with_context(|| format!("writing {}", a.out.join("loss.csv").display()))?;
-    let total: Vec<f32> = history.iter().map(|l| l.total).collect();
-    let occupancy: Vec<f32> = history.iter().map(|l| l.occupancy).collect();
+    // Plot the whole run from the CSV, so a resumed run shows its earlier steps too.
+    let column = |k: usize| -> Vec<f32> {
+        csv.lines()
+            .skip(1)
+            .filter_map(|l| l.split(',').nth(k)?.parse().ok())
+            .collect()
+    };
+    let (total, occupancy) = (column(1), column(2));
     line_chart(
         &[(&total, [30, 90, 200]), (&occupancy, [220, 80, 40])],
         800,

@@ -3,8 +3,9 @@
 //! We own it instead of depending on `rand` so that a seed gives the same shapes and samples on
 //! every machine and across dependency upgrades: data sets are part of the lineage record.
 
-/// SplitMix64-seeded xoshiro256++ generator with uniform and normal draws.
-#[derive(Clone, Debug)]
+/// SplitMix64-seeded xoshiro256++ generator with uniform and normal draws. Its state can be
+/// saved and restored, so a resumed run continues the same stream.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SeededRng {
     state: [u64; 4],
     spare_normal: Option<f64>,

@@ -9,7 +9,7 @@ use crate::geometry::SeededRng;
 use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::Initializer;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer, OptimizerRecord};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 
 /// Training schedule and batch sizes, with the model and loss configs.
@@ -131,6 +131,18 @@ pub fn sample_batch(
     }
 }
 
+/// Optimiser moments, step and random stream of a run (weights are saved separately).
+pub struct TrainingState {
+    /// Steps taken.
+    pub step: usize,
+    /// The batch and augmentation stream.
+    pub rng: SeededRng,
+    /// Adam state of the network.
+    pub model_optimizer: OptimizerRecord,
+    /// Adam state of the latent table.
+    pub latent_optimizer: OptimizerRecord,
+}
+
 /// The training state: network, latents, their optimisers and the step counter.
 pub struct Trainer {
     /// The network.
@@ -161,6 +173,37 @@ impl Trainer {
             rng: SeededRng::new(config.seed ^ 0x5eed),
             config,
             device: device.clone(),
+        }
+    }
+
+    /// Continues a run from saved state: weights, latents, both optimisers' moments, the step
+    /// and the random stream, so the continuation equals an uninterrupted run.
+    pub fn resume(
+        config: TrainConfig,
+        model: Spaghetti,
+        latents: LatentTable,
+        state: TrainingState,
+        device: &Device,
+    ) -> Self {
+        Self {
+            model,
+            latents,
+            step: state.step,
+            model_optimizer: AdamConfig::new().init().load_record(state.model_optimizer),
+            latent_optimizer: AdamConfig::new().init().load_record(state.latent_optimizer),
+            rng: state.rng,
+            config,
+            device: device.clone(),
+        }
+    }
+
+    /// What besides weights a resumed run needs.
+    pub fn state(&self) -> TrainingState {
+        TrainingState {
+            step: self.step,
+            rng: self.rng.clone(),
+            model_optimizer: self.model_optimizer.to_record(),
+            latent_optimizer: self.latent_optimizer.to_record(),
         }
     }
 
