@@ -233,3 +233,107 @@ fn prepare_agrees_with_exact_occupancy_resumes_and_skips_broken_meshes() {
     );
     assert!(Path::new(&samples.join("chair_00005.spgs")).exists());
 }
+
+#[test]
+fn train_checkpoints_resumes_and_evaluates() {
+    let dir = tempfile::tempdir().unwrap();
+    let (shapes, samples, run) = (
+        dir.path().join("s"),
+        dir.path().join("p"),
+        dir.path().join("run"),
+    );
+    let (s, p, r) = (
+        shapes.to_str().unwrap(),
+        samples.to_str().unwrap(),
+        run.to_str().unwrap(),
+    );
+    ok(&[
+        "data",
+        "synth",
+        "--category",
+        "chair",
+        "--count",
+        "3",
+        "--out",
+        s,
+        "--sheet",
+        "0",
+    ]);
+    ok(&[
+        "data",
+        "prepare",
+        "--in",
+        s,
+        "--out",
+        p,
+        "--interior",
+        "500",
+        "--uniform",
+        "1000",
+        "--near",
+        "1000",
+    ]);
+    let train = |steps: &str, resume: bool| {
+        let mut args = vec![
+            "train",
+            "--config",
+            "configs/tiny.yaml",
+            "--data",
+            p,
+            "--out",
+            r,
+            "--steps",
+            steps,
+            "--checkpoint-every",
+            "10",
+        ];
+        if resume {
+            args.push("--resume");
+        }
+        ok(&args)
+    };
+    assert!(train("20", false).contains("trained 20 steps on 3 shapes"));
+    assert!(
+        run.join("model/model.bpk").exists()
+            && run.join("checkpoints/step-000010/checkpoint.json").exists()
+    );
+    assert!(run.join("loss.png").exists());
+    assert_eq!(
+        std::fs::read_to_string(run.join("loss.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        21
+    );
+    train("30", true);
+    let csv = std::fs::read_to_string(run.join("loss.csv")).unwrap();
+    assert_eq!(
+        csv.lines().count(),
+        31,
+        "resumed run keeps the earlier curve"
+    );
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("model/checkpoint.json")).unwrap()).unwrap();
+    assert_eq!(manifest["step"], 30);
+    let table = ok(&[
+        "eval",
+        "parts",
+        "--model",
+        &format!("{r}/model"),
+        "--data",
+        p,
+    ]);
+    let row = table.lines().last().unwrap();
+    assert!(row.contains("| 3 |"), "{table}");
+    let out = spaghetti(&[
+        "train",
+        "--config",
+        "configs/missing.yaml",
+        "--data",
+        p,
+        "--out",
+        r,
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("configs/missing.yaml"));
+}
