@@ -69,17 +69,10 @@ pub fn run_peer(script: &str, args: &[String]) -> Result<serde_json::Value, Peer
 /// smooth closed surface with some detail, inside where the value is positive.
 pub fn bumpy_sphere(n: u32) -> (GridSpec, Vec<f32>) {
     let grid = GridSpec::cube(n, 1.0);
-    let mut values = vec![0.0; grid.len()];
-    for k in 0..n {
-        for j in 0..n {
-            for i in 0..n {
-                let [x, y, z] = grid.position(i, j, k);
-                let r = (x * x + y * y + z * z).sqrt();
-                values[grid.index(i, j, k)] =
-                    0.55 + 0.08 * (7.0 * x).sin() * (7.0 * y).sin() * (7.0 * z).sin() - r;
-            }
-        }
-    }
+    let values = grid.sample(|[x, y, z]| {
+        0.55 + 0.08 * (7.0 * x).sin() * (7.0 * y).sin() * (7.0 * z).sin()
+            - (x * x + y * y + z * z).sqrt()
+    });
     (grid, values)
 }
 

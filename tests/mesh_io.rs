@@ -15,16 +15,7 @@ fn labelled_chair() -> TriMesh {
 
 fn sphere() -> TriMesh {
     let grid = GridSpec::cube(40, 1.0);
-    let mut values = vec![0.0; grid.len()];
-    for k in 0..40 {
-        for j in 0..40 {
-            for i in 0..40 {
-                let p = grid.position(i, j, k);
-                values[grid.index(i, j, k)] =
-                    0.6 - (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
-            }
-        }
-    }
+    let values = grid.sample(|[x, y, z]| 0.6 - (x * x + y * y + z * z).sqrt());
     marching_cubes(&values, &grid, 0.0)
 }
 

@@ -86,13 +86,7 @@ fn tiny_model_learns_and_follows_its_gaussians() {
         .iter()
         .enumerate()
         .map(|(i, d)| {
-            let truth = PartGroundTruth {
-                interior: &d.interior,
-                interior_parts: &d.interior_parts,
-                uniform: &d.points[..d.header.uniform],
-                uniform_labels: &d.labels[..d.header.uniform],
-                parts: d.header.part_names.len(),
-            };
+            let truth = PartGroundTruth::from_samples(d);
             part_scores(
                 &trainer.model,
                 trainer.latents.select(&[i], &device),

@@ -6,16 +6,10 @@ use spaghetti::peers;
 
 fn torus(n: u32) -> (GridSpec, Vec<f32>) {
     let grid = GridSpec::cube(n, 1.0);
-    let mut values = vec![0.0; grid.len()];
-    for k in 0..n {
-        for j in 0..n {
-            for i in 0..n {
-                let [x, y, z] = grid.position(i, j, k);
-                let q = ((x * x + z * z).sqrt() - 0.5, y);
-                values[grid.index(i, j, k)] = 0.22 - (q.0 * q.0 + q.1 * q.1).sqrt();
-            }
-        }
-    }
+    let values = grid.sample(|[x, y, z]| {
+        let q = ((x * x + z * z).sqrt() - 0.5, y);
+        0.22 - (q.0 * q.0 + q.1 * q.1).sqrt()
+    });
     (grid, values)
 }
 

@@ -44,13 +44,7 @@ pub fn run(command: EvalCommand) -> Result<()> {
             let path = a.data.join(name);
             let s =
                 ShapeSamples::read(&path).with_context(|| format!("reading training shape {i}"))?;
-            let truth = PartGroundTruth {
-                interior: &s.interior,
-                interior_parts: &s.interior_parts,
-                uniform: &s.points[..s.header.uniform],
-                uniform_labels: &s.labels[..s.header.uniform],
-                parts: s.header.part_names.len(),
-            };
+            let truth = PartGroundTruth::from_samples(&s);
             scores.push(part_scores(
                 &ckpt.model,
                 ckpt.latents.select(&[i], &device),

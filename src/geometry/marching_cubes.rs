@@ -49,6 +49,19 @@ impl GridSpec {
         self.len() == 0
     }
 
+    /// Evaluates `f` at every sample position, in [`GridSpec::index`] order.
+    pub fn sample(&self, f: impl Fn([f32; 3]) -> f32) -> Vec<f32> {
+        let mut values = Vec::with_capacity(self.len());
+        for k in 0..self.dims[2] {
+            for j in 0..self.dims[1] {
+                for i in 0..self.dims[0] {
+                    values.push(f(self.position(i, j, k)));
+                }
+            }
+        }
+        values
+    }
+
     /// Position of sample `(i, j, k)`.
     pub fn position(&self, i: u32, j: u32, k: u32) -> [f32; 3] {
         let s = self.spacing;
@@ -312,18 +325,6 @@ mod tests {
     use super::*;
     use crate::geometry::rng::SeededRng;
 
-    fn field(grid: &GridSpec, f: impl Fn([f32; 3]) -> f32) -> Vec<f32> {
-        let mut v = vec![0.0; grid.len()];
-        for k in 0..grid.dims[2] {
-            for j in 0..grid.dims[1] {
-                for i in 0..grid.dims[0] {
-                    v[grid.index(i, j, k)] = f(grid.position(i, j, k));
-                }
-            }
-        }
-        v
-    }
-
     #[test]
     fn every_case_is_closed_and_oriented() {
         // A single cell with any mask, surrounded by outside: the extracted piece, together with
@@ -343,7 +344,7 @@ mod tests {
     fn sphere_area_volume_and_topology() {
         let grid = GridSpec::cube(128, 1.0);
         let r = 0.7f32;
-        let values = field(&grid, |p| r - glam::Vec3::from(p).length());
+        let values = grid.sample(|p| r - glam::Vec3::from(p).length());
         let mesh = marching_cubes(&values, &grid, 0.0);
         mesh.validate().unwrap();
         let area = 4.0 * std::f64::consts::PI * f64::from(r * r);
@@ -365,7 +366,7 @@ mod tests {
     #[test]
     fn torus_has_genus_one() {
         let grid = GridSpec::cube(96, 1.0);
-        let values = field(&grid, |[x, y, z]| {
+        let values = grid.sample(|[x, y, z]| {
             let q = ((x * x + y * y).sqrt() - 0.5, z);
             0.2 - (q.0 * q.0 + q.1 * q.1).sqrt()
         });
@@ -402,9 +403,7 @@ mod tests {
     #[test]
     fn sparse_cells_give_the_dense_mesh() {
         let grid = GridSpec::cube(64, 1.0);
-        let values = field(&grid, |[x, y, z]| {
-            0.5 - (x * x / 0.5 + y * y + z * z * 3.0).sqrt()
-        });
+        let values = grid.sample(|[x, y, z]| 0.5 - (x * x / 0.5 + y * y + z * z * 3.0).sqrt());
         let dense = marching_cubes(&values, &grid, 0.0);
         // Keep only the samples of cells near the surface, as a coarse-to-fine pass would.
         let mut kept: FxHashMap<usize, f32> = FxHashMap::default();

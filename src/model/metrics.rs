@@ -2,6 +2,7 @@
 //! latent-to-part correspondence (Cor.) and coverage (Cov.), from ground-truth part labels.
 
 use super::network::Spaghetti;
+use crate::data::samples::ShapeSamples;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 
 /// Ground truth for one shape: labelled interior points and labelled cube points.
@@ -16,6 +17,20 @@ pub struct PartGroundTruth<'a> {
     pub uniform_labels: &'a [u8],
     /// Number of ground-truth parts.
     pub parts: usize,
+}
+
+impl<'a> PartGroundTruth<'a> {
+    /// The ground truth stored in a sample file: its interior points with part labels and its
+    /// uniform cube points.
+    pub fn from_samples(s: &'a ShapeSamples) -> Self {
+        Self {
+            interior: &s.interior,
+            interior_parts: &s.interior_parts,
+            uniform: &s.points[..s.header.uniform],
+            uniform_labels: &s.labels[..s.header.uniform],
+            parts: s.header.part_names.len(),
+        }
+    }
 }
 
 /// The three scores for one shape (or averaged over shapes).

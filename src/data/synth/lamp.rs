@@ -30,15 +30,7 @@ fn ring(b: &mut Builder, y0: f32, y1: f32, r0: f32, r1: f32, wall: f32) {
             at(a1, r1, y1),
             at(a0, r1, y1),
         ];
-        let polys = [
-            vec![0, 1, 2, 3],
-            vec![4, 5, 6, 7],
-            vec![0, 1, 5, 4],
-            vec![1, 2, 6, 5],
-            vec![2, 3, 7, 6],
-            vec![3, 0, 4, 7],
-        ];
-        b.add(SHADE, ConvexSolid::from_polygons(v, &polys));
+        b.add(SHADE, ConvexSolid::hexahedron(v));
     }
 }
 

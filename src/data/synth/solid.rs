@@ -120,6 +120,13 @@ impl ConvexSolid {
                 v.push(center + rotation * (c + Vec3::new(sx * h[0], 0.0, sz * h[1])));
             }
         }
+        Self::hexahedron(v)
+    }
+
+    /// A convex hexahedron from 8 corners: a bottom quad `0..4` and a top quad `4..8` listed
+    /// in the same rotational order, with planar side faces.
+    pub fn hexahedron(v: Vec<Vec3>) -> Self {
+        debug_assert_eq!(v.len(), 8);
         let polys = [
             vec![0, 1, 2, 3],
             vec![4, 5, 6, 7],
