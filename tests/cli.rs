@@ -337,3 +337,27 @@ fn train_checkpoints_resumes_and_evaluates() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("configs/missing.yaml"));
 }
+
+#[test]
+fn the_main_job_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let stdout = ok(&["demo", "--out", out.to_str().unwrap(), "--count", "3"]);
+    assert!(
+        stdout.contains("wrote 3 chair shapes") && stdout.contains("3 prepared"),
+        "{stdout}"
+    );
+    assert!(out.join("chairs/contact_sheet.png").exists());
+    assert_eq!(
+        std::fs::read_dir(out.join("samples"))
+            .unwrap()
+            .filter(|e| e
+                .as_ref()
+                .unwrap()
+                .path()
+                .extension()
+                .is_some_and(|x| x == "spgs"))
+            .count(),
+        3
+    );
+}
