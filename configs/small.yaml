@@ -24,6 +24,7 @@ loss:
   disentangle: true
   dis_min_parts: 4
   dis_max_parts: 12
+  dis_fraction: 0.5
   augment_scale: 0.2
   augment_translate: 0.3
   augment_rotate: 0.0

@@ -24,6 +24,7 @@ loss:
   disentangle: true
   dis_min_parts: 2
   dis_max_parts: 7
+  dis_fraction: 1.0
   augment_scale: 0.1
   augment_translate: 0.15
   augment_rotate: 0.0

@@ -153,15 +153,18 @@ pub fn run(a: TrainArgs) -> Result<()> {
                 l.occupancy, l.gmm, l.disentangle
             ));
         }
-        if step % 100 == 0 {
-            tracing::debug!(
-                step,
-                total = l.total,
-                occupancy = l.occupancy,
-                gmm = l.gmm,
-                disentangle = l.disentangle,
-                "loss"
-            );
+        // indicatif hides the bar when stderr is not a terminal, so progress is logged too.
+        if (step + 1) % 100 == 0 {
+            bar.suspend(|| {
+                tracing::info!(
+                    step = step + 1,
+                    total = l.total,
+                    occupancy = l.occupancy,
+                    gmm = l.gmm,
+                    disentangle = l.disentangle,
+                    "loss"
+                )
+            });
         }
         bar.inc(1);
         if a.checkpoint_every > 0 && (step + 1) % a.checkpoint_every == 0 && step + 1 < steps {

@@ -82,6 +82,10 @@ pub struct LossConfig {
     /// One more than the most parts kept.
     #[config(default = 12)]
     pub dis_max_parts: usize,
+    /// Fraction of each batch's occupancy points that the disentanglement pass decodes (it
+    /// doubles the cost of a step at 1.0).
+    #[config(default = 1.0)]
+    pub dis_fraction: f64,
     /// Random similarity augmentation: scale range `1 +/- scale`.
     #[config(default = 0.2)]
     pub augment_scale: f64,

@@ -136,8 +136,12 @@ pub fn losses(
             TensorData::new(disentangle_keep(&mu, b, m, c, rng), [b, m]),
             &device,
         );
-        // Points whose most likely Gaussian was dropped become outside.
-        let n = points.dims()[1];
+        // Points whose most likely Gaussian was dropped become outside. The points are random
+        // samples, so the first `dis_fraction` of them are a random subset.
+        let n = ((points.dims()[1] as f64 * c.dis_fraction).round() as usize)
+            .clamp(1, points.dims()[1]);
+        let points = points.narrow(1, 0, n);
+        let labels = batch.labels.clone().narrow(1, 0, n);
         let owner: Tensor<3, Int> = moved
             .detach()
             .log_weighted_density(points.clone().detach())
@@ -148,7 +152,7 @@ pub fn losses(
             .expand([b, m, n])
             .gather(1, owner)
             .reshape([b, n]);
-        let labels = batch.labels.clone() * owner_kept;
+        let labels = labels * owner_kept;
         let contextual = model.mix(parts.codes, &moved, Some(keep.clone()));
         let kv = model.keys_values(contextual);
         bce_with_logits(model.occupancy(points, &kv, Some(keep)), labels)
