@@ -161,9 +161,17 @@ pub struct Trainer {
 impl Trainer {
     /// A fresh run for `shapes` training shapes on `device` (which must have autodiff).
     pub fn new(config: TrainConfig, shapes: usize, device: &Device) -> Self {
-        device.seed(config.seed);
-        let model = Spaghetti::new(&config.model, device);
-        let latents = LatentTable::new(shapes, config.model.dim_z, device);
+        // burn draws initial weights from the backend's process-wide generator: seeding and
+        // initialising under one lock keeps concurrent runs in one process from interleaving.
+        static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+        let (model, latents) = {
+            let _guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
+            device.seed(config.seed);
+            (
+                Spaghetti::new(&config.model, device),
+                LatentTable::new(shapes, config.model.dim_z, device),
+            )
+        };
         Self {
             model,
             latents,
