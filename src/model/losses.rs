@@ -89,9 +89,11 @@ pub fn disentangle_keep(
             })
             .collect();
         order.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let hi = c.dis_max_parts.min(m + 1).max(c.dis_min_parts + 1);
-        let kept = rng.int(c.dis_min_parts.min(m) as u32, (hi - 1).min(m) as u32) as usize;
-        for &(_, j) in order.iter().take(kept.max(1)) {
+        // L uniform in [min, max), kept within 1..=m.
+        let lo = c.dis_min_parts.clamp(1, m);
+        let hi = c.dis_max_parts.saturating_sub(1).clamp(lo, m);
+        let kept = rng.int(lo as u32, hi as u32) as usize;
+        for &(_, j) in order.iter().take(kept) {
             keep[s * m + j] = 1.0;
         }
     }
@@ -166,5 +168,56 @@ pub fn losses(
         disentangle,
         latent,
         total,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Device;
+
+    #[test]
+    fn bce_with_logits_matches_the_naive_formula_and_is_stable() {
+        let device = Device::flex();
+        let logits =
+            Tensor::<1>::from_floats([-3.0, -0.5, 0.0, 0.7, 4.0, 80.0], &device).reshape([1, 6]);
+        let labels =
+            Tensor::<1>::from_floats([0.0, 1.0, 1.0, 0.0, 1.0, 1.0], &device).reshape([1, 6]);
+        let got = bce_with_logits(logits, labels).into_scalar::<f32>();
+        let naive: f32 = [
+            (-3.0f32, 0.0f32),
+            (-0.5, 1.0),
+            (0.0, 1.0),
+            (0.7, 0.0),
+            (4.0, 1.0),
+            (80.0, 1.0),
+        ]
+        .iter()
+        .map(|&(x, y)| {
+            let p = 1.0 / (1.0 + (-x).exp());
+            -(y * p.max(1e-30).ln() + (1.0 - y) * (1.0 - p).max(1e-30).ln())
+        })
+        .sum::<f32>()
+            / 6.0;
+        assert!((got - naive).abs() < 1e-5, "{got} vs {naive}");
+    }
+
+    #[test]
+    fn disentanglement_keeps_the_allowed_number_of_parts() {
+        let c = LossConfig::new();
+        let (b, m) = (32, 16);
+        let mut rng = SeededRng::new(3);
+        let mu: Vec<f32> = (0..b * m * 3).map(|_| rng.range(-0.5, 0.5)).collect();
+        let keep = disentangle_keep(&mu, b, m, &c, &mut rng);
+        for s in 0..b {
+            let kept = keep[s * m..(s + 1) * m]
+                .iter()
+                .filter(|&&k| k == 1.0)
+                .count();
+            assert!(
+                (c.dis_min_parts..c.dis_max_parts).contains(&kept),
+                "kept {kept}"
+            );
+        }
     }
 }
