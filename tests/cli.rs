@@ -23,6 +23,24 @@ fn ok(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// `data prepare` with the small sample counts these tests use.
+fn prepare(input: &str, out: &str) -> String {
+    ok(&[
+        "data",
+        "prepare",
+        "--in",
+        input,
+        "--out",
+        out,
+        "--interior",
+        "2000",
+        "--uniform",
+        "4000",
+        "--near",
+        "4000",
+    ])
+}
+
 #[test]
 fn help_is_everywhere() {
     for args in [
@@ -128,20 +146,7 @@ fn prepare_agrees_with_exact_occupancy_resumes_and_skips_broken_meshes() {
         shapes.join("broken.obj"),
     )
     .unwrap();
-    let stdout = ok(&[
-        "data",
-        "prepare",
-        "--in",
-        s,
-        "--out",
-        p,
-        "--interior",
-        "2000",
-        "--uniform",
-        "4000",
-        "--near",
-        "4000",
-    ]);
+    let stdout = prepare(s, p);
     assert!(
         stdout.contains("12 prepared, 0 already done, 1 skipped"),
         "{stdout}"
@@ -187,20 +192,7 @@ fn prepare_agrees_with_exact_occupancy_resumes_and_skips_broken_meshes() {
         .unwrap()
         .modified()
         .unwrap();
-    let stdout = ok(&[
-        "data",
-        "prepare",
-        "--in",
-        s,
-        "--out",
-        p,
-        "--interior",
-        "2000",
-        "--uniform",
-        "4000",
-        "--near",
-        "4000",
-    ]);
+    let stdout = prepare(s, p);
     assert!(
         stdout.contains("0 prepared, 12 already done, 1 skipped"),
         "{stdout}"
@@ -214,23 +206,7 @@ fn prepare_agrees_with_exact_occupancy_resumes_and_skips_broken_meshes() {
     );
     // A removed sample file is prepared again.
     std::fs::remove_file(samples.join("chair_00005.spgs")).unwrap();
-    assert!(
-        ok(&[
-            "data",
-            "prepare",
-            "--in",
-            s,
-            "--out",
-            p,
-            "--interior",
-            "2000",
-            "--uniform",
-            "4000",
-            "--near",
-            "4000"
-        ])
-        .contains("1 prepared")
-    );
+    assert!(prepare(s, p).contains("1 prepared"));
     assert!(Path::new(&samples.join("chair_00005.spgs")).exists());
 }
 
