@@ -23,6 +23,14 @@ fn ok(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// Runs a command that must fail with `needle` in its error.
+fn fails(args: &[&str], needle: &str) {
+    let out = spaghetti(args);
+    assert!(!out.status.success(), "{args:?} succeeded");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains(needle), "{args:?}: {stderr}");
+}
+
 /// `data prepare` with the small sample counts these tests use.
 fn prepare(input: &str, out: &str) -> String {
     ok(&[
@@ -67,16 +75,17 @@ fn failures_exit_non_zero_with_one_line() {
     );
     let out = spaghetti(&["data", "synth", "--category", "sofa", "--out", "x"]);
     assert!(!out.status.success());
-    let out = spaghetti(&[
-        "data",
-        "prepare",
-        "--in",
+    fails(
+        &[
+            "data",
+            "prepare",
+            "--in",
+            "/nonexistent-folder",
+            "--out",
+            "/tmp/never",
+        ],
         "/nonexistent-folder",
-        "--out",
-        "/tmp/never",
-    ]);
-    assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent-folder"));
+    );
 }
 
 #[test]
@@ -301,17 +310,18 @@ fn train_checkpoints_resumes_and_evaluates() {
     ]);
     let row = table.lines().last().unwrap();
     assert!(row.contains("| 3 |"), "{table}");
-    let out = spaghetti(&[
-        "train",
-        "--config",
+    fails(
+        &[
+            "train",
+            "--config",
+            "configs/missing.yaml",
+            "--data",
+            p,
+            "--out",
+            r,
+        ],
         "configs/missing.yaml",
-        "--data",
-        p,
-        "--out",
-        r,
-    ]);
-    assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("configs/missing.yaml"));
+    );
 }
 
 #[test]
