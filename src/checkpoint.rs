@@ -90,6 +90,33 @@ impl LatentDistribution {
     }
 }
 
+impl LatentDistribution {
+    /// Draws one code `x = mean + L e` with `L L^T` the covariance (Cholesky) and `e` standard
+    /// normal from `rng`.
+    pub fn sample(&self, rng: &mut SeededRng) -> Vec<f32> {
+        let n = self.mean.len();
+        let c = &self.covariance;
+        let mut l = vec![0.0f64; n * n];
+        for i in 0..n {
+            for j in 0..=i {
+                let dot: f64 = (0..j).map(|k| l[i * n + k] * l[j * n + k]).sum();
+                if i == j {
+                    l[i * n + i] = (c[i * n + i] - dot).max(1e-12).sqrt();
+                } else {
+                    l[i * n + j] = (c[i * n + j] - dot) / l[j * n + j];
+                }
+            }
+        }
+        let e: Vec<f64> = (0..n).map(|_| f64::from(rng.normal())).collect();
+        (0..n)
+            .map(|i| {
+                let x: f64 = (0..=i).map(|k| l[i * n + k] * e[k]).sum();
+                (self.mean[i] + x) as f32
+            })
+            .collect()
+    }
+}
+
 /// What `checkpoint.json` records.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CheckpointManifest {

@@ -8,6 +8,7 @@
 
 pub mod checkpoint;
 pub mod data;
+pub mod edit;
 pub mod geometry;
 pub mod mesh_io;
 pub mod model;

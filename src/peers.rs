@@ -11,7 +11,9 @@ use std::process::Command;
 #[derive(Debug, thiserror::Error)]
 pub enum PeerError {
     /// The venv is missing.
-    #[error("peer Python not found at {0}: run `bash tools/setup-peers`")]
+    #[error(
+        "peer Python not found at {0}: run `bash tools/setup-peers` (or, for PyTorch, `bash tools/setup-torch-peer`)"
+    )]
     Missing(PathBuf),
     /// The script failed or printed something unexpected.
     #[error("peer script {script} failed: {message}")]
@@ -42,8 +44,18 @@ pub fn project_root() -> PathBuf {
 
 /// Runs `benches/peers/SCRIPT` with the venv's Python and parses its last stdout line as JSON.
 pub fn run_peer(script: &str, args: &[String]) -> Result<serde_json::Value, PeerError> {
+    run_peer_in(".venv", script, args)
+}
+
+/// Runs `benches/peers/SCRIPT` with the Python of the venv `benches/peers/VENV` (the PyTorch
+/// peer has its own, `.venv-torch`, made by `tools/setup-torch-peer`).
+pub fn run_peer_in(
+    venv: &str,
+    script: &str,
+    args: &[String],
+) -> Result<serde_json::Value, PeerError> {
     let root = project_root();
-    let python = root.join("benches/peers/.venv/bin/python");
+    let python = root.join("benches/peers").join(venv).join("bin/python");
     if !python.exists() {
         return Err(PeerError::Missing(python));
     }

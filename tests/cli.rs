@@ -58,6 +58,10 @@ fn help_is_everywhere() {
         &["data", "prepare", "--help"],
         &["bench", "--help"],
         &["mesh", "info", "--help"],
+        &["generate", "--help"],
+        &["invert", "--help"],
+        &["edit", "--help"],
+        &["bench", "extract", "--help"],
     ] {
         assert!(ok(args).contains("Usage"), "{args:?}");
     }
@@ -345,5 +349,119 @@ fn the_main_job_runs() {
                 .is_some_and(|x| x == "spgs"))
             .count(),
         3
+    );
+}
+
+fn is_png(path: &Path) -> bool {
+    std::fs::read(path).is_ok_and(|b| b.starts_with(b"\x89PNG\r\n\x1a\n"))
+}
+
+/// Every shape command writes a part set, a part-coloured GLB and a PNG per shape.
+fn assert_exported(dir: &Path, name: &str) {
+    let mesh = spaghetti::mesh_io::read_mesh(&dir.join(format!("{name}.glb"))).unwrap();
+    assert!(mesh.is_watertight() && mesh.colors.is_some() && mesh.face_parts.is_some());
+    assert!(is_png(&dir.join(format!("{name}.png"))), "{name}.png");
+    let set = spaghetti::edit::PartSet::read(&dir.join(format!("{name}.spgp"))).unwrap();
+    assert!(!set.is_empty());
+}
+
+#[test]
+fn generate_invert_and_edit_write_meshes_and_previews() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |s: &str| dir.path().join(s).to_str().unwrap().to_string();
+    let small = ["--resolution", "64", "--coarse", "16", "--preview", "128"];
+
+    let mut args = vec!["generate", "--count", "2", "--seed", "3", "--out"];
+    let gen_dir = d("gen");
+    args.push(&gen_dir);
+    args.extend(small);
+    let stdout = ok(&args);
+    assert_eq!(stdout.matches(".glb:").count(), 2, "{stdout}");
+    for i in 0..2 {
+        assert_exported(&dir.path().join("gen"), &format!("generated-s3-{i}"));
+    }
+
+    ok(&[
+        "data",
+        "synth",
+        "--category",
+        "chair",
+        "--count",
+        "1",
+        "--seed",
+        "99",
+        "--out",
+        &d("unseen"),
+    ]);
+    let mesh = d("unseen/chair_00000.ply");
+    let inv_dir = d("inv");
+    let mut args = vec![
+        "invert",
+        &mesh,
+        "--out",
+        &inv_dir,
+        "--latent-steps",
+        "20",
+        "--part-steps",
+        "20",
+    ];
+    args.extend(small);
+    let stdout = ok(&args);
+    assert!(
+        stdout.contains("inverted 1 shapes") && stdout.contains("IoU"),
+        "{stdout}"
+    );
+    assert_exported(&dir.path().join("inv"), "chair_00000");
+
+    let edit_dir = d("edit");
+    let mut args = vec![
+        "edit",
+        "train:0",
+        "--donor",
+        "train:7",
+        "--swap-below",
+        "-0.35",
+        "--stretch-below",
+        "-0.35",
+        "--factor",
+        "1.25",
+        "--out",
+        &edit_dir,
+    ];
+    args.extend(small);
+    let stdout = ok(&args);
+    assert!(
+        stdout.contains("swapped") && stdout.contains("stretched"),
+        "{stdout}"
+    );
+    for name in ["base", "donor", "edited"] {
+        assert_exported(&dir.path().join("edit"), name);
+    }
+    let edited = spaghetti::edit::PartSet::read(&dir.path().join("edit/edited.spgp")).unwrap();
+    assert!(
+        edited
+            .parts
+            .iter()
+            .any(|p| p.edited && p.origin.shape.ends_with("07"))
+    );
+
+    // Bad input: a clear one-line error, nothing written.
+    fails(
+        &["edit", "train:0", "--swap-below", "0", "--out", &d("bad")],
+        "need --donor",
+    );
+    fails(&["edit", "train:99999", "--out", &d("bad")], "out of range");
+    fails(
+        &["edit", &d("edit/base.glb"), "--out", &d("bad")],
+        "magic SPGPART1",
+    );
+    fails(
+        &["generate", "--model", &d("nowhere"), "--out", &d("bad")],
+        "nowhere",
+    );
+    std::fs::write(dir.path().join("broken.obj"), "v 0 0 0\nf 1 2 3\n").unwrap();
+    fails(
+        &["invert", &d("broken.obj"), "--out", &d("bad")],
+        "broken.obj",
     );
 }

@@ -18,6 +18,11 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 3)]
         repeats: u32,
     },
+    /// Edit-to-mesh at 256^3: coarse-to-fine extraction against dense evaluation, for a trained
+    /// model and the paper preset's sizes; then inversion seconds per shape.
+    Extract(super::bench_extract::ExtractArgs),
+    /// The network against its PyTorch peer: decoder inference and a training step.
+    Network(super::bench_network::NetworkArgs),
     /// Marching cubes against scikit-image's `marching_cubes`.
     Mcubes {
         /// Grid resolutions to run.
@@ -95,6 +100,8 @@ pub fn run(command: BenchCommand) -> Result<()> {
                 100.0 * label_agree
             );
         }
+        BenchCommand::Extract(a) => super::bench_extract::run(a)?,
+        BenchCommand::Network(a) => super::bench_network::run(a)?,
         BenchCommand::Mcubes { sizes, repeats } => {
             for n in sizes {
                 let (grid, values) = peers::bumpy_sphere(n);

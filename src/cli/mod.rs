@@ -2,9 +2,12 @@
 //! message and a non-zero exit code. The only place that uses `anyhow`.
 
 mod bench;
+mod bench_extract;
+mod bench_network;
 mod data;
 mod eval;
 mod mesh;
+mod shape;
 mod train;
 
 use clap::{Parser, Subcommand};
@@ -34,6 +37,12 @@ enum Command {
     Eval(eval::EvalCommand),
     /// Train the SPAGHETTI auto-decoder on prepared samples.
     Train(train::TrainArgs),
+    /// Sample new shapes from the model's fitted latent distribution.
+    Generate(shape::GenerateArgs),
+    /// Fit part sets to meshes the model has not seen.
+    Invert(shape::InvertArgs),
+    /// Mix parts of two shapes, stretch parts, interpolate attention.
+    Edit(shape::EditArgs),
     /// The main job: synthesise a small chair set and prepare its samples.
     Demo(data::DemoArgs),
 }
@@ -54,6 +63,9 @@ pub fn main() -> ExitCode {
         Command::Bench(c) => bench::run(c),
         Command::Eval(c) => eval::run(c),
         Command::Train(a) => train::run(a),
+        Command::Generate(a) => shape::generate(a),
+        Command::Invert(a) => shape::invert(a),
+        Command::Edit(a) => shape::edit(a),
         Command::Demo(a) => data::demo(a),
     };
     match result {

@@ -3,6 +3,7 @@
 //! Architecture invariant: no IO and no neural-network code here; everything is plain data in,
 //! plain data out, so every later layer can rely on it.
 
+pub mod extraction;
 pub mod gaussian;
 pub mod marching_cubes;
 pub mod mesh;
@@ -10,6 +11,7 @@ pub mod rng;
 pub mod sampling;
 pub mod winding;
 
+pub use extraction::{ExtractionStats, RefineOptions, extract_coarse_to_fine};
 pub use gaussian::Gaussian;
 pub use marching_cubes::{GridSpec, extract_cells, marching_cubes};
 pub use mesh::{MeshError, Normalization, TriMesh, part_color};

@@ -53,6 +53,18 @@ impl GaussianSet {
         }
     }
 
+    /// Gaussians from the canonical flattened form `[B, m, 16]` (see [`GaussianSet::canonical`]).
+    pub fn from_canonical(flat: Tensor<3>) -> Self {
+        let [b, m, _] = flat.dims();
+        let part = |start: usize, len: usize| flat.clone().narrow(2, start, len);
+        Self {
+            mu: part(0, 3),
+            axes: part(3, 9).reshape([b, m, 3, 3]),
+            phi: part(12, 1).reshape([b, m]),
+            lambda: part(13, 3),
+        }
+    }
+
     /// Number of shapes and parts.
     pub fn dims(&self) -> [usize; 2] {
         let [b, m, _] = self.mu.dims();

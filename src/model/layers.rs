@@ -97,6 +97,26 @@ pub struct KeysValues {
     pub values: Tensor<4>,
 }
 
+/// One shape's keys and values (every layer) with its weight in a blended attention.
+#[derive(Clone, Debug)]
+pub struct BlendSource {
+    /// Keys and values of every occupancy layer.
+    pub kv: Vec<KeysValues>,
+    /// Attention bias `[B, 1, 1, m]` (0 kept, very negative masked), if any.
+    pub bias: Option<Tensor<4>>,
+    /// Weight of this source (the weights of a blend sum to one).
+    pub weight: f64,
+}
+
+/// Result of [`OccupancyDecoder::forward_blend`].
+#[derive(Clone, Debug)]
+pub struct BlendOutput {
+    /// Occupancy logits `[B, N]`.
+    pub logits: Tensor<2>,
+    /// Attention per part summed over layers and heads `[B, N, m]`.
+    pub attention: Tensor<3>,
+}
+
 /// One pre-LayerNorm cross-attention block: `x += Attn(LN(x), Z_c)`, `x += FFN(LN(x))`.
 #[derive(Module, Debug)]
 pub struct CrossAttentionBlock {
@@ -109,10 +129,18 @@ pub struct CrossAttentionBlock {
     ffn_in: Linear,
     ffn_out: Linear,
     heads: usize,
+    index: usize,
 }
 
 impl CrossAttentionBlock {
-    fn new(d: usize, d_kv: usize, heads: usize, ffn_ratio: usize, device: &Device) -> Self {
+    fn new(
+        index: usize,
+        d: usize,
+        d_kv: usize,
+        heads: usize,
+        ffn_ratio: usize,
+        device: &Device,
+    ) -> Self {
         Self {
             norm_attn: LayerNormConfig::new(d).init(device),
             query: LinearConfig::new(d, d).with_bias(false).init(device),
@@ -123,6 +151,7 @@ impl CrossAttentionBlock {
             ffn_in: LinearConfig::new(d, ffn_ratio * d).init(device),
             ffn_out: LinearConfig::new(ffn_ratio * d, d).init(device),
             heads,
+            index,
         }
     }
 
@@ -161,11 +190,42 @@ impl CrossAttentionBlock {
             .matmul(kv.values.clone())
             .swap_dims(1, 2)
             .reshape([b, n, d]);
-        let x = x + self.out.forward(attended);
+        self.feed_forward(x + self.out.forward(attended))
+    }
+
+    fn feed_forward(&self, x: Tensor<3>) -> Tensor<3> {
         let h = self
             .ffn_out
             .forward(relu(self.ffn_in.forward(self.norm_ffn.forward(x.clone()))));
         x + h
+    }
+
+    /// Applies the block with attention blended over several shapes' keys and values
+    /// (I-Attention): `sum_s w_s Attn(q, K_s, V_s)`. Also returns the blended attention weights
+    /// summed over heads, `[B, N, m]` (every source must have the same `m`).
+    pub fn forward_blend(&self, x: Tensor<3>, sources: &[BlendSource]) -> (Tensor<3>, Tensor<3>) {
+        let [b, n, d] = x.dims();
+        let mut attended: Option<Tensor<3>> = None;
+        let mut weights_sum: Option<Tensor<3>> = None;
+        for (source, kv) in sources.iter().map(|s| (s, &s.kv[self.index])) {
+            let weights = self.attention(x.clone(), kv, source.bias.clone()) * source.weight;
+            let heads_summed = weights.clone().sum_dim(1).squeeze_dim::<3>(1);
+            let a = weights
+                .matmul(kv.values.clone())
+                .swap_dims(1, 2)
+                .reshape([b, n, d]);
+            attended = Some(match attended {
+                Some(t) => t + a,
+                None => a,
+            });
+            weights_sum = Some(match weights_sum {
+                Some(t) => t + heads_summed,
+                None => heads_summed,
+            });
+        }
+        let attended = attended.expect("at least one blend source");
+        let x = self.feed_forward(x + self.out.forward(attended));
+        (x, weights_sum.expect("at least one blend source"))
     }
 }
 
@@ -191,7 +251,9 @@ impl OccupancyDecoder {
             .with_initializer(siren)
             .init(device);
         let blocks = (0..c.occupancy_layers)
-            .map(|_| CrossAttentionBlock::new(d, c.dim_h, c.occupancy_heads, c.ffn_ratio, device))
+            .map(|i| {
+                CrossAttentionBlock::new(i, d, c.dim_h, c.occupancy_heads, c.ffn_ratio, device)
+            })
             .collect();
         let input = 2 * d;
         let mut head = Vec::new();
@@ -243,6 +305,27 @@ impl OccupancyDecoder {
             x = block.forward(x, kv, bias.clone());
         }
         self.head_logits(pe, x)
+    }
+
+    /// Occupancy logits `[B, N]` with every layer's attention blended over `sources`
+    /// (I-Attention), and the part that receives the most attention per point (summed over
+    /// layers and heads) as `[B, N, m]` attention totals.
+    pub fn forward_blend(&self, points: Tensor<3>, sources: &[BlendSource]) -> BlendOutput {
+        let pe = self.encode(points);
+        let mut x = pe.clone();
+        let mut attention: Option<Tensor<3>> = None;
+        for block in &self.blocks {
+            let (next, a) = block.forward_blend(x, sources);
+            x = next;
+            attention = Some(match attention {
+                Some(t) => t + a,
+                None => a,
+            });
+        }
+        BlendOutput {
+            logits: self.head_logits(pe, x),
+            attention: attention.expect("at least one occupancy layer"),
+        }
     }
 
     /// The head MLP on `concat(PE(x), x_T)`: `[B, N]` logits.

@@ -4,6 +4,7 @@
 
 pub mod config;
 pub mod gaussians;
+pub mod invert;
 pub mod layers;
 pub mod losses;
 pub mod metrics;
@@ -11,4 +12,6 @@ pub mod network;
 pub mod train;
 
 pub use config::{DecompositionKind, LossConfig, SpaghettiConfig};
-pub use network::{Parts, Spaghetti};
+pub use invert::{Inversion, InversionConfig, InversionProgress, invert};
+pub use layers::{BlendOutput, BlendSource, KeysValues};
+pub use network::{Parts, Spaghetti, mask_bias};

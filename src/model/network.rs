@@ -2,7 +2,9 @@
 
 use super::config::SpaghettiConfig;
 use super::gaussians::GaussianSet;
-use super::layers::{Decomposition, KeysValues, OccupancyDecoder, set_transformer};
+use super::layers::{
+    BlendOutput, BlendSource, Decomposition, KeysValues, OccupancyDecoder, set_transformer,
+};
 use burn::module::Module;
 use burn::nn::transformer::{TransformerEncoder, TransformerEncoderInput};
 use burn::nn::{Linear, LinearConfig};
@@ -57,8 +59,12 @@ impl Spaghetti {
 
     /// f_a: shape codes `[B, dim_z]` to parts.
     pub fn decompose(&self, z_a: Tensor<2>) -> Parts {
-        let tokens = self.decomposition.tokens(z_a);
-        self.parts_from_tokens(tokens)
+        self.parts_from_tokens(self.tokens(z_a))
+    }
+
+    /// f_a's part tokens `z_b` `[B, m, dim_h]` for shape codes `[B, dim_z]`.
+    pub fn tokens(&self, z_a: Tensor<2>) -> Tensor<3> {
+        self.decomposition.tokens(z_a)
     }
 
     /// Part tokens `z_b` `[B, m, dim_h]` (the inversion's second-stage variables) to parts.
@@ -123,6 +129,12 @@ impl Spaghetti {
         keep: Option<Tensor<2>>,
     ) -> Tensor<2> {
         self.occupancy.forward(points, kv, keep.map(mask_bias))
+    }
+
+    /// f_c with attention blended over several shapes (I-Attention) and per-part attention
+    /// totals; see [`OccupancyDecoder::forward_blend`].
+    pub fn occupancy_blend(&self, points: Tensor<3>, sources: &[BlendSource]) -> BlendOutput {
+        self.occupancy.forward_blend(points, sources)
     }
 
     /// The occupancy decoder (for attention read-outs).

@@ -1,0 +1,161 @@
+//! `spaghetti bench extract`: seconds per edit-to-mesh at 256^3 (coarse-to-fine against dense
+//! evaluation in the same run), for a trained model and for the paper preset's sizes, and
+//! inversion seconds per shape.
+
+use anyhow::{Context, Result};
+use clap::Args;
+use spaghetti::data::dataset::record_path;
+use spaghetti::data::prepare::{PrepareOptions, prepare_one};
+use spaghetti::data::synth::{Category, ProceduralShape};
+use spaghetti::edit::{BUNDLED_MODEL, Coloring, PreparedShape, ShapeModel};
+use spaghetti::geometry::{RefineOptions, extract_coarse_to_fine};
+use spaghetti::mesh_io::write_mesh;
+use spaghetti::model::InversionConfig;
+use spaghetti::model::train::TrainConfig;
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Args)]
+pub struct ExtractArgs {
+    /// Trained checkpoint folder.
+    #[arg(long, default_value = BUNDLED_MODEL)]
+    model: PathBuf,
+    /// Preset whose network sizes are timed untrained on the same queries.
+    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/paper.yaml"))]
+    paper: PathBuf,
+    /// Final cells per axis.
+    #[arg(long, default_value_t = 256)]
+    resolution: u32,
+    /// Cells per axis of the dense first grid.
+    #[arg(long, default_value_t = 32)]
+    coarse: u32,
+    /// Points of the dense-evaluation sample that gives the plain dense rate.
+    #[arg(long, default_value_t = 262_144)]
+    dense_sample: usize,
+    /// Unseen shapes inverted together (0 skips the inversion timing).
+    #[arg(long, default_value_t = 4)]
+    invert: usize,
+}
+
+/// Dense evaluation rate (queries/s) on `count` grid-ordered points of the cube.
+fn dense_rate(model: &ShapeModel, shape: &PreparedShape, count: usize) -> f64 {
+    let n = (count as f64).cbrt().round().max(2.0) as u32;
+    let grid = spaghetti::geometry::GridSpec::cube(n, 1.0);
+    let points: Vec<[f32; 3]> = (0..grid.len() as u32)
+        .map(|i| grid.position(i % n, (i / n) % n, i / (n * n)))
+        .collect();
+    let t = Instant::now();
+    let values = model.occupancy(shape, &points);
+    assert_eq!(values.len(), points.len());
+    points.len() as f64 / t.elapsed().as_secs_f64()
+}
+
+pub fn run(a: ExtractArgs) -> Result<()> {
+    let options = RefineOptions {
+        coarse: a.coarse,
+        resolution: a.resolution,
+        ..RefineOptions::default()
+    };
+    let model = ShapeModel::load(&a.model)?;
+    let set = model.training_shape(0)?;
+    let res = a.resolution;
+    println!(
+        "edit-to-mesh at {res}^3 (coarse {}^3), {}",
+        a.coarse,
+        a.model.display()
+    );
+
+    let t = Instant::now();
+    let shape = model.prepare(&set)?;
+    let prepare_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let mut queries: Vec<[f32; 3]> = Vec::new();
+    let (mesh, stats) = extract_coarse_to_fine(&options, |p| {
+        queries.extend_from_slice(p);
+        model.occupancy(&shape, p)
+    })?;
+    let extract_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let (labelled, _) = model.mesh(&shape, &options, Coloring::Parts)?;
+    let full_s = t.elapsed().as_secs_f64();
+    let label_s = (full_s - extract_s).max(0.0);
+    assert_eq!(labelled.faces.len(), mesh.faces.len());
+    let rate = dense_rate(&model, &shape, a.dense_sample);
+    let c2f_rate = stats.queries as f64 / extract_s;
+    let dense_s = stats.dense_queries as f64 / rate;
+    println!(
+        "  trained ({} parameters)",
+        burn::module::Module::num_params(model.network())
+    );
+    println!(
+        "    queries          {:>10} of {:>10} dense ({:.2}%), {} surface cells, {} faces",
+        stats.queries,
+        stats.dense_queries,
+        100.0 * stats.queries as f64 / stats.dense_queries as f64,
+        stats.surface_cells,
+        mesh.faces.len()
+    );
+    println!(
+        "    seconds          prepare {prepare_s:.3}, extract {extract_s:.2}, part labels {label_s:.2}, total {:.2} per mesh",
+        prepare_s + full_s
+    );
+    println!(
+        "    queries/s        coarse-to-fine {c2f_rate:.0}, plain dense {rate:.0} (ratio {:.2})",
+        c2f_rate / rate
+    );
+    println!(
+        "    dense {res}^3      {dense_s:.1} s estimated from the dense rate: coarse-to-fine is {:.1}x faster",
+        dense_s / (prepare_s + full_s)
+    );
+
+    let paper = TrainConfig::from_yaml_file(&a.paper)?;
+    let big = ShapeModel::untrained(paper, 1);
+    let big_set = big.generate(1, 0).remove(0);
+    let t = Instant::now();
+    let big_shape = big.prepare(&big_set)?;
+    let values = big.occupancy(&big_shape, &queries);
+    let big_s = t.elapsed().as_secs_f64();
+    assert_eq!(values.len(), queries.len());
+    let big_rate = dense_rate(&big, &big_shape, a.dense_sample / 4);
+    println!(
+        "  paper preset, untrained ({} parameters), on the same {} queries",
+        burn::module::Module::num_params(big.network()),
+        queries.len()
+    );
+    println!(
+        "    seconds          {big_s:.2} per mesh (without labels); {:.0} queries/s, plain dense {big_rate:.0}",
+        queries.len() as f64 / big_s
+    );
+
+    if a.invert > 0 {
+        let dir = tempfile_dir()?;
+        let samples = (0..a.invert as u64)
+            .map(|i| {
+                let s = ProceduralShape::generate(Category::Chair, 7, 9000 + i);
+                let path = dir.join(format!("unseen_{i}.ply"));
+                write_mesh(&path, &s.mesh())?;
+                std::fs::write(record_path(&path), serde_json::to_vec(&s.record())?)?;
+                prepare_one(&path, &PrepareOptions::default()).map_err(anyhow::Error::msg)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let names: Vec<String> = (0..a.invert).map(|i| format!("unseen_{i}")).collect();
+        let t = Instant::now();
+        let (_, result) = model.invert(&samples, &names, &InversionConfig::new(), |_| {})?;
+        let s = t.elapsed().as_secs_f64();
+        println!(
+            "  inversion of {} unseen chairs in one batch: {s:.1} s, {:.2} s per shape (steps {} + {})",
+            a.invert,
+            s / a.invert as f64,
+            result.steps[0],
+            result.steps[1]
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
+    Ok(())
+}
+
+fn tempfile_dir() -> Result<PathBuf> {
+    let dir = std::env::temp_dir().join(format!("spaghetti-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    Ok(dir)
+}

@@ -1,0 +1,132 @@
+//! `spaghetti bench network`: the network against its PyTorch peer (`benches/peers/network.py`)
+//! on the same sizes and batch, in one run: decoder inference queries/s and seconds per
+//! training step (forward, backward, Adam), with ratios (greater than 1: we are faster).
+
+use anyhow::{Context, Result};
+use burn::tensor::Device;
+use clap::Args;
+use spaghetti::data::dataset::record_path;
+use spaghetti::data::prepare::{PrepareOptions, prepare_one};
+use spaghetti::data::synth::{Category, ProceduralShape};
+use spaghetti::edit::ShapeModel;
+use spaghetti::geometry::SeededRng;
+use spaghetti::mesh_io::write_mesh;
+use spaghetti::model::train::{TrainConfig, Trainer};
+use spaghetti::peers;
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Args)]
+pub struct NetworkArgs {
+    /// Presets to compare.
+    #[arg(long = "preset", default_values = [
+        concat!(env!("CARGO_MANIFEST_DIR"), "/configs/small.yaml"),
+        concat!(env!("CARGO_MANIFEST_DIR"), "/configs/paper.yaml"),
+    ])]
+    presets: Vec<PathBuf>,
+    /// Decoder queries timed for inference.
+    #[arg(long, default_value_t = 65_536)]
+    queries: usize,
+    /// Shapes per training step (overrides the presets; the paper's 18 x 6000 points is a GPU
+    /// batch).
+    #[arg(long, default_value_t = 4)]
+    batch_shapes: usize,
+    /// Occupancy points per shape and step (overrides the presets).
+    #[arg(long, default_value_t = 6000)]
+    occupancy_points: usize,
+    /// Interior points per shape and step (overrides the presets).
+    #[arg(long, default_value_t = 3000)]
+    interior_points: usize,
+    /// Timed training steps per side (after one warm-up step).
+    #[arg(long, default_value_t = 3)]
+    steps: usize,
+}
+
+pub fn run(a: NetworkArgs) -> Result<()> {
+    let dir = std::env::temp_dir().join(format!("spaghetti-bench-net-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let options = PrepareOptions {
+        interior: a.interior_points,
+        uniform: a.occupancy_points,
+        near: a.occupancy_points,
+        ..PrepareOptions::default()
+    };
+    let data = (0..a.batch_shapes as u64)
+        .map(|i| {
+            let s = ProceduralShape::generate(Category::Chair, 1, i);
+            let path = dir.join(format!("chair_{i}.ply"));
+            write_mesh(&path, &s.mesh())?;
+            std::fs::write(record_path(&path), serde_json::to_vec(&s.record())?)?;
+            prepare_one(&path, &options).map_err(anyhow::Error::msg)
+        })
+        .collect::<Result<Vec<_>>>()?;
+
+    for preset in &a.presets {
+        let mut config = TrainConfig::from_yaml_file(preset)?;
+        config.batch_shapes = a.batch_shapes;
+        config.occupancy_points = a.occupancy_points;
+        config.interior_points = a.interior_points;
+        let json = dir.join("config.json");
+        std::fs::write(&json, serde_json::to_vec(&config)?)?;
+
+        // Ours: inference on one shape with keys/values computed once, then training steps.
+        let model = ShapeModel::untrained(config.clone(), 0);
+        let shape = model.prepare(&model.generate(1, 0).remove(0))?;
+        let mut rng = SeededRng::new(1);
+        let points: Vec<[f32; 3]> = (0..a.queries)
+            .map(|_| {
+                [
+                    rng.range(-1.0, 1.0),
+                    rng.range(-1.0, 1.0),
+                    rng.range(-1.0, 1.0),
+                ]
+            })
+            .collect();
+        model.occupancy(&shape, &points[..a.queries.min(8192)]);
+        let t = Instant::now();
+        model.occupancy(&shape, &points);
+        let ours_inference = a.queries as f64 / t.elapsed().as_secs_f64();
+        let mut trainer = Trainer::new(config, data.len(), &Device::flex().autodiff());
+        trainer.train_step(&data);
+        let t = Instant::now();
+        for _ in 0..a.steps {
+            trainer.train_step(&data);
+        }
+        let ours_step = t.elapsed().as_secs_f64() / a.steps as f64;
+
+        let peer = peers::run_peer_in(
+            ".venv-torch",
+            "network.py",
+            &[
+                json.display().to_string(),
+                "--queries".into(),
+                a.queries.to_string(),
+                "--steps".into(),
+                a.steps.to_string(),
+            ],
+        )?;
+        let num = |k: &str| peer[k].as_f64().unwrap_or(f64::NAN);
+        let (torch_inference, torch_step) = (num("inference_queries_per_s"), num("train_step_s"));
+        println!(
+            "{}: {} parameters (PyTorch {} on {} threads: {})",
+            preset.display(),
+            burn::module::Module::num_params(model.network()),
+            peer["torch"].as_str().unwrap_or("?"),
+            num("threads"),
+            num("parameters")
+        );
+        println!(
+            "  decoder inference  ours {ours_inference:>9.0} queries/s  PyTorch {torch_inference:>9.0} queries/s  ratio {:.2}x",
+            ours_inference / torch_inference
+        );
+        println!(
+            "  training step      ours {ours_step:>9.3} s          PyTorch {torch_step:>9.3} s          ratio {:.2}x  ({} shapes x {} + {} points)",
+            torch_step / ours_step,
+            a.batch_shapes,
+            a.occupancy_points,
+            a.interior_points
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
+    Ok(())
+}

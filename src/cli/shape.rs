@@ -1,0 +1,322 @@
+//! `spaghetti generate | invert | edit`: part sets from the model, written as a part-set file,
+//! a part-coloured mesh and a PNG preview each.
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use glam::Vec3;
+use indicatif::{ProgressBar, ProgressStyle};
+use spaghetti::data::prepare::{PrepareOptions, prepare_one};
+use spaghetti::edit::{
+    self, Affine, BUNDLED_MODEL, Coloring, PartSet, PreparedShape, ShapeModel, select_where,
+};
+use spaghetti::geometry::RefineOptions;
+use spaghetti::mesh_io::{MeshFormat, write_atomically, write_mesh};
+use spaghetti::model::InversionConfig;
+use spaghetti::render;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Where shapes come from and how meshes are written (shared by the shape commands).
+#[derive(Args, Clone)]
+pub struct OutputArgs {
+    /// Checkpoint folder of the model.
+    #[arg(long, default_value = BUNDLED_MODEL)]
+    pub model: PathBuf,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Mesh format: glb, ply or obj.
+    #[arg(long, default_value = "glb")]
+    pub format: String,
+    /// Cells per axis of the exported mesh (a power-of-two multiple of --coarse).
+    #[arg(long, default_value_t = 256)]
+    pub resolution: u32,
+    /// Cells per axis of the first, dense grid.
+    #[arg(long, default_value_t = 32)]
+    pub coarse: u32,
+    /// Pixels of the PNG previews.
+    #[arg(long, default_value_t = 512)]
+    pub preview: u32,
+}
+
+impl OutputArgs {
+    fn refine(&self) -> RefineOptions {
+        RefineOptions {
+            coarse: self.coarse,
+            resolution: self.resolution,
+            ..RefineOptions::default()
+        }
+    }
+
+    fn format(&self) -> Result<&'static str> {
+        match MeshFormat::from_path(Path::new(&format!("x.{}", self.format))) {
+            Some(MeshFormat::Glb) => Ok("glb"),
+            Some(MeshFormat::Ply) => Ok("ply"),
+            Some(MeshFormat::Obj) => Ok("obj"),
+            _ => bail!("--format {}: expected glb, ply or obj", self.format),
+        }
+    }
+}
+
+/// Writes `NAME.spgp`, `NAME.<format>` and `NAME.png` for one shape and prints a summary line.
+fn export(
+    model: &ShapeModel,
+    set: &PartSet,
+    prepared: &PreparedShape,
+    name: &str,
+    o: &OutputArgs,
+    coloring: Coloring,
+) -> Result<()> {
+    let start = Instant::now();
+    let (mesh, stats) = model.mesh(prepared, &o.refine(), coloring)?;
+    if mesh.faces.is_empty() {
+        bail!("{name}: the decoded shape is empty (no surface at level 0)");
+    }
+    write_atomically(&o.out.join(format!("{name}.spgp")), &set.to_bytes())?;
+    let mesh_path = o.out.join(format!("{name}.{}", o.format()?));
+    write_mesh(&mesh_path, &mesh)?;
+    let png = o.out.join(format!("{name}.png"));
+    let image = render::render(&mesh, &render::Camera::default(), o.preview);
+    write_atomically(&png, &image.to_png())?;
+    println!(
+        "{}: {} faces, {} parts, {:.1}% of dense queries, {:.2} s",
+        mesh_path.display(),
+        mesh.faces.len(),
+        set.len(),
+        100.0 * stats.queries as f64 / stats.dense_queries as f64,
+        start.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn load_model(o: &OutputArgs) -> Result<ShapeModel> {
+    let model = ShapeModel::load(&o.model)?;
+    std::fs::create_dir_all(&o.out).with_context(|| format!("creating {}", o.out.display()))?;
+    Ok(model)
+}
+
+/// `spaghetti generate`.
+#[derive(Args)]
+pub struct GenerateArgs {
+    #[command(flatten)]
+    output: OutputArgs,
+    /// Number of shapes.
+    #[arg(long, default_value_t = 8)]
+    count: usize,
+    /// Seed of the latent samples.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+/// Samples new shapes from the fitted latent distribution.
+pub fn generate(a: GenerateArgs) -> Result<()> {
+    let model = load_model(&a.output)?;
+    for set in model.generate(a.count, a.seed) {
+        let name = set.parts[0].origin.shape.clone();
+        export(
+            &model,
+            &set,
+            &model.prepare(&set)?,
+            &name,
+            &a.output,
+            Coloring::Parts,
+        )?;
+    }
+    Ok(())
+}
+
+/// `spaghetti invert`.
+#[derive(Args)]
+pub struct InvertArgs {
+    /// Meshes to fit (OBJ, PLY, OFF, GLB); inverted together as one batch.
+    #[arg(required = true)]
+    meshes: Vec<PathBuf>,
+    #[command(flatten)]
+    output: OutputArgs,
+    /// Seed of the point subsets.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Most steps of stage 1 (shape code on the GMM loss).
+    #[arg(long, default_value_t = 150)]
+    latent_steps: usize,
+    /// Most steps of stage 2 (part codes on occupancy).
+    #[arg(long, default_value_t = 300)]
+    part_steps: usize,
+}
+
+/// Fits part sets to unseen meshes.
+pub fn invert(a: InvertArgs) -> Result<()> {
+    let model = load_model(&a.output)?;
+    let options = PrepareOptions {
+        seed: a.seed,
+        ..PrepareOptions::default()
+    };
+    let samples = a
+        .meshes
+        .iter()
+        .map(|m| prepare_one(m, &options).map_err(anyhow::Error::msg))
+        .collect::<Result<Vec<_>>>()?;
+    let names: Vec<String> = a
+        .meshes
+        .iter()
+        .map(|m| {
+            m.file_stem()
+                .unwrap_or_default()
+                .to_string_lossy()
+                .into_owned()
+        })
+        .collect();
+    let config = InversionConfig::new()
+        .with_seed(a.seed)
+        .with_latent_steps(a.latent_steps)
+        .with_part_steps(a.part_steps);
+    let bar = ProgressBar::new((a.latent_steps + a.part_steps) as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} {elapsed} {msg}")
+            .expect("valid template"),
+    );
+    let start = Instant::now();
+    let (sets, result) = model.invert(&samples, &names, &config, |p| {
+        let done = if p.stage == 1 {
+            p.step
+        } else {
+            a.latent_steps + p.step
+        };
+        bar.set_position(done as u64 + 1);
+        bar.set_message(format!("stage {} loss {:.4}", p.stage, p.loss));
+    })?;
+    bar.finish_and_clear();
+    println!(
+        "inverted {} shapes in {:.1} s (stage 1: {} steps, GMM {:.3}; stage 2: {} steps, loss {:.4})",
+        sets.len(),
+        start.elapsed().as_secs_f64(),
+        result.steps[0],
+        result.losses[0],
+        result.steps[1],
+        result.losses[1]
+    );
+    for ((set, name), s) in sets.iter().zip(&names).zip(&samples) {
+        let prepared = model.prepare(set)?;
+        // Fit on the mesh's own uniform cube samples (winding-number labels).
+        let uniform = &s.points[..s.header.uniform];
+        let truth = &s.labels[..s.header.uniform];
+        let fit = model.occupancy(&prepared, uniform);
+        let (mut inter, mut union) = (0usize, 0usize);
+        for (&l, &t) in fit.iter().zip(truth) {
+            inter += usize::from(l > 0.0 && t == 1);
+            union += usize::from(l > 0.0 || t == 1);
+        }
+        println!(
+            "{name}: IoU {:.3} against the mesh's occupancy at {} cube points",
+            inter as f64 / union.max(1) as f64,
+            uniform.len()
+        );
+        export(&model, set, &prepared, name, &a.output, Coloring::Parts)?;
+    }
+    Ok(())
+}
+
+/// `spaghetti edit`.
+#[derive(Args)]
+pub struct EditArgs {
+    /// The shape to edit: `train:INDEX` (a training shape of the model) or a `.spgp` file.
+    base: String,
+    #[command(flatten)]
+    output: OutputArgs,
+    /// Another shape (same forms as the base) for --swap-below and --interpolate.
+    #[arg(long)]
+    donor: Option<String>,
+    /// Replace the base's parts centred below this height by the donor's parts below it.
+    #[arg(long, allow_hyphen_values = true)]
+    swap_below: Option<f32>,
+    /// Stretch the parts centred below this height vertically, away from this plane.
+    #[arg(long, allow_hyphen_values = true)]
+    stretch_below: Option<f32>,
+    /// Vertical factor of --stretch-below.
+    #[arg(long, default_value_t = 1.3)]
+    factor: f32,
+    /// Move the base towards the donor by attention interpolation (0: base, 1: donor).
+    #[arg(long)]
+    interpolate: Option<f64>,
+    /// Output name.
+    #[arg(long, default_value = "edited")]
+    name: String,
+}
+
+fn load_shape(model: &ShapeModel, spec: &str) -> Result<PartSet> {
+    if let Some(index) = spec.strip_prefix("train:") {
+        let index: usize = index
+            .parse()
+            .with_context(|| format!("{spec}: expected train:INDEX"))?;
+        return Ok(model.training_shape(index)?);
+    }
+    Ok(PartSet::read(Path::new(spec))?)
+}
+
+/// Mixes, stretches and interpolates part sets, writing the inputs and the result.
+pub fn edit(a: EditArgs) -> Result<()> {
+    let o = &a.output;
+    let model = load_model(o)?;
+    let base = load_shape(&model, &a.base)?;
+    let donor = a
+        .donor
+        .as_deref()
+        .map(|d| load_shape(&model, d))
+        .transpose()?;
+    let need_donor = a.swap_below.is_some() || a.interpolate.is_some();
+    let donor = match (donor, need_donor) {
+        (None, true) => bail!("--swap-below and --interpolate need --donor"),
+        (d, _) => d,
+    };
+    export(
+        &model,
+        &base,
+        &model.prepare(&base)?,
+        "base",
+        o,
+        Coloring::Parts,
+    )?;
+    if let Some(d) = &donor {
+        export(&model, d, &model.prepare(d)?, "donor", o, Coloring::Parts)?;
+    }
+    let mut set = base.clone();
+    if let (Some(y), Some(d)) = (a.swap_below, &donor) {
+        let own = select_where(&set, |g| g.mu[1] < y);
+        let taken = select_where(d, |g| g.mu[1] < y);
+        if taken.is_empty() {
+            bail!("--swap-below {y}: the donor has no parts centred below {y}");
+        }
+        edit::replace(&mut set, &own, d, &taken)?;
+        println!(
+            "swapped {} parts for {} of the donor",
+            own.len(),
+            taken.len()
+        );
+    }
+    if let Some(y) = a.stretch_below {
+        let chosen = select_where(&set, |g| g.mu[1] < y);
+        let pivot = Vec3::new(0.0, y, 0.0);
+        let map = Affine::scale(Vec3::new(1.0, a.factor, 1.0), pivot);
+        edit::transform(&mut set, &chosen, &map, false)?;
+        println!("stretched {} parts by {}", chosen.len(), a.factor);
+    }
+    let prepared = match (a.interpolate, &donor) {
+        (Some(alpha), Some(d)) => {
+            if !(0.0..=1.0).contains(&alpha) {
+                bail!("--interpolate {alpha}: alpha must lie in [0, 1]");
+            }
+            let all: Vec<usize> = (0..set.len()).collect();
+            let target = edit::interpolation_target(&set, d, &all)?;
+            model.prepare_blend(&[(&set, 1.0 - alpha), (&target, alpha)])?
+        }
+        _ => model.prepare(&set)?,
+    };
+    export(
+        &model,
+        &set,
+        &prepared,
+        &a.name,
+        o,
+        Coloring::HighlightEdited,
+    )
+}

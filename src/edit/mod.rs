@@ -1,0 +1,15 @@
+//! Part editing: the editable [`PartSet`], a loaded [`ShapeModel`] that decodes, generates and
+//! inverts part sets, and the part operations (transforms, mixing, interpolation targets).
+//!
+//! Architecture invariant: reads checkpoints and part-set files but writes nothing; callers
+//! decide where part sets and meshes go.
+
+pub mod ops;
+pub mod part_set;
+pub mod shape_model;
+
+pub use ops::{
+    Affine, add, centroid, interpolation_target, remove, replace, select_where, transform, twin,
+};
+pub use part_set::{Part, PartOrigin, PartSet, PartSetFileError};
+pub use shape_model::{BUNDLED_MODEL, Coloring, EditError, PreparedShape, ShapeModel};

@@ -1,0 +1,255 @@
+//! [`PartSet`]: the editable form of a shape, and its file format (`.spgp`).
+//!
+//! Layout (little-endian): the 8-byte magic `SPGPART1`, a `u32` header length, a JSON
+//! [`PartSetHeader`], then per part its surface code (`f32 x dim_h`) followed by its Gaussian in
+//! the canonical order `[mu(3), P row-major(9), phi(1), lambda(3)]` (`f32 x 16`).
+
+use crate::geometry::Gaussian;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+const MAGIC: &[u8; 8] = b"SPGPART1";
+const MAX_HEADER: usize = 16 << 20;
+
+/// Where a part came from: a shape and the part's index in it.
+#[derive(Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct PartOrigin {
+    /// Source shape (a training shape, an inverted mesh, a generated seed, a stored name).
+    pub shape: String,
+    /// The part's index in its source shape.
+    pub index: usize,
+}
+
+/// One part: an intrinsic surface code `s_j` and an extrinsic Gaussian.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Part {
+    /// Surface code (`dim_h` floats).
+    pub code: Vec<f32>,
+    /// Where the part is.
+    pub gaussian: Gaussian,
+    /// Where the part came from.
+    pub origin: PartOrigin,
+    /// Whether an edit changed or brought in this part (for highlighting).
+    pub edited: bool,
+}
+
+/// A shape as parts of one model, ready to decode, edit and store.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PartSet {
+    /// Identifier (content hash) of the model whose codes these are.
+    pub model: String,
+    /// Width of every surface code.
+    pub dim_h: usize,
+    /// The parts, in decoding order.
+    pub parts: Vec<Part>,
+}
+
+/// The JSON header of a `.spgp` file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PartSetHeader {
+    /// Format version (1).
+    pub version: u32,
+    /// Model identifier.
+    pub model: String,
+    /// Width of every surface code.
+    pub dim_h: usize,
+    /// Per part: origin and edit flag, in file order.
+    pub parts: Vec<PartHeader>,
+}
+
+/// Per-part fields of [`PartSetHeader`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PartHeader {
+    /// Where the part came from.
+    pub origin: PartOrigin,
+    /// Whether an edit touched it.
+    pub edited: bool,
+}
+
+/// Why a part-set file cannot be read.
+#[derive(Debug, thiserror::Error)]
+#[error("{path}: {problem}")]
+pub struct PartSetFileError {
+    /// The file.
+    pub path: String,
+    /// What is wrong.
+    pub problem: String,
+}
+
+impl PartSet {
+    /// Number of parts.
+    pub fn len(&self) -> usize {
+        self.parts.len()
+    }
+
+    /// True without parts.
+    pub fn is_empty(&self) -> bool {
+        self.parts.is_empty()
+    }
+
+    /// Surface codes, row-major `[parts, dim_h]`.
+    pub fn codes(&self) -> Vec<f32> {
+        self.parts
+            .iter()
+            .flat_map(|p| p.code.iter().copied())
+            .collect()
+    }
+
+    /// Gaussians in canonical order, row-major `[parts, 16]`.
+    pub fn canonical_gaussians(&self) -> Vec<f32> {
+        self.parts
+            .iter()
+            .flat_map(|p| p.gaussian.to_canonical())
+            .collect()
+    }
+
+    /// Marks every part as not edited.
+    pub fn clear_edited(&mut self) {
+        for p in &mut self.parts {
+            p.edited = false;
+        }
+    }
+
+    /// Serialises to the `.spgp` layout.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let header = PartSetHeader {
+            version: 1,
+            model: self.model.clone(),
+            dim_h: self.dim_h,
+            parts: self
+                .parts
+                .iter()
+                .map(|p| PartHeader {
+                    origin: p.origin.clone(),
+                    edited: p.edited,
+                })
+                .collect(),
+        };
+        let json = serde_json::to_vec(&header).expect("a part-set header serialises");
+        let mut out = Vec::with_capacity(12 + json.len() + self.len() * 4 * (self.dim_h + 16));
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&(json.len() as u32).to_le_bytes());
+        out.extend_from_slice(&json);
+        for p in &self.parts {
+            for x in p.code.iter().chain(&p.gaussian.to_canonical()) {
+                out.extend_from_slice(&x.to_le_bytes());
+            }
+        }
+        out
+    }
+
+    /// Parses the `.spgp` layout; `path` names the source in errors.
+    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self, PartSetFileError> {
+        let fail = |problem: String| PartSetFileError {
+            path: path.display().to_string(),
+            problem,
+        };
+        if bytes.len() < 12 || &bytes[..8] != MAGIC {
+            return Err(fail("not a part-set file (magic SPGPART1 missing)".into()));
+        }
+        let len = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes")) as usize;
+        if len > MAX_HEADER || 12 + len > bytes.len() {
+            return Err(fail(format!("header length {len} exceeds the file")));
+        }
+        let header: PartSetHeader = serde_json::from_slice(&bytes[12..12 + len])
+            .map_err(|e| fail(format!("header: {e}")))?;
+        if header.version != 1 {
+            return Err(fail(format!("unsupported version {}", header.version)));
+        }
+        let per_part = header.dim_h + 16;
+        let body = &bytes[12 + len..];
+        let expected = header.parts.len() * per_part * 4;
+        if body.len() != expected {
+            return Err(fail(format!(
+                "{} parts of {} floats need {expected} bytes after the header, found {}",
+                header.parts.len(),
+                per_part,
+                body.len()
+            )));
+        }
+        let floats: Vec<f32> = body
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+            .collect();
+        if let Some(i) = floats.iter().position(|x| !x.is_finite()) {
+            return Err(fail(format!("value {i} of the part data is not finite")));
+        }
+        let parts = header
+            .parts
+            .into_iter()
+            .zip(floats.chunks_exact(per_part))
+            .map(|(h, f)| {
+                let g: [f32; 16] = f[header.dim_h..].try_into().expect("16 floats");
+                Part {
+                    code: f[..header.dim_h].to_vec(),
+                    gaussian: Gaussian::from_canonical(&g),
+                    origin: h.origin,
+                    edited: h.edited,
+                }
+            })
+            .collect();
+        Ok(Self {
+            model: header.model,
+            dim_h: header.dim_h,
+            parts,
+        })
+    }
+
+    /// Reads a `.spgp` file.
+    pub fn read(path: &Path) -> Result<Self, PartSetFileError> {
+        let bytes = std::fs::read(path).map_err(|e| PartSetFileError {
+            path: path.display().to_string(),
+            problem: e.to_string(),
+        })?;
+        Self::from_bytes(&bytes, path)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> PartSet {
+        let parts = (0..3)
+            .map(|i| Part {
+                code: vec![i as f32, 0.5, -1.0, 2.0],
+                gaussian: Gaussian::from_raw(&[
+                    1.0, 0.1, 0.0, 0.0, 1.0, 0.2, 0.3, 0.0, 1.0, 0.2, 0.3, 0.4, 0.1, i as f32, 0.0,
+                    0.3,
+                ]),
+                origin: PartOrigin {
+                    shape: format!("chair_{i}"),
+                    index: 2 * i,
+                },
+                edited: i == 1,
+            })
+            .collect();
+        PartSet {
+            model: "abc".into(),
+            dim_h: 4,
+            parts,
+        }
+    }
+
+    #[test]
+    fn round_trips_through_bytes() {
+        let set = sample();
+        let back = PartSet::from_bytes(&set.to_bytes(), Path::new("x.spgp")).unwrap();
+        assert_eq!(back, set);
+    }
+
+    #[test]
+    fn truncated_or_foreign_files_are_refused_with_the_path() {
+        let bytes = sample().to_bytes();
+        for bad in [
+            &bytes[..bytes.len() - 3],
+            &bytes[..10],
+            b"SPGSAMP1aaaaaaaa".as_slice(),
+        ] {
+            let err = PartSet::from_bytes(bad, Path::new("in/x.spgp")).unwrap_err();
+            assert!(err.to_string().starts_with("in/x.spgp: "), "{err}");
+        }
+    }
+}

@@ -1,0 +1,452 @@
+//! [`ShapeModel`]: a trained model loaded for editing: part sets from training shapes,
+//! generation and inversion, and decoding part sets (or attention blends of them) to occupancy,
+//! part labels and meshes.
+
+use super::part_set::{Part, PartOrigin, PartSet};
+use crate::checkpoint::{CheckpointError, LatentDistribution, load_checkpoint};
+use crate::data::samples::ShapeSamples;
+use crate::geometry::{
+    ExtractionStats, Gaussian, RefineOptions, SeededRng, TriMesh, extract_coarse_to_fine,
+    part_color,
+};
+use crate::model::train::TrainConfig;
+use crate::model::{
+    BlendSource, Inversion, InversionConfig, InversionProgress, Parts, Spaghetti, invert,
+};
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use rayon::prelude::*;
+use sha2::{Digest, Sha256};
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+/// Points per decoder call: large enough to amortise per-call overhead, small enough that a
+/// chunk's activations stay in cache-friendly sizes.
+const CHUNK: usize = 4096;
+
+/// The bundled model's folder (a checkpoint committed with the sources).
+pub const BUNDLED_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/chairs-small");
+
+/// Why an edit or decode cannot run.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum EditError {
+    /// The part set was made with another model.
+    #[error("part set belongs to model {found}, not to the loaded model {expected}")]
+    ModelMismatch {
+        /// The loaded model.
+        expected: String,
+        /// The part set's model.
+        found: String,
+    },
+    /// A part set without parts cannot be decoded.
+    #[error("part set has no parts")]
+    Empty,
+    /// Surface codes of the wrong width.
+    #[error("part codes have width {found}, the model expects {expected}")]
+    CodeWidth {
+        /// The model's `dim_h`.
+        expected: usize,
+        /// The part set's width.
+        found: usize,
+    },
+    /// Blended part sets must have the same number of parts.
+    #[error("attention blend needs equal part counts, got {0:?}")]
+    BlendMismatch(Vec<usize>),
+    /// An index outside the part set or training set.
+    #[error("index {index} is out of range (there are {len})")]
+    OutOfRange {
+        /// The bad index.
+        index: usize,
+        /// How many there are.
+        len: usize,
+    },
+    /// Invalid extraction options.
+    #[error(transparent)]
+    Refine(#[from] crate::geometry::extraction::RefineOptionsError),
+}
+
+/// A part set (or an attention blend of several) ready to decode: keys and values of every
+/// occupancy layer computed once.
+pub struct PreparedShape {
+    sources: Vec<BlendSource>,
+    parts: usize,
+    edited: Vec<bool>,
+    names: Vec<String>,
+}
+
+impl PreparedShape {
+    /// Number of parts (labels are indices below this).
+    pub fn parts(&self) -> usize {
+        self.parts
+    }
+}
+
+/// How exported meshes are coloured.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Coloring {
+    /// One colour per part.
+    #[default]
+    Parts,
+    /// Part colours for edited parts, grey for the rest.
+    HighlightEdited,
+    /// No colours (labels are still stored per face).
+    None,
+}
+
+/// A trained model loaded for editing.
+pub struct ShapeModel {
+    id: String,
+    dir: PathBuf,
+    config: TrainConfig,
+    network: Spaghetti,
+    latents: Vec<f32>,
+    shapes: Vec<String>,
+    distribution: LatentDistribution,
+    device: Device,
+    trainable: OnceLock<Spaghetti>,
+}
+
+impl ShapeModel {
+    /// Loads a checkpoint folder for editing; the model's identifier is the SHA-256 of its
+    /// weights file.
+    pub fn load(dir: &Path) -> Result<Self, CheckpointError> {
+        let device = Device::flex();
+        let ckpt = load_checkpoint(dir, &device)?;
+        let weights = dir.join("model.bpk");
+        let bytes = std::fs::read(&weights).map_err(|e| CheckpointError {
+            path: weights.clone(),
+            message: e.to_string(),
+        })?;
+        let id = hex::encode(Sha256::digest(&bytes));
+        let latents = ckpt
+            .latents
+            .codes
+            .val()
+            .into_data()
+            .try_into_vec::<f32>()
+            .expect("f32 latent table");
+        Ok(Self {
+            id,
+            dir: dir.to_path_buf(),
+            config: ckpt.config,
+            network: ckpt.model,
+            latents,
+            shapes: ckpt.shapes,
+            distribution: ckpt.distribution,
+            device,
+            trainable: OnceLock::new(),
+        })
+    }
+
+    /// A model with fresh random weights (seeded) and a standard-normal latent distribution
+    /// scaled like the latent initialisation: for benchmarks of network sizes that have no
+    /// trained checkpoint.
+    pub fn untrained(config: TrainConfig, seed: u64) -> Self {
+        let device = Device::flex();
+        device.seed(seed);
+        let network = Spaghetti::new(&config.model, &device);
+        let d = config.model.dim_z;
+        let mut covariance = vec![0.0; d * d];
+        for i in 0..d {
+            covariance[i * d + i] = 1.0 / d as f64;
+        }
+        Self {
+            id: format!("untrained-{seed}"),
+            dir: PathBuf::new(),
+            config,
+            network,
+            latents: Vec::new(),
+            shapes: Vec::new(),
+            distribution: LatentDistribution {
+                mean: vec![0.0; d],
+                covariance,
+            },
+            device,
+            trainable: OnceLock::new(),
+        }
+    }
+
+    /// Loads the bundled model ([`BUNDLED_MODEL`]).
+    pub fn bundled() -> Result<Self, CheckpointError> {
+        Self::load(Path::new(BUNDLED_MODEL))
+    }
+
+    /// The model identifier (SHA-256 of the weights, hex).
+    pub fn id(&self) -> &str {
+        &self.id
+    }
+
+    /// The checkpoint folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The training config (network sizes and losses).
+    pub fn config(&self) -> &TrainConfig {
+        &self.config
+    }
+
+    /// The training shapes' sample files, in latent order.
+    pub fn training_shapes(&self) -> &[String] {
+        &self.shapes
+    }
+
+    /// The network.
+    pub fn network(&self) -> &Spaghetti {
+        &self.network
+    }
+
+    fn dim_z(&self) -> usize {
+        self.config.model.dim_z
+    }
+
+    /// The part set of training shape `index`.
+    pub fn training_shape(&self, index: usize) -> Result<PartSet, EditError> {
+        let d = self.dim_z();
+        if index >= self.shapes.len() {
+            return Err(EditError::OutOfRange {
+                index,
+                len: self.shapes.len(),
+            });
+        }
+        let name = self.shapes[index].trim_end_matches(".spgs").to_string();
+        Ok(self
+            .from_shape_codes(&self.latents[index * d..(index + 1) * d], &[name])
+            .remove(0))
+    }
+
+    /// Part sets for shape codes `z_a` (row-major, one row of `dim_z` per name).
+    pub fn from_shape_codes(&self, codes: &[f32], names: &[String]) -> Vec<PartSet> {
+        let z = Tensor::<2>::from_data(
+            TensorData::new(codes.to_vec(), [names.len(), self.dim_z()]),
+            &self.device,
+        );
+        self.part_sets(&self.network.decompose(z), names)
+    }
+
+    /// `count` new shapes from the fitted latent distribution, reproducible by `seed`.
+    pub fn generate(&self, count: usize, seed: u64) -> Vec<PartSet> {
+        let mut rng = SeededRng::new(seed);
+        let codes: Vec<f32> = (0..count)
+            .flat_map(|_| self.distribution.sample(&mut rng))
+            .collect();
+        let names: Vec<String> = (0..count)
+            .map(|i| format!("generated-s{seed}-{i}"))
+            .collect();
+        self.from_shape_codes(&codes, &names)
+    }
+
+    /// Inverts prepared samples of unseen shapes (one batch), named by `names`, starting from
+    /// the mean of the fitted latent distribution.
+    pub fn invert(
+        &self,
+        samples: &[ShapeSamples],
+        names: &[String],
+        config: &InversionConfig,
+        progress: impl FnMut(InversionProgress),
+    ) -> Result<(Vec<PartSet>, Inversion), CheckpointError> {
+        let device = Device::flex().autodiff();
+        let network = match self.trainable.get() {
+            Some(n) => n,
+            None => {
+                let ckpt = load_checkpoint(&self.dir, &device)?;
+                self.trainable.get_or_init(|| ckpt.model)
+            }
+        };
+        let start: Vec<f32> = self.distribution.mean.iter().map(|&x| x as f32).collect();
+        let result = invert(network, &start, samples, config, &device, progress);
+        Ok((self.part_sets(&result.parts, names), result))
+    }
+
+    fn part_sets(&self, parts: &Parts, names: &[String]) -> Vec<PartSet> {
+        let [b, m, dim_h] = parts.codes.dims();
+        let codes = to_vec(parts.codes.clone());
+        let gaussians = to_vec(parts.gaussians.canonical());
+        (0..b)
+            .map(|s| PartSet {
+                model: self.id.clone(),
+                dim_h,
+                parts: (0..m)
+                    .map(|j| {
+                        let at = s * m + j;
+                        let g: [f32; 16] = gaussians[16 * at..16 * at + 16]
+                            .try_into()
+                            .expect("16 floats");
+                        Part {
+                            code: codes[dim_h * at..dim_h * (at + 1)].to_vec(),
+                            gaussian: Gaussian::from_canonical(&g),
+                            origin: PartOrigin {
+                                shape: names[s].clone(),
+                                index: j,
+                            },
+                            edited: false,
+                        }
+                    })
+                    .collect(),
+            })
+            .collect()
+    }
+
+    fn check(&self, set: &PartSet) -> Result<(), EditError> {
+        if set.model != self.id {
+            return Err(EditError::ModelMismatch {
+                expected: self.id.clone(),
+                found: set.model.clone(),
+            });
+        }
+        if set.is_empty() {
+            return Err(EditError::Empty);
+        }
+        if set.dim_h != self.config.model.dim_h {
+            return Err(EditError::CodeWidth {
+                expected: self.config.model.dim_h,
+                found: set.dim_h,
+            });
+        }
+        Ok(())
+    }
+
+    /// Runs the mixing network and computes keys and values for one part set.
+    pub fn prepare(&self, set: &PartSet) -> Result<PreparedShape, EditError> {
+        self.prepare_blend(&[(set, 1.0)])
+    }
+
+    /// Prepares an attention blend (I-Attention): every cross-attention layer attends to each
+    /// set with its weight. Sets with weight zero are skipped, so a blend with weights 1 and 0
+    /// decodes exactly as the first set alone. Labels refer to the first set's parts.
+    pub fn prepare_blend(&self, sets: &[(&PartSet, f64)]) -> Result<PreparedShape, EditError> {
+        let counts: Vec<usize> = sets.iter().map(|(s, _)| s.len()).collect();
+        if counts.windows(2).any(|w| w[0] != w[1]) {
+            return Err(EditError::BlendMismatch(counts));
+        }
+        let first = sets.first().ok_or(EditError::Empty)?.0;
+        let mut sources = Vec::new();
+        for &(set, weight) in sets {
+            self.check(set)?;
+            if weight == 0.0 {
+                continue;
+            }
+            let m = set.len();
+            let codes = Tensor::<3>::from_data(
+                TensorData::new(set.codes(), [1, m, set.dim_h]),
+                &self.device,
+            );
+            let gaussians =
+                crate::model::gaussians::GaussianSet::from_canonical(Tensor::from_data(
+                    TensorData::new(set.canonical_gaussians(), [1, m, 16]),
+                    &self.device,
+                ));
+            let contextual = self.network.mix(codes, &gaussians, None);
+            sources.push(BlendSource {
+                kv: self.network.keys_values(contextual),
+                bias: None,
+                weight,
+            });
+        }
+        if sources.is_empty() {
+            return Err(EditError::Empty);
+        }
+        Ok(PreparedShape {
+            sources,
+            parts: first.len(),
+            edited: sets.iter().fold(vec![false; first.len()], |acc, (s, w)| {
+                acc.iter()
+                    .zip(&s.parts)
+                    .map(|(&a, p)| a || (*w > 0.0 && p.edited))
+                    .collect()
+            }),
+            names: first
+                .parts
+                .iter()
+                .map(|p| format!("{}#{}", p.origin.shape, p.origin.index))
+                .collect(),
+        })
+    }
+
+    fn points_tensor(&self, points: &[[f32; 3]]) -> Tensor<3> {
+        let flat: Vec<f32> = points.iter().flatten().copied().collect();
+        Tensor::from_data(TensorData::new(flat, [1, points.len(), 3]), &self.device)
+    }
+
+    /// Occupancy logits (inside where positive) at `points`.
+    pub fn occupancy(&self, shape: &PreparedShape, points: &[[f32; 3]]) -> Vec<f32> {
+        points
+            .par_chunks(CHUNK)
+            .map(|chunk| {
+                let p = self.points_tensor(chunk);
+                let logits = match shape.sources.as_slice() {
+                    [single] => self.network.occupancy(p, &single.kv, None),
+                    many => self.network.occupancy_blend(p, many).logits,
+                };
+                to_vec(logits)
+            })
+            .collect::<Vec<_>>()
+            .concat()
+    }
+
+    /// For each point, the part that receives the most attention summed over layers and heads.
+    pub fn dominant_parts(&self, shape: &PreparedShape, points: &[[f32; 3]]) -> Vec<u16> {
+        points
+            .par_chunks(CHUNK)
+            .map(|chunk| {
+                let out = self
+                    .network
+                    .occupancy_blend(self.points_tensor(chunk), &shape.sources);
+                let best: Tensor<3, Int> = out.attention.argmax(2);
+                best.into_data()
+                    .convert::<i64>()
+                    .try_into_vec::<i64>()
+                    .expect("int labels")
+                    .into_iter()
+                    .map(|j| j as u16)
+                    .collect::<Vec<_>>()
+            })
+            .collect::<Vec<_>>()
+            .concat()
+    }
+
+    /// Extracts the surface coarse-to-fine, labels every vertex with its dominant part (faces
+    /// take the label most of their vertices carry) and colours it.
+    pub fn mesh(
+        &self,
+        shape: &PreparedShape,
+        options: &RefineOptions,
+        coloring: Coloring,
+    ) -> Result<(TriMesh, ExtractionStats), EditError> {
+        let (mut mesh, stats) = extract_coarse_to_fine(options, |p| self.occupancy(shape, p))?;
+        if mesh.faces.is_empty() {
+            return Ok((mesh, stats));
+        }
+        let labels = self.dominant_parts(shape, &mesh.positions);
+        mesh.face_parts = Some(
+            mesh.faces
+                .iter()
+                .map(|f| {
+                    let [a, b, c] = f.map(|v| labels[v as usize]);
+                    if b == c { b } else { a }
+                })
+                .collect(),
+        );
+        mesh.part_names = shape.names.clone();
+        mesh.colors = match coloring {
+            Coloring::None => None,
+            Coloring::Parts => Some(labels.iter().map(|&l| part_color(l)).collect()),
+            Coloring::HighlightEdited => Some(
+                labels
+                    .iter()
+                    .map(|&l| {
+                        if shape.edited[l as usize] {
+                            part_color(l)
+                        } else {
+                            [0.72, 0.72, 0.72]
+                        }
+                    })
+                    .collect(),
+            ),
+        };
+        Ok((mesh, stats))
+    }
+}
+
+fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().try_into_vec::<f32>().expect("f32 tensor")
+}

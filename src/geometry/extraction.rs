@@ -1,0 +1,374 @@
+//! Coarse-to-fine surface extraction from an implicit function evaluated in batches.
+//!
+//! A dense coarse grid is evaluated first. At every level the cells the surface crosses
+//! (corner values straddle the level) are found and the surface is *followed*: a crossing
+//! cell face leads to the neighbour behind it, which is evaluated and added, until every piece
+//! of surface seen is closed. Those cells (optionally dilated by a margin) are split in eight
+//! for the next level. At the target resolution the crossing cells go to the sparse marching
+//! cubes, so the mesh is identical to dense marching cubes at the same resolution whenever the
+//! coarse grid sees every piece of surface; a piece that fits between coarse samples (a
+//! feature thinner than about one coarse cell) can be missed.
+
+use super::marching_cubes::{GridSpec, extract_cells};
+use super::mesh::TriMesh;
+use rustc_hash::{FxHashMap, FxHashSet};
+
+/// Grid sizes of a coarse-to-fine extraction.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RefineOptions {
+    /// Cells per axis of the dense first grid.
+    pub coarse: u32,
+    /// Cells per axis of the final grid: `coarse` times a power of two.
+    pub resolution: u32,
+    /// The grid covers `[-half, half]^3`.
+    pub half: f32,
+    /// Iso-level; inside is `value > level`.
+    pub level: f32,
+    /// Neighbouring cells added around every crossing cell before it is split (the surface is
+    /// also followed across cell faces at every level, so 0 already closes every surface piece
+    /// that the coarser level saw).
+    pub margin: u32,
+}
+
+impl Default for RefineOptions {
+    /// 256^3 cells over `[-1, 1]^3`, refined from 32^3 without margin, level 0.
+    fn default() -> Self {
+        Self {
+            coarse: 32,
+            resolution: 256,
+            half: 1.0,
+            level: 0.0,
+            margin: 0,
+        }
+    }
+}
+
+/// What an extraction evaluated.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ExtractionStats {
+    /// Points evaluated.
+    pub queries: usize,
+    /// Points a dense grid at the final resolution would evaluate.
+    pub dense_queries: usize,
+    /// Crossing cells at the final resolution.
+    pub surface_cells: usize,
+}
+
+/// Why options cannot be used.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error("resolution {resolution} must be coarse ({coarse}) times a power of two, both >= 2")]
+pub struct RefineOptionsError {
+    coarse: u32,
+    resolution: u32,
+}
+
+impl RefineOptions {
+    /// Number of doublings from the coarse grid to the final one.
+    pub fn doublings(&self) -> Result<u32, RefineOptionsError> {
+        let err = RefineOptionsError {
+            coarse: self.coarse,
+            resolution: self.resolution,
+        };
+        if self.coarse < 2
+            || self.resolution < self.coarse
+            || !self.resolution.is_multiple_of(self.coarse)
+        {
+            return Err(err);
+        }
+        let ratio = self.resolution / self.coarse;
+        if ratio.is_power_of_two() {
+            Ok(ratio.trailing_zeros())
+        } else {
+            Err(err)
+        }
+    }
+
+    /// The final grid.
+    pub fn grid(&self) -> GridSpec {
+        GridSpec::cube(self.resolution + 1, self.half)
+    }
+}
+
+/// Sample values of one extraction, keyed by final-grid sample coordinates.
+struct Samples<F> {
+    values: FxHashMap<u64, f32>,
+    side: u64,
+    grid: GridSpec,
+    eval: F,
+    queries: usize,
+    level: f32,
+}
+
+impl<F: FnMut(&[[f32; 3]]) -> Vec<f32>> Samples<F> {
+    fn key(&self, [i, j, k]: [u32; 3]) -> u64 {
+        u64::from(i) + self.side * (u64::from(j) + self.side * u64::from(k))
+    }
+
+    fn inside(&self, p: [u32; 3]) -> bool {
+        self.values[&self.key(p)] > self.level
+    }
+
+    /// Evaluates every corner of `cells` (size `step`) not evaluated yet, in one batch.
+    fn fill(&mut self, cells: &[[u32; 3]], step: u32) {
+        let mut missing: FxHashSet<[u32; 3]> = FxHashSet::default();
+        for &[i, j, k] in cells {
+            for c in 0..8u32 {
+                let p = [
+                    i + (c & 1) * step,
+                    j + ((c >> 1) & 1) * step,
+                    k + (c >> 2) * step,
+                ];
+                if !self.values.contains_key(&self.key(p)) {
+                    missing.insert(p);
+                }
+            }
+        }
+        let mut missing: Vec<[u32; 3]> = missing.into_iter().collect();
+        missing.sort_unstable_by_key(|&[i, j, k]| (k, j, i));
+        let positions: Vec<[f32; 3]> = missing
+            .iter()
+            .map(|&[i, j, k]| self.grid.position(i, j, k))
+            .collect();
+        let out = (self.eval)(&positions);
+        assert_eq!(out.len(), missing.len(), "one value per point");
+        self.queries += missing.len();
+        for (p, v) in missing.into_iter().zip(out) {
+            let key = self.key(p);
+            self.values.insert(key, v);
+        }
+    }
+
+    fn crossing(&self, [i, j, k]: [u32; 3], step: u32) -> bool {
+        let first = self.inside([i, j, k]);
+        (1..8u32).any(|c| {
+            self.inside([
+                i + (c & 1) * step,
+                j + ((c >> 1) & 1) * step,
+                k + (c >> 2) * step,
+            ]) != first
+        })
+    }
+
+    /// The crossing cells among `cells`, completed by following the surface: a face whose
+    /// corners straddle the level is shared with a neighbour that the surface must cross too,
+    /// so neighbours are added (and evaluated) until no crossing face leads outside the set.
+    fn follow_surface(&mut self, cells: Vec<[u32; 3]>, step: u32, n: u32) -> Vec<[u32; 3]> {
+        self.fill(&cells, step);
+        let mut seen: FxHashSet<[u32; 3]> = cells.iter().copied().collect();
+        let mut wave: Vec<[u32; 3]> = cells;
+        let mut crossing = Vec::new();
+        while !wave.is_empty() {
+            let found: Vec<[u32; 3]> = wave
+                .into_iter()
+                .filter(|&c| self.crossing(c, step))
+                .collect();
+            let mut next = Vec::new();
+            for &cell in &found {
+                for (axis, high) in (0..3).flat_map(|a| [(a, false), (a, true)]) {
+                    if !self.face_straddles(cell, step, axis, high) {
+                        continue;
+                    }
+                    let c = cell[axis];
+                    let moved = if high {
+                        c.checked_add(step).filter(|&x| x < n)
+                    } else {
+                        c.checked_sub(step)
+                    };
+                    if let Some(x) = moved {
+                        let mut neighbour = cell;
+                        neighbour[axis] = x;
+                        if seen.insert(neighbour) {
+                            next.push(neighbour);
+                        }
+                    }
+                }
+            }
+            crossing.extend(found);
+            self.fill(&next, step);
+            wave = next;
+        }
+        crossing.sort_unstable_by_key(|&[i, j, k]| (k, j, i));
+        crossing
+    }
+
+    /// Whether the face of `cell` normal to `axis` (low or high side) has corners on both sides.
+    fn face_straddles(&self, cell: [u32; 3], step: u32, axis: usize, high: bool) -> bool {
+        let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+        let corner = |a: u32, b: u32| {
+            let mut p = cell;
+            if high {
+                p[axis] += step;
+            }
+            p[u] += a * step;
+            p[v] += b * step;
+            self.inside(p)
+        };
+        let first = corner(0, 0);
+        [(1, 0), (0, 1), (1, 1)]
+            .iter()
+            .any(|&(a, b)| corner(a, b) != first)
+    }
+}
+
+/// Extracts the surface `value = level` of a function evaluated in batches by `eval` (one value
+/// per point, in order). Faces are oriented outward, as [`extract_cells`].
+pub fn extract_coarse_to_fine(
+    options: &RefineOptions,
+    eval: impl FnMut(&[[f32; 3]]) -> Vec<f32>,
+) -> Result<(TriMesh, ExtractionStats), RefineOptionsError> {
+    let doublings = options.doublings()?;
+    let grid = options.grid();
+    let n = options.resolution;
+    let mut samples = Samples {
+        values: FxHashMap::default(),
+        side: u64::from(n) + 1,
+        grid,
+        eval,
+        queries: 0,
+        level: options.level,
+    };
+    // Cells are named by their lowest corner in final-grid sample coordinates.
+    let mut step = n / options.coarse;
+    let mut cells: Vec<[u32; 3]> = (0..options.coarse)
+        .flat_map(|k| {
+            (0..options.coarse)
+                .flat_map(move |j| (0..options.coarse).map(move |i| [i * step, j * step, k * step]))
+        })
+        .collect();
+    let mut surface = samples.follow_surface(cells, step, n);
+    for _ in 0..doublings {
+        let active = dilate(&surface, step, n, options.margin);
+        step /= 2;
+        cells = active
+            .iter()
+            .flat_map(|&[i, j, k]| {
+                (0..8u32).map(move |c| {
+                    [
+                        i + (c & 1) * step,
+                        j + ((c >> 1) & 1) * step,
+                        k + (c >> 2) * step,
+                    ]
+                })
+            })
+            .collect();
+        surface = samples.follow_surface(cells, step, n);
+    }
+    let stats = ExtractionStats {
+        queries: samples.queries,
+        dense_queries: grid.len(),
+        surface_cells: surface.len(),
+    };
+    let mesh = extract_cells(
+        &grid,
+        surface.iter().copied(),
+        |i, j, k| samples.values[&samples.key([i, j, k])],
+        options.level,
+    );
+    Ok((mesh, stats))
+}
+
+/// `cells` (lowest corners, `step` apart) plus every cell within `margin` cells of one, kept
+/// inside the grid of `n` cells per axis; sorted and without repeats.
+fn dilate(cells: &[[u32; 3]], step: u32, n: u32, margin: u32) -> Vec<[u32; 3]> {
+    let mut out: FxHashSet<[u32; 3]> = FxHashSet::default();
+    let m = i64::from(margin);
+    let last = i64::from(n) - i64::from(step);
+    for &[i, j, k] in cells {
+        for dk in -m..=m {
+            for dj in -m..=m {
+                for di in -m..=m {
+                    let p = [(i, di), (j, dj), (k, dk)]
+                        .map(|(c, d)| i64::from(c) + d * i64::from(step));
+                    if p.iter().all(|&c| (0..=last).contains(&c)) {
+                        out.insert(p.map(|c| c as u32));
+                    }
+                }
+            }
+        }
+    }
+    let mut out: Vec<[u32; 3]> = out.into_iter().collect();
+    out.sort_unstable_by_key(|&[i, j, k]| (k, j, i));
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::marching_cubes::marching_cubes;
+
+    /// A sphere and a thin bar (1.3 coarse cells thick) as a signed function.
+    fn shape(p: [f32; 3]) -> f32 {
+        let sphere = 0.5 - (p[0] * p[0] + (p[1] - 0.2).powi(2) + p[2] * p[2]).sqrt();
+        let bar = 0.04
+            - p[0]
+                .abs()
+                .max((p[1] + 0.5).abs() - 0.3)
+                .max((p[2] - 0.1).abs());
+        sphere.max(bar)
+    }
+
+    #[test]
+    fn equals_dense_marching_cubes_with_far_fewer_queries() {
+        let options = RefineOptions {
+            coarse: 32,
+            resolution: 128,
+            ..RefineOptions::default()
+        };
+        let (mesh, stats) =
+            extract_coarse_to_fine(&options, |pts| pts.iter().map(|&p| shape(p)).collect())
+                .unwrap();
+        let grid = options.grid();
+        let dense = marching_cubes(&grid.sample(shape), &grid, 0.0);
+        assert_eq!(mesh, dense);
+        assert!(mesh.is_watertight());
+        assert!(
+            stats.queries * 10 < stats.dense_queries,
+            "{} of {}",
+            stats.queries,
+            stats.dense_queries
+        );
+    }
+
+    #[test]
+    fn at_256_it_equals_dense_with_under_three_percent_of_the_queries() {
+        let options = RefineOptions::default();
+        let (mesh, stats) =
+            extract_coarse_to_fine(&options, |pts| pts.iter().map(|&p| shape(p)).collect())
+                .unwrap();
+        let grid = options.grid();
+        assert_eq!(mesh, marching_cubes(&grid.sample(shape), &grid, 0.0));
+        assert!(
+            stats.queries * 100 < 3 * stats.dense_queries,
+            "{} of {}",
+            stats.queries,
+            stats.dense_queries
+        );
+    }
+
+    #[test]
+    fn rejects_resolutions_that_are_not_doublings() {
+        for (coarse, resolution) in [(32, 96), (0, 64), (64, 32)] {
+            let options = RefineOptions {
+                coarse,
+                resolution,
+                ..RefineOptions::default()
+            };
+            assert!(extract_coarse_to_fine(&options, |p| vec![0.0; p.len()]).is_err());
+        }
+    }
+
+    #[test]
+    fn a_coarse_only_extraction_is_dense() {
+        let options = RefineOptions {
+            coarse: 24,
+            resolution: 24,
+            ..RefineOptions::default()
+        };
+        let (mesh, stats) =
+            extract_coarse_to_fine(&options, |pts| pts.iter().map(|&p| shape(p)).collect())
+                .unwrap();
+        assert_eq!(stats.queries, stats.dense_queries);
+        let grid = options.grid();
+        assert_eq!(mesh, marching_cubes(&grid.sample(shape), &grid, 0.0));
+    }
+}

@@ -1,0 +1,248 @@
+//! Inversion of shapes the model has not seen: two stages, as in the paper's section 3.7.
+//!
+//! Stage 1 optimises the shape codes `z_a` on the GMM likelihood of interior points (f_a
+//! frozen), so the Gaussians land on the shape. Stage 2 optimises the part tokens `z_b`
+//! directly on occupancy plus the GMM loss with the whole network frozen. Each stage stops early
+//! once its loss stops improving. Works on a batch of shapes at once.
+
+use super::gaussians::GaussianSet;
+use super::losses::bce_with_logits;
+use super::network::{Parts, Spaghetti};
+use super::train::sample_batch;
+use crate::data::samples::ShapeSamples;
+use crate::geometry::SeededRng;
+use burn::config::Config;
+use burn::module::{Module, Param};
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::{Device, Tensor, TensorData};
+
+/// Step counts, rates and stopping rule of an inversion.
+#[derive(Config, Debug)]
+pub struct InversionConfig {
+    /// Most steps of stage 1 (shape codes on the GMM loss).
+    #[config(default = 150)]
+    pub latent_steps: usize,
+    /// Most steps of stage 2 (part tokens on occupancy and GMM).
+    #[config(default = 300)]
+    pub part_steps: usize,
+    /// Peak learning rate of stage 1.
+    #[config(default = 1e-2)]
+    pub latent_lr: f64,
+    /// Peak learning rate of stage 2.
+    #[config(default = 1e-2)]
+    pub part_lr: f64,
+    /// Linear warm-up steps of each stage.
+    #[config(default = 10)]
+    pub warmup: usize,
+    /// Occupancy points per shape and step.
+    #[config(default = 2000)]
+    pub occupancy_points: usize,
+    /// Interior points per shape and step.
+    #[config(default = 1000)]
+    pub interior_points: usize,
+    /// Whether stage 1 also fits occupancy (as in training) besides the GMM likelihood; the
+    /// GMM term then carries `gmm_weight`.
+    #[config(default = true)]
+    pub latent_occupancy: bool,
+    /// Weight of the GMM loss in stage 2.
+    #[config(default = 0.1)]
+    pub gmm_weight: f64,
+    /// Weight of the shape-code regulariser in stage 1.
+    #[config(default = 1e-4)]
+    pub latent_weight: f64,
+    /// A stage stops after this many steps without a relative improvement of
+    /// `min_improvement` in its smoothed loss.
+    #[config(default = 60)]
+    pub patience: usize,
+    /// Steps every stage takes before it may stop early.
+    #[config(default = 100)]
+    pub min_steps: usize,
+    /// Relative improvement that resets the patience counter.
+    #[config(default = 1e-3)]
+    pub min_improvement: f64,
+    /// Seed of the point subsets drawn each step.
+    #[config(default = 0)]
+    pub seed: u64,
+}
+
+/// Progress of a running inversion.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct InversionProgress {
+    /// 1 (shape codes) or 2 (part tokens).
+    pub stage: u8,
+    /// Step within the stage.
+    pub step: usize,
+    /// Most steps of the stage.
+    pub steps: usize,
+    /// Loss of this step (mean over the batch).
+    pub loss: f32,
+}
+
+/// What an inversion produced.
+#[derive(Clone, Debug)]
+pub struct Inversion {
+    /// The fitted parts (detached), one row per shape.
+    pub parts: Parts,
+    /// Steps taken in each stage.
+    pub steps: [usize; 2],
+    /// Final smoothed loss of each stage.
+    pub losses: [f32; 2],
+}
+
+#[derive(Module, Debug)]
+struct ShapeCodes {
+    value: Param<Tensor<2>>,
+}
+
+#[derive(Module, Debug)]
+struct PartTokens {
+    value: Param<Tensor<3>>,
+}
+
+/// Tracks a smoothed loss and says when it has stopped improving.
+struct Plateau {
+    best: f64,
+    smoothed: Option<f64>,
+    since_best: usize,
+    patience: usize,
+    min_improvement: f64,
+}
+
+impl Plateau {
+    fn new(c: &InversionConfig) -> Self {
+        Self {
+            best: f64::INFINITY,
+            smoothed: None,
+            since_best: 0,
+            patience: c.patience,
+            min_improvement: c.min_improvement,
+        }
+    }
+
+    /// Records a loss; true once the stage should stop.
+    fn update(&mut self, loss: f64) -> bool {
+        let s = self.smoothed.map_or(loss, |s| 0.9 * s + 0.1 * loss);
+        self.smoothed = Some(s);
+        if s < self.best * (1.0 - self.min_improvement) {
+            self.best = s;
+            self.since_best = 0;
+        } else {
+            self.since_best += 1;
+        }
+        self.since_best >= self.patience
+    }
+}
+
+fn warmup(step: usize, warmup: usize) -> f64 {
+    ((step + 1) as f64 / warmup.max(1) as f64).min(1.0)
+}
+
+/// Inverts `shapes` (their prepared samples) starting from the shape code `start` (`[dim_z]`,
+/// e.g. the mean of the fitted latent distribution). `device` must have autodiff; `model` is
+/// frozen. `progress` is called after every step.
+pub fn invert(
+    model: &Spaghetti,
+    start: &[f32],
+    shapes: &[ShapeSamples],
+    c: &InversionConfig,
+    device: &Device,
+    mut progress: impl FnMut(InversionProgress),
+) -> Inversion {
+    let model = model.clone().no_grad();
+    let b = shapes.len();
+    let all: Vec<usize> = (0..b).collect();
+    let mut rng = SeededRng::new(c.seed ^ 0x1a7e);
+    let z0: Vec<f32> = (0..b).flat_map(|_| start.iter().copied()).collect();
+    let mut codes = ShapeCodes {
+        value: Param::from_tensor(Tensor::from_data(
+            TensorData::new(z0, [b, start.len()]),
+            device,
+        )),
+    };
+    let mut optimizer = AdamConfig::new().init();
+    let mut plateau = Plateau::new(c);
+    let mut steps = [0usize; 2];
+    for step in 0..c.latent_steps {
+        let occupancy_points = if c.latent_occupancy {
+            c.occupancy_points
+        } else {
+            1
+        };
+        let batch = sample_batch(
+            shapes,
+            &all,
+            occupancy_points,
+            c.interior_points,
+            &mut rng,
+            device,
+        );
+        let z = codes.value.val();
+        let parts = model.decompose(z.clone());
+        let gmm = parts.gaussians.negative_log_likelihood(batch.interior);
+        let mut loss = gmm + z.powi_scalar(2).sum_dim(1).sqrt().mean() * c.latent_weight;
+        if c.latent_occupancy {
+            let kv = model.keys_values(model.mix(parts.codes, &parts.gaussians, None));
+            let logits = model.occupancy(batch.points, &kv, None);
+            loss = loss * c.gmm_weight + bce_with_logits(logits, batch.labels);
+        }
+        let value = loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(loss.backward(), &codes);
+        codes = optimizer.step(c.latent_lr * warmup(step, c.warmup), codes, grads);
+        steps[0] = step + 1;
+        progress(InversionProgress {
+            stage: 1,
+            step,
+            steps: c.latent_steps,
+            loss: value,
+        });
+        if plateau.update(f64::from(value)) && step + 1 >= c.min_steps {
+            break;
+        }
+    }
+    let stage1 = plateau.smoothed.unwrap_or(f64::NAN) as f32;
+
+    let tokens = model.tokens(codes.value.val().detach()).detach();
+    let mut tokens = PartTokens {
+        value: Param::from_tensor(tokens),
+    };
+    let mut optimizer = AdamConfig::new().init();
+    let mut plateau = Plateau::new(c);
+    for step in 0..c.part_steps {
+        let batch = sample_batch(
+            shapes,
+            &all,
+            c.occupancy_points,
+            c.interior_points,
+            &mut rng,
+            device,
+        );
+        let parts = model.parts_from_tokens(tokens.value.val());
+        let gmm = parts.gaussians.negative_log_likelihood(batch.interior) * c.gmm_weight;
+        let contextual = model.mix(parts.codes, &parts.gaussians, None);
+        let kv = model.keys_values(contextual);
+        let occupancy = bce_with_logits(model.occupancy(batch.points, &kv, None), batch.labels);
+        let loss = occupancy + gmm;
+        let value = loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(loss.backward(), &tokens);
+        tokens = optimizer.step(c.part_lr * warmup(step, c.warmup), tokens, grads);
+        steps[1] = step + 1;
+        progress(InversionProgress {
+            stage: 2,
+            step,
+            steps: c.part_steps,
+            loss: value,
+        });
+        if plateau.update(f64::from(value)) && step + 1 >= c.min_steps {
+            break;
+        }
+    }
+    let parts = model.parts_from_tokens(tokens.value.val().detach());
+    Inversion {
+        parts: Parts {
+            codes: parts.codes.detach(),
+            gaussians: GaussianSet::detach(&parts.gaussians),
+        },
+        steps,
+        losses: [stage1, plateau.smoothed.unwrap_or(f64::NAN) as f32],
+    }
+}

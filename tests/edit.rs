@@ -1,0 +1,281 @@
+//! Part operations on the bundled model: inversion of unseen chairs, generation, moving a part,
+//! swapping legs between chairs, attention interpolation, and coarse-to-fine meshing.
+
+use glam::Vec3;
+use spaghetti::data::dataset::record_path;
+use spaghetti::data::prepare::{PrepareOptions, prepare_one};
+use spaghetti::data::samples::ShapeSamples;
+use spaghetti::data::synth::{Category, PrimitiveRecord, ProceduralShape};
+use spaghetti::edit::{self, Affine, Coloring, PartSet, PreparedShape, ShapeModel, select_where};
+use spaghetti::geometry::{GridSpec, RefineOptions, SeededRng, marching_cubes};
+use spaghetti::mesh_io::{read_mesh, write_mesh};
+use spaghetti::model::InversionConfig;
+use std::sync::OnceLock;
+
+fn model() -> &'static ShapeModel {
+    static MODEL: OnceLock<ShapeModel> = OnceLock::new();
+    MODEL.get_or_init(|| ShapeModel::bundled().expect("the bundled model loads"))
+}
+
+fn iou(a: &[bool], b: &[bool]) -> f64 {
+    let i = a.iter().zip(b).filter(|(x, y)| **x && **y).count();
+    let u = a.iter().zip(b).filter(|(x, y)| **x || **y).count();
+    if u == 0 { 1.0 } else { i as f64 / u as f64 }
+}
+
+/// A regular grid of points over the shape's bounding cube.
+fn grid_points(n: u32) -> Vec<[f32; 3]> {
+    let g = GridSpec::cube(n, 1.0);
+    let mut points = Vec::with_capacity(g.len());
+    for k in 0..n {
+        for j in 0..n {
+            for i in 0..n {
+                points.push(g.position(i, j, k));
+            }
+        }
+    }
+    points
+}
+
+fn inside(shape: &PreparedShape, points: &[[f32; 3]]) -> Vec<bool> {
+    model()
+        .occupancy(shape, points)
+        .into_iter()
+        .map(|l| l > 0.0)
+        .collect()
+}
+
+/// Points inside the shape whose dominant part is one of `parts`.
+fn region(shape: &PreparedShape, points: &[[f32; 3]], parts: &[usize]) -> Vec<bool> {
+    let occupied = inside(shape, points);
+    let owner = model().dominant_parts(shape, points);
+    occupied
+        .iter()
+        .zip(owner)
+        .map(|(&o, j)| o && parts.contains(&(j as usize)))
+        .collect()
+}
+
+fn prepare(set: &PartSet) -> PreparedShape {
+    model().prepare(set).unwrap()
+}
+
+#[test]
+fn unseen_chairs_invert_to_their_exact_occupancy() {
+    let dir = tempfile::tempdir().unwrap();
+    let options = PrepareOptions {
+        interior: 4000,
+        uniform: 4000,
+        near: 4000,
+        ..PrepareOptions::default()
+    };
+    // Indices far beyond the 256 training shapes of the bundled model's data set.
+    let shapes: Vec<ProceduralShape> = (0..3)
+        .map(|i| ProceduralShape::generate(Category::Chair, 7, 5000 + i))
+        .collect();
+    let samples: Vec<ShapeSamples> = shapes
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let path = dir.path().join(format!("unseen_{i}.ply"));
+            write_mesh(&path, &s.mesh()).unwrap();
+            let record = serde_json::to_vec(&s.record()).unwrap();
+            std::fs::write(record_path(&path), record).unwrap();
+            prepare_one(&path, &options).unwrap()
+        })
+        .collect();
+    let names: Vec<String> = (0..3).map(|i| format!("unseen_{i}")).collect();
+    let (sets, result) = model()
+        .invert(
+            &samples,
+            &names,
+            &InversionConfig::new().with_seed(3),
+            |_| {},
+        )
+        .unwrap();
+    assert!(result.steps[0] > 0 && result.steps[1] > 0);
+    let mut rng = SeededRng::new(11);
+    for ((set, shape), s) in sets.iter().zip(&shapes).zip(&samples) {
+        let record: PrimitiveRecord = shape.record();
+        let points: Vec<[f32; 3]> = (0..30_000)
+            .map(|_| {
+                [
+                    rng.range(-1.0, 1.0),
+                    rng.range(-1.0, 1.0),
+                    rng.range(-1.0, 1.0),
+                ]
+            })
+            .collect();
+        let truth: Vec<bool> = points
+            .iter()
+            .map(|&p| record.contains(s.header.normalization.invert(p)))
+            .collect();
+        let score = iou(&inside(&prepare(set), &points), &truth);
+        assert!(
+            score >= 0.85,
+            "{}: IoU {score:.3}",
+            set.parts[0].origin.shape
+        );
+        assert_eq!(
+            set.parts[0].origin.shape,
+            s.header.source.trim_end_matches(".ply")
+        );
+    }
+}
+
+#[test]
+fn translating_a_part_moves_its_region_and_leaves_the_others() {
+    let base = model().training_shape(3).unwrap();
+    let points = grid_points(56);
+    let before = prepare(&base);
+    let owner = model().dominant_parts(&before, &points);
+    let occupied = inside(&before, &points);
+    // The part that owns the most occupied points, and everything else.
+    let mut counts = vec![0usize; base.len()];
+    for (&o, &j) in occupied.iter().zip(&owner) {
+        if o {
+            counts[j as usize] += 1;
+        }
+    }
+    let part = (0..base.len()).max_by_key(|&j| counts[j]).unwrap();
+    let others: Vec<usize> = (0..base.len()).filter(|&j| j != part).collect();
+    let shift = Vec3::new(0.0, 0.0, 0.15);
+    let mut moved = base.clone();
+    edit::transform(&mut moved, &[part], &Affine::translate(shift), false).unwrap();
+    let after = prepare(&moved);
+
+    // The moved part's region, shifted back, overlaps its old region far more than unshifted.
+    let back: Vec<[f32; 3]> = points
+        .iter()
+        .map(|p| (Vec3::from(*p) + shift).to_array())
+        .collect();
+    let old = region(&before, &points, &[part]);
+    let followed = iou(&region(&after, &back, &[part]), &old);
+    let stayed = iou(&region(&after, &points, &[part]), &old);
+    assert!(
+        followed > 0.6,
+        "moved part follows its Gaussian: IoU {followed:.3}"
+    );
+    assert!(followed > stayed + 0.2, "{followed:.3} vs {stayed:.3}");
+    let rest = iou(
+        &region(&after, &points, &others),
+        &region(&before, &points, &others),
+    );
+    assert!(rest > 0.75, "other parts barely change: IoU {rest:.3}");
+}
+
+#[test]
+fn swapped_legs_match_the_donor_and_the_rest_stays() {
+    let (a, b) = (
+        model().training_shape(0).unwrap(),
+        model().training_shape(9).unwrap(),
+    );
+    let below = |s: &PartSet| select_where(s, |g| g.mu[1] < -0.35);
+    let (legs_a, legs_b) = (below(&a), below(&b));
+    assert!(!legs_a.is_empty() && !legs_b.is_empty());
+    let mut mixed = a.clone();
+    edit::replace(&mut mixed, &legs_a, &b, &legs_b).unwrap();
+    assert_eq!(mixed.len(), a.len() - legs_a.len() + legs_b.len());
+    let kept_in_mixed: Vec<usize> = (0..a.len() - legs_a.len()).collect();
+    let donor_in_mixed: Vec<usize> = (a.len() - legs_a.len()..mixed.len()).collect();
+    let kept_in_a: Vec<usize> = (0..a.len()).filter(|j| !legs_a.contains(j)).collect();
+
+    let points = grid_points(56);
+    let pm = prepare(&mixed);
+    let legs = iou(
+        &region(&pm, &points, &donor_in_mixed),
+        &region(&prepare(&b), &points, &legs_b),
+    );
+    let rest = iou(
+        &region(&pm, &points, &kept_in_mixed),
+        &region(&prepare(&a), &points, &kept_in_a),
+    );
+    assert!(legs > 0.6, "legs come from the donor: IoU {legs:.3}");
+    assert!(rest > 0.7, "the rest of the chair stays: IoU {rest:.3}");
+    assert!(mixed.parts[donor_in_mixed[0]].edited && !mixed.parts[0].edited);
+}
+
+#[test]
+fn attention_interpolation_reproduces_its_endpoints() {
+    let (a, b) = (
+        model().training_shape(1).unwrap(),
+        model().training_shape(2).unwrap(),
+    );
+    let all: Vec<usize> = (0..a.len()).collect();
+    let target = edit::interpolation_target(&a, &b, &all).unwrap();
+    let points = grid_points(24);
+    let at = |alpha: f64| {
+        let p = model()
+            .prepare_blend(&[(&a, 1.0 - alpha), (&target, alpha)])
+            .unwrap();
+        model().occupancy(&p, &points)
+    };
+    let (ends_a, ends_b) = (
+        model().occupancy(&prepare(&a), &points),
+        model().occupancy(&prepare(&b), &points),
+    );
+    assert!(at(0.0) == ends_a, "alpha 0 is the first shape");
+    assert!(at(1.0) == ends_b, "alpha 1 is the second shape");
+    let middle = at(0.5);
+    let diff = |x: &[f32], y: &[f32]| x.iter().zip(y).map(|(p, q)| (p - q).abs()).sum::<f32>();
+    assert!(diff(&middle, &ends_a) > 1.0 && diff(&middle, &ends_b) > 1.0);
+    // Continuous in alpha: a tiny step changes the logits a tiny amount.
+    assert!(diff(&at(1e-4), &ends_a) < 1e-2 * diff(&middle, &ends_a));
+}
+
+#[test]
+fn coarse_to_fine_meshes_equal_dense_marching_cubes() {
+    let set = model().training_shape(4).unwrap();
+    let shape = prepare(&set);
+    let options = RefineOptions {
+        coarse: 24,
+        resolution: 96,
+        ..RefineOptions::default()
+    };
+    let (mesh, stats) = model().mesh(&shape, &options, Coloring::None).unwrap();
+    let grid = options.grid();
+    let dense_points: Vec<[f32; 3]> = grid_points(grid.dims[0]);
+    let dense = marching_cubes(&model().occupancy(&shape, &dense_points), &grid, 0.0);
+    assert_eq!(
+        (mesh.positions.len(), mesh.faces.len()),
+        (dense.positions.len(), dense.faces.len())
+    );
+    assert!(mesh.positions == dense.positions && mesh.faces == dense.faces);
+    assert!(mesh.is_watertight());
+    assert!(stats.queries * 5 < stats.dense_queries, "{stats:?}");
+    assert!(mesh.face_parts.is_some() && mesh.colors.is_none());
+}
+
+#[test]
+fn generation_is_seeded_and_part_sets_round_trip_through_files() {
+    let a = model().generate(2, 5);
+    assert_eq!(a, model().generate(2, 5));
+    assert_ne!(a, model().generate(2, 6));
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("g.spgp");
+    std::fs::write(&path, a[0].to_bytes()).unwrap();
+    assert_eq!(PartSet::read(&path).unwrap(), a[0]);
+
+    // Meshes carry one colour per part and survive a GLB round trip.
+    let options = RefineOptions {
+        coarse: 16,
+        resolution: 64,
+        ..RefineOptions::default()
+    };
+    let (mesh, _) = model()
+        .mesh(&prepare(&a[0]), &options, Coloring::Parts)
+        .unwrap();
+    let glb = dir.path().join("g.glb");
+    write_mesh(&glb, &mesh).unwrap();
+    let back = read_mesh(&glb).unwrap();
+    assert_eq!(back.face_parts, mesh.face_parts);
+    assert_eq!(back.faces.len(), mesh.faces.len());
+    assert!(back.colors.is_some());
+
+    let mut foreign = a[0].clone();
+    foreign.model = "another model".into();
+    assert!(matches!(
+        model().prepare(&foreign),
+        Err(edit::EditError::ModelMismatch { .. })
+    ));
+}
