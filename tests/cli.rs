@@ -31,6 +31,24 @@ fn fails(args: &[&str], needle: &str) {
     assert!(stderr.contains(needle), "{args:?}: {stderr}");
 }
 
+/// `data synth` of `count` chairs (or another category) with `seed` into `out`, no sheet.
+fn synth(category: &str, count: u32, seed: u32, out: &str) -> String {
+    ok(&[
+        "data",
+        "synth",
+        "--category",
+        category,
+        "--count",
+        &count.to_string(),
+        "--seed",
+        &seed.to_string(),
+        "--out",
+        out,
+        "--sheet",
+        "0",
+    ])
+}
+
 /// `data prepare` with the small sample counts these tests use.
 fn prepare(input: &str, out: &str) -> String {
     ok(&[
@@ -59,6 +77,7 @@ fn help_is_everywhere() {
         &["bench", "--help"],
         &["mesh", "info", "--help"],
         &["generate", "--help"],
+        &["model", "--help"],
         &["invert", "--help"],
         &["edit", "--help"],
         &["bench", "extract", "--help"],
@@ -140,20 +159,7 @@ fn prepare_agrees_with_exact_occupancy_resumes_and_skips_broken_meshes() {
     let shapes = dir.path().join("s-chair");
     let samples = dir.path().join("p-chair");
     let (s, p) = (shapes.to_str().unwrap(), samples.to_str().unwrap());
-    ok(&[
-        "data",
-        "synth",
-        "--category",
-        "chair",
-        "--count",
-        "12",
-        "--seed",
-        "7",
-        "--out",
-        s,
-        "--sheet",
-        "0",
-    ]);
+    synth("chair", 12, 7, s);
     std::fs::copy(
         "tests/corpus/face_out_of_range.obj",
         shapes.join("broken.obj"),
@@ -371,6 +377,12 @@ fn generate_invert_and_edit_write_meshes_and_previews() {
     let d = |s: &str| dir.path().join(s).to_str().unwrap().to_string();
     let small = ["--resolution", "64", "--coarse", "16", "--preview", "128"];
 
+    let info = ok(&["model"]);
+    assert!(
+        info.contains("chairs-small") && info.contains("training shapes  256"),
+        "{info}"
+    );
+
     let mut args = vec!["generate", "--count", "2", "--seed", "3", "--out"];
     let gen_dir = d("gen");
     args.push(&gen_dir);
@@ -381,18 +393,7 @@ fn generate_invert_and_edit_write_meshes_and_previews() {
         assert_exported(&dir.path().join("gen"), &format!("generated-s3-{i}"));
     }
 
-    ok(&[
-        "data",
-        "synth",
-        "--category",
-        "chair",
-        "--count",
-        "1",
-        "--seed",
-        "99",
-        "--out",
-        &d("unseen"),
-    ]);
+    synth("chair", 1, 99, &d("unseen"));
     let mesh = d("unseen/chair_00000.ply");
     let inv_dir = d("inv");
     let mut args = vec![
@@ -437,6 +438,11 @@ fn generate_invert_and_edit_write_meshes_and_previews() {
     for name in ["base", "donor", "edited"] {
         assert_exported(&dir.path().join("edit"), name);
     }
+    let sheet = d("sheet.png");
+    ok(&[
+        "mesh", "preview", &edit_dir, "--size", "64", "--out", &sheet,
+    ]);
+    assert!(is_png(Path::new(&sheet)));
     let edited = spaghetti::edit::PartSet::read(&dir.path().join("edit/edited.spgp")).unwrap();
     assert!(
         edited

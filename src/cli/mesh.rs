@@ -1,7 +1,8 @@
 //! `spaghetti mesh ...`: inspect, convert and preview mesh files.
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use clap::Subcommand;
+use spaghetti::data::prepare::list_meshes;
 use spaghetti::mesh_io::{read_mesh, write_mesh};
 use spaghetti::render;
 use std::path::PathBuf;
@@ -25,7 +26,7 @@ pub enum MeshCommand {
     },
     /// Render a PNG preview of one mesh, or a contact sheet of several.
     Preview {
-        /// Mesh files.
+        /// Mesh files, or folders whose meshes all go on the sheet.
         #[arg(required = true)]
         files: Vec<PathBuf>,
         /// Output PNG.
@@ -80,7 +81,20 @@ pub fn run(command: MeshCommand) -> Result<()> {
             Ok(())
         }
         MeshCommand::Preview { files, out, size } => {
-            let meshes = files
+            let mut paths = Vec::new();
+            for f in files {
+                if f.is_dir() {
+                    let found = list_meshes(&f)
+                        .with_context(|| format!("reading folder {}", f.display()))?;
+                    if found.is_empty() {
+                        bail!("{}: no mesh files in this folder", f.display());
+                    }
+                    paths.extend(found);
+                } else {
+                    paths.push(f);
+                }
+            }
+            let meshes = paths
                 .iter()
                 .map(|f| read_mesh(f))
                 .collect::<Result<Vec<_>, _>>()?;

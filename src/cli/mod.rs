@@ -37,6 +37,8 @@ enum Command {
     Eval(eval::EvalCommand),
     /// Train the SPAGHETTI auto-decoder on prepared samples.
     Train(train::TrainArgs),
+    /// Load a model for editing (the bundled one by default) and describe it.
+    Model(shape::ModelArgs),
     /// Sample new shapes from the model's fitted latent distribution.
     Generate(shape::GenerateArgs),
     /// Fit part sets to meshes the model has not seen.
@@ -63,6 +65,7 @@ pub fn main() -> ExitCode {
         Command::Bench(c) => bench::run(c),
         Command::Eval(c) => eval::run(c),
         Command::Train(a) => train::run(a),
+        Command::Model(a) => shape::model_info(a),
         Command::Generate(a) => shape::generate(a),
         Command::Invert(a) => shape::invert(a),
         Command::Edit(a) => shape::edit(a),

@@ -187,7 +187,7 @@ pub fn invert(a: InvertArgs) -> Result<()> {
     })?;
     bar.finish_and_clear();
     println!(
-        "inverted {} shapes in {:.1} s (stage 1: {} steps, GMM {:.3}; stage 2: {} steps, loss {:.4})",
+        "inverted {} shapes in {:.1} s (stage 1: {} steps, loss {:.4}; stage 2: {} steps, loss {:.4})",
         sets.len(),
         start.elapsed().as_secs_f64(),
         result.steps[0],
@@ -319,4 +319,38 @@ pub fn edit(a: EditArgs) -> Result<()> {
         o,
         Coloring::HighlightEdited,
     )
+}
+
+/// `spaghetti model`.
+#[derive(Args)]
+pub struct ModelArgs {
+    /// Checkpoint folder (default: the bundled model).
+    #[arg(long, default_value = BUNDLED_MODEL)]
+    model: PathBuf,
+}
+
+/// Loads a model for editing and prints what it is.
+pub fn model_info(a: ModelArgs) -> Result<()> {
+    let model = ShapeModel::load(&a.model)?;
+    let c = model.config();
+    println!("{}", a.model.display());
+    println!("  id               {}", model.id());
+    println!(
+        "  parameters       {}",
+        burn::module::Module::num_params(model.network())
+    );
+    println!(
+        "  parts            {} (symmetric: {}), part codes {}, shape codes {}",
+        c.model.parts, c.model.symmetric, c.model.dim_h, c.model.dim_z
+    );
+    println!(
+        "  training shapes  {} ({} ...)",
+        model.training_shapes().len(),
+        model.training_shapes().first().map_or("", String::as_str)
+    );
+    println!(
+        "  switches         mixing {}, disentangle {}",
+        c.model.mixing, c.loss.disentangle
+    );
+    Ok(())
 }

@@ -11,9 +11,10 @@ use crate::geometry::{
 };
 use crate::model::train::TrainConfig;
 use crate::model::{
-    BlendSource, Inversion, InversionConfig, InversionProgress, Parts, Spaghetti, invert,
+    FastDecoder, FoldedShape, Inversion, InversionConfig, InversionProgress, Parts, Spaghetti,
+    invert,
 };
-use burn::tensor::{Device, Int, Tensor, TensorData};
+use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
@@ -67,7 +68,7 @@ pub enum EditError {
 /// A part set (or an attention blend of several) ready to decode: keys and values of every
 /// occupancy layer computed once.
 pub struct PreparedShape {
-    sources: Vec<BlendSource>,
+    folded: FoldedShape,
     parts: usize,
     edited: Vec<bool>,
     names: Vec<String>,
@@ -98,6 +99,7 @@ pub struct ShapeModel {
     dir: PathBuf,
     config: TrainConfig,
     network: Spaghetti,
+    fast: FastDecoder,
     latents: Vec<f32>,
     shapes: Vec<String>,
     distribution: LatentDistribution,
@@ -128,6 +130,7 @@ impl ShapeModel {
             id,
             dir: dir.to_path_buf(),
             config: ckpt.config,
+            fast: ckpt.model.decoder().compile(),
             network: ckpt.model,
             latents,
             shapes: ckpt.shapes,
@@ -153,6 +156,7 @@ impl ShapeModel {
             id: format!("untrained-{seed}"),
             dir: PathBuf::new(),
             config,
+            fast: network.decoder().compile(),
             network,
             latents: Vec::new(),
             shapes: Vec::new(),
@@ -319,7 +323,7 @@ impl ShapeModel {
             return Err(EditError::BlendMismatch(counts));
         }
         let first = sets.first().ok_or(EditError::Empty)?.0;
-        let mut sources = Vec::new();
+        let mut contextual = Vec::new();
         for &(set, weight) in sets {
             self.check(set)?;
             if weight == 0.0 {
@@ -335,18 +339,18 @@ impl ShapeModel {
                     TensorData::new(set.canonical_gaussians(), [1, m, 16]),
                     &self.device,
                 ));
-            let contextual = self.network.mix(codes, &gaussians, None);
-            sources.push(BlendSource {
-                kv: self.network.keys_values(contextual),
-                bias: None,
-                weight,
-            });
+            contextual.push((
+                to_vec(self.network.mix(codes, &gaussians, None)),
+                weight as f32,
+            ));
         }
-        if sources.is_empty() {
+        if contextual.is_empty() {
             return Err(EditError::Empty);
         }
+        let sources: Vec<(&[f32], f32)> =
+            contextual.iter().map(|(c, w)| (c.as_slice(), *w)).collect();
         Ok(PreparedShape {
-            sources,
+            folded: self.fast.fold(&sources),
             parts: first.len(),
             edited: sets.iter().fold(vec![false; first.len()], |acc, (s, w)| {
                 acc.iter()
@@ -362,42 +366,29 @@ impl ShapeModel {
         })
     }
 
-    fn points_tensor(&self, points: &[[f32; 3]]) -> Tensor<3> {
-        let flat: Vec<f32> = points.iter().flatten().copied().collect();
-        Tensor::from_data(TensorData::new(flat, [1, points.len(), 3]), &self.device)
-    }
-
     /// Occupancy logits (inside where positive) at `points`.
     pub fn occupancy(&self, shape: &PreparedShape, points: &[[f32; 3]]) -> Vec<f32> {
         points
             .par_chunks(CHUNK)
-            .map(|chunk| {
-                let p = self.points_tensor(chunk);
-                let logits = match shape.sources.as_slice() {
-                    [single] => self.network.occupancy(p, &single.kv, None),
-                    many => self.network.occupancy_blend(p, many).logits,
-                };
-                to_vec(logits)
-            })
+            .map(|chunk| self.fast.forward(&shape.folded, chunk, false).logits)
             .collect::<Vec<_>>()
             .concat()
     }
 
     /// For each point, the part that receives the most attention summed over layers and heads.
     pub fn dominant_parts(&self, shape: &PreparedShape, points: &[[f32; 3]]) -> Vec<u16> {
+        let m = shape.parts;
         points
             .par_chunks(CHUNK)
             .map(|chunk| {
-                let out = self
-                    .network
-                    .occupancy_blend(self.points_tensor(chunk), &shape.sources);
-                let best: Tensor<3, Int> = out.attention.argmax(2);
-                best.into_data()
-                    .convert::<i64>()
-                    .try_into_vec::<i64>()
-                    .expect("int labels")
-                    .into_iter()
-                    .map(|j| j as u16)
+                let out = self.fast.forward(&shape.folded, chunk, true);
+                out.attention
+                    .chunks_exact(m)
+                    .map(|row| {
+                        (0..m)
+                            .max_by(|&a, &b| row[a].total_cmp(&row[b]))
+                            .expect("at least one part") as u16
+                    })
                     .collect::<Vec<_>>()
             })
             .collect::<Vec<_>>()

@@ -137,6 +137,39 @@ fn warmup(step: usize, warmup: usize) -> f64 {
     ((step + 1) as f64 / warmup.max(1) as f64).min(1.0)
 }
 
+/// One stage: Adam on `vars` with a linear warm-up, reporting every step, until `steps` or a
+/// plateau after `min_steps`. Returns the variables, the steps taken and the smoothed loss.
+fn optimise<M: Module>(
+    mut vars: M,
+    stage: u8,
+    steps: usize,
+    lr: f64,
+    c: &InversionConfig,
+    progress: &mut impl FnMut(InversionProgress),
+    mut loss: impl FnMut(&M) -> Tensor<1>,
+) -> (M, usize, f32) {
+    let mut optimizer = AdamConfig::new().init();
+    let mut plateau = Plateau::new(c);
+    let mut taken = 0;
+    for step in 0..steps {
+        let l = loss(&vars);
+        let value = l.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(l.backward(), &vars);
+        vars = optimizer.step(lr * warmup(step, c.warmup), vars, grads);
+        taken = step + 1;
+        progress(InversionProgress {
+            stage,
+            step,
+            steps,
+            loss: value,
+        });
+        if plateau.update(f64::from(value)) && taken >= c.min_steps {
+            break;
+        }
+    }
+    (vars, taken, plateau.smoothed.unwrap_or(f64::NAN) as f32)
+}
+
 /// Inverts `shapes` (their prepared samples) starting from the shape code `start` (`[dim_z]`,
 /// e.g. the mean of the fitted latent distribution). `device` must have autodiff; `model` is
 /// frozen. `progress` is called after every step.
@@ -153,96 +186,78 @@ pub fn invert(
     let all: Vec<usize> = (0..b).collect();
     let mut rng = SeededRng::new(c.seed ^ 0x1a7e);
     let z0: Vec<f32> = (0..b).flat_map(|_| start.iter().copied()).collect();
-    let mut codes = ShapeCodes {
+    let codes = ShapeCodes {
         value: Param::from_tensor(Tensor::from_data(
             TensorData::new(z0, [b, start.len()]),
             device,
         )),
     };
-    let mut optimizer = AdamConfig::new().init();
-    let mut plateau = Plateau::new(c);
-    let mut steps = [0usize; 2];
-    for step in 0..c.latent_steps {
-        let occupancy_points = if c.latent_occupancy {
-            c.occupancy_points
-        } else {
-            1
-        };
-        let batch = sample_batch(
-            shapes,
-            &all,
-            occupancy_points,
-            c.interior_points,
-            &mut rng,
-            device,
-        );
-        let z = codes.value.val();
-        let parts = model.decompose(z.clone());
-        let gmm = parts.gaussians.negative_log_likelihood(batch.interior);
-        let mut loss = gmm + z.powi_scalar(2).sum_dim(1).sqrt().mean() * c.latent_weight;
-        if c.latent_occupancy {
+    let (codes, latent_steps, stage1) = optimise(
+        codes,
+        1,
+        c.latent_steps,
+        c.latent_lr,
+        c,
+        &mut progress,
+        |codes: &ShapeCodes| {
+            let occupancy_points = if c.latent_occupancy {
+                c.occupancy_points
+            } else {
+                1
+            };
+            let batch = sample_batch(
+                shapes,
+                &all,
+                occupancy_points,
+                c.interior_points,
+                &mut rng,
+                device,
+            );
+            let z = codes.value.val();
+            let parts = model.decompose(z.clone());
+            let gmm = parts.gaussians.negative_log_likelihood(batch.interior);
+            let loss = gmm + z.powi_scalar(2).sum_dim(1).sqrt().mean() * c.latent_weight;
+            if !c.latent_occupancy {
+                return loss;
+            }
             let kv = model.keys_values(model.mix(parts.codes, &parts.gaussians, None));
             let logits = model.occupancy(batch.points, &kv, None);
-            loss = loss * c.gmm_weight + bce_with_logits(logits, batch.labels);
-        }
-        let value = loss.clone().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(loss.backward(), &codes);
-        codes = optimizer.step(c.latent_lr * warmup(step, c.warmup), codes, grads);
-        steps[0] = step + 1;
-        progress(InversionProgress {
-            stage: 1,
-            step,
-            steps: c.latent_steps,
-            loss: value,
-        });
-        if plateau.update(f64::from(value)) && step + 1 >= c.min_steps {
-            break;
-        }
-    }
-    let stage1 = plateau.smoothed.unwrap_or(f64::NAN) as f32;
+            loss * c.gmm_weight + bce_with_logits(logits, batch.labels)
+        },
+    );
 
-    let tokens = model.tokens(codes.value.val().detach()).detach();
-    let mut tokens = PartTokens {
-        value: Param::from_tensor(tokens),
+    let tokens = PartTokens {
+        value: Param::from_tensor(model.tokens(codes.value.val().detach()).detach()),
     };
-    let mut optimizer = AdamConfig::new().init();
-    let mut plateau = Plateau::new(c);
-    for step in 0..c.part_steps {
-        let batch = sample_batch(
-            shapes,
-            &all,
-            c.occupancy_points,
-            c.interior_points,
-            &mut rng,
-            device,
-        );
-        let parts = model.parts_from_tokens(tokens.value.val());
-        let gmm = parts.gaussians.negative_log_likelihood(batch.interior) * c.gmm_weight;
-        let contextual = model.mix(parts.codes, &parts.gaussians, None);
-        let kv = model.keys_values(contextual);
-        let occupancy = bce_with_logits(model.occupancy(batch.points, &kv, None), batch.labels);
-        let loss = occupancy + gmm;
-        let value = loss.clone().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(loss.backward(), &tokens);
-        tokens = optimizer.step(c.part_lr * warmup(step, c.warmup), tokens, grads);
-        steps[1] = step + 1;
-        progress(InversionProgress {
-            stage: 2,
-            step,
-            steps: c.part_steps,
-            loss: value,
-        });
-        if plateau.update(f64::from(value)) && step + 1 >= c.min_steps {
-            break;
-        }
-    }
+    let (tokens, part_steps, stage2) = optimise(
+        tokens,
+        2,
+        c.part_steps,
+        c.part_lr,
+        c,
+        &mut progress,
+        |tokens: &PartTokens| {
+            let batch = sample_batch(
+                shapes,
+                &all,
+                c.occupancy_points,
+                c.interior_points,
+                &mut rng,
+                device,
+            );
+            let parts = model.parts_from_tokens(tokens.value.val());
+            let gmm = parts.gaussians.negative_log_likelihood(batch.interior) * c.gmm_weight;
+            let kv = model.keys_values(model.mix(parts.codes, &parts.gaussians, None));
+            bce_with_logits(model.occupancy(batch.points, &kv, None), batch.labels) + gmm
+        },
+    );
     let parts = model.parts_from_tokens(tokens.value.val().detach());
     Inversion {
         parts: Parts {
             codes: parts.codes.detach(),
             gaussians: GaussianSet::detach(&parts.gaussians),
         },
-        steps,
-        losses: [stage1, plateau.smoothed.unwrap_or(f64::NAN) as f32],
+        steps: [latent_steps, part_steps],
+        losses: [stage1, stage2],
     }
 }

@@ -120,15 +120,15 @@ pub struct BlendOutput {
 /// One pre-LayerNorm cross-attention block: `x += Attn(LN(x), Z_c)`, `x += FFN(LN(x))`.
 #[derive(Module, Debug)]
 pub struct CrossAttentionBlock {
-    norm_attn: LayerNorm,
-    query: Linear,
-    key: Linear,
-    value: Linear,
-    out: Linear,
-    norm_ffn: LayerNorm,
-    ffn_in: Linear,
-    ffn_out: Linear,
-    heads: usize,
+    pub(super) norm_attn: LayerNorm,
+    pub(super) query: Linear,
+    pub(super) key: Linear,
+    pub(super) value: Linear,
+    pub(super) out: Linear,
+    pub(super) norm_ffn: LayerNorm,
+    pub(super) ffn_in: Linear,
+    pub(super) ffn_out: Linear,
+    pub(super) heads: usize,
     index: usize,
 }
 
@@ -232,11 +232,11 @@ impl CrossAttentionBlock {
 /// f_c: occupancy logits of query points given contextual part codes.
 #[derive(Module, Debug)]
 pub struct OccupancyDecoder {
-    encoding: Linear,
-    blocks: Vec<CrossAttentionBlock>,
-    head: Vec<Linear>,
-    head_skip: Option<usize>,
-    frequency: f64,
+    pub(super) encoding: Linear,
+    pub(super) blocks: Vec<CrossAttentionBlock>,
+    pub(super) head: Vec<Linear>,
+    pub(super) head_skip: Option<usize>,
+    pub(super) frequency: f64,
 }
 
 impl OccupancyDecoder {

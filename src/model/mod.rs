@@ -3,6 +3,7 @@
 //! Architecture invariant: no IO and no SQL here; tensors and configs in, tensors out.
 
 pub mod config;
+pub mod fast_decoder;
 pub mod gaussians;
 pub mod invert;
 pub mod layers;
@@ -12,6 +13,7 @@ pub mod network;
 pub mod train;
 
 pub use config::{DecompositionKind, LossConfig, SpaghettiConfig};
+pub use fast_decoder::{FastDecoder, FastOutput, FoldedShape};
 pub use invert::{Inversion, InversionConfig, InversionProgress, invert};
 pub use layers::{BlendOutput, BlendSource, KeysValues};
 pub use network::{Parts, Spaghetti, mask_bias};

@@ -2,9 +2,7 @@
 
 use super::config::SpaghettiConfig;
 use super::gaussians::GaussianSet;
-use super::layers::{
-    BlendOutput, BlendSource, Decomposition, KeysValues, OccupancyDecoder, set_transformer,
-};
+use super::layers::{Decomposition, KeysValues, OccupancyDecoder, set_transformer};
 use burn::module::Module;
 use burn::nn::transformer::{TransformerEncoder, TransformerEncoderInput};
 use burn::nn::{Linear, LinearConfig};
@@ -129,12 +127,6 @@ impl Spaghetti {
         keep: Option<Tensor<2>>,
     ) -> Tensor<2> {
         self.occupancy.forward(points, kv, keep.map(mask_bias))
-    }
-
-    /// f_c with attention blended over several shapes (I-Attention) and per-part attention
-    /// totals; see [`OccupancyDecoder::forward_blend`].
-    pub fn occupancy_blend(&self, points: Tensor<3>, sources: &[BlendSource]) -> BlendOutput {
-        self.occupancy.forward_blend(points, sources)
     }
 
     /// The occupancy decoder (for attention read-outs).

@@ -1,0 +1,39 @@
+# Ablation of the `small` preset: no disentanglement loss (the paper's no-dis row, Table 4).
+model:
+  dim_z: 128
+  parts: 16
+  dim_h: 128
+  decomposition:
+    Mlp:
+      hidden: 256
+  symmetric: true
+  mixing: true
+  mixing_layers: 2
+  mixing_heads: 4
+  center_frequencies: 4
+  d_pe: 128
+  occupancy_layers: 3
+  occupancy_heads: 4
+  ffn_ratio: 2
+  head_hidden: [128, 128]
+  head_skip: null
+  pe_frequency: 30.0
+loss:
+  gmm_weight: 0.1
+  latent_weight: 0.0001
+  disentangle: false
+  dis_min_parts: 4
+  dis_max_parts: 12
+  dis_fraction: 0.5
+  augment_scale: 0.2
+  augment_translate: 0.3
+  augment_rotate: 0.0
+steps: 4000
+batch_shapes: 16
+occupancy_points: 1000
+interior_points: 500
+lr: 0.001
+latent_lr: 0.01
+warmup: 100
+final_lr_fraction: 0.05
+seed: 1

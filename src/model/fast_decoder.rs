@@ -1,0 +1,492 @@
+//! A specialised inference path for the occupancy decoder f_c: the same function as
+//! [`OccupancyDecoder::forward_blend`], on plain row-major `f32` buffers with direct GEMM calls.
+//!
+//! Per shape, the query projection is folded into the keys and the output projection into the
+//! values (there are only m keys per head): `softmax(LN(x) W_q K_h^T / sqrt(d_h)) V_h W_o,h`
+//! becomes `softmax(LN(x) M_h) U_h` with `M_h = W_q,h K_h^T / sqrt(d_h)` (`d x m`) and
+//! `U_h = V_h W_o,h` (`m x d`). All heads (and all shapes of an attention blend, with their
+//! weights folded into `U`) go through one product each way, so a layer costs `2 d (H m)` plus
+//! the feed-forward block per query instead of `4 d^2`. No autodiff, no tensor bookkeeping;
+//! layer norms, the sine encoding and the per-head softmax run fused over each row.
+
+use super::layers::OccupancyDecoder;
+use burn::module::Param;
+use burn::nn::{LayerNorm, Linear};
+use burn::tensor::Tensor;
+
+const LAYER_NORM_EPSILON: f32 = 1e-5;
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("f32 weights")
+}
+
+/// A linear layer `y = x W + b` with `W` row-major `[input, output]`.
+#[derive(Clone, Debug)]
+struct Dense {
+    weight: Vec<f32>,
+    bias: Option<Vec<f32>>,
+    input: usize,
+    output: usize,
+}
+
+impl Dense {
+    fn new(l: &Linear) -> Self {
+        let [input, output] = l.weight.val().dims();
+        Self {
+            weight: values(l.weight.val()),
+            bias: l.bias.as_ref().map(|b: &Param<Tensor<1>>| values(b.val())),
+            input,
+            output,
+        }
+    }
+
+    /// `out = x W + b` for `rows` rows of `x`.
+    fn forward(&self, x: &[f32], rows: usize, out: &mut Vec<f32>) {
+        out.resize(rows * self.output, 0.0);
+        if let Some(b) = &self.bias {
+            for row in out.chunks_exact_mut(self.output) {
+                row.copy_from_slice(b);
+            }
+            matmul(out, x, &self.weight, rows, self.input, self.output, true);
+        } else {
+            matmul(out, x, &self.weight, rows, self.input, self.output, false);
+        }
+    }
+}
+
+/// `dst (+)= a b` for row-major `a` `[m, k]`, `b` `[k, n]`, `dst` `[m, n]`, single-threaded
+/// (callers parallelise over chunks of rows).
+fn matmul(dst: &mut [f32], a: &[f32], b: &[f32], m: usize, k: usize, n: usize, accumulate: bool) {
+    assert!(dst.len() >= m * n && a.len() >= m * k && b.len() >= k * n);
+    if m == 0 || n == 0 {
+        return;
+    }
+    // SAFETY: the asserts above keep every access inside the three buffers, which are
+    // row-major with the given strides, and `dst` does not alias `a` or `b` (borrow rules).
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            a.as_ptr(),
+            1,
+            k as isize,
+            b.as_ptr(),
+            1,
+            n as isize,
+            if accumulate { 1.0 } else { 0.0 },
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// `sum f(v)` over `row` in 16 independent lanes, so the compiler can vectorise it.
+fn lane_sum(row: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut lanes = [0.0f32; 16];
+    let chunks = row.chunks_exact(16);
+    let rest: f32 = chunks.remainder().iter().map(|&v| f(v)).sum();
+    for c in chunks {
+        for (l, &v) in lanes.iter_mut().zip(c) {
+            *l += f(v);
+        }
+    }
+    lanes.iter().sum::<f32>() + rest
+}
+
+/// `sin x` for the encoding's arguments: reduction by pi in two parts (Cody-Waite), then an
+/// odd polynomial on `[-pi/2, pi/2]`; absolute error below 1e-6 for `|x| < 2500` (tested),
+/// branch-free so loops over it vectorise.
+fn fast_sin(x: f32) -> f32 {
+    const PI_HI: f32 = 3.140625;
+    const PI_LO: f32 = 9.676_536e-4;
+    let k = (x * std::f32::consts::FRAC_1_PI).round();
+    let r = (x - k * PI_HI) - k * PI_LO;
+    let r2 = r * r;
+    let p = r
+        * (1.0
+            + r2 * (-1.666_666_6e-1
+                + r2 * (8.333_331e-3
+                    + r2 * (-1.984_083e-4 + r2 * (2.752_397e-6 + r2 * -2.386_834e-8)))));
+    // (-1)^k without a branch: flip the sign bit when k is odd.
+    let odd = (k as i32 & 1) as u32;
+    f32::from_bits(p.to_bits() ^ (odd << 31))
+}
+
+#[derive(Clone, Debug)]
+struct Norm {
+    gamma: Vec<f32>,
+    beta: Vec<f32>,
+}
+
+impl Norm {
+    fn new(n: &LayerNorm) -> Self {
+        let gamma = values(n.gamma.val());
+        let beta = n
+            .beta
+            .as_ref()
+            .map_or_else(|| vec![0.0; gamma.len()], |b| values(b.val()));
+        Self { gamma, beta }
+    }
+
+    fn forward(&self, x: &[f32], out: &mut Vec<f32>) {
+        let d = self.gamma.len();
+        out.resize(x.len(), 0.0);
+        for (row, o) in x.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
+            let mean = lane_sum(row, |v| v) / d as f32;
+            let var = lane_sum(row, |v| (v - mean) * (v - mean)) / d as f32;
+            let inv = 1.0 / (var + LAYER_NORM_EPSILON).sqrt();
+            for (((o, &v), &g), &b) in o.iter_mut().zip(row).zip(&self.gamma).zip(&self.beta) {
+                *o = (v - mean) * inv * g + b;
+            }
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Block {
+    norm_attn: Norm,
+    query: Dense,
+    key: Dense,
+    value: Dense,
+    out: Dense,
+    norm_ffn: Norm,
+    ffn_in: Dense,
+    ffn_out: Dense,
+    heads: usize,
+}
+
+/// The decoder's weights as plain buffers.
+#[derive(Clone, Debug)]
+pub struct FastDecoder {
+    encoding: Dense,
+    blocks: Vec<Block>,
+    head: Vec<Dense>,
+    head_skip: Option<usize>,
+    frequency: f32,
+    d: usize,
+}
+
+/// One attention layer folded for a shape (or a blend): `M` `[d, S H m]`, `U` `[S H m, d]`.
+#[derive(Clone, Debug)]
+struct FoldedLayer {
+    scores: Vec<f32>,
+    values: Vec<f32>,
+}
+
+/// Keys and values of one shape (or an attention blend of several) folded into every layer.
+#[derive(Clone, Debug)]
+pub struct FoldedShape {
+    layers: Vec<FoldedLayer>,
+    parts: usize,
+    groups: usize,
+    group_weight: Vec<f32>,
+}
+
+/// Per-row results of [`FastDecoder::forward`].
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FastOutput {
+    /// Occupancy logits, one per point.
+    pub logits: Vec<f32>,
+    /// Attention per part summed over layers and heads, row-major `[points, m]` (empty unless
+    /// asked for).
+    pub attention: Vec<f32>,
+}
+
+impl OccupancyDecoder {
+    /// The decoder's weights for the specialised inference path.
+    pub fn compile(&self) -> FastDecoder {
+        FastDecoder {
+            encoding: Dense::new(&self.encoding),
+            blocks: self
+                .blocks
+                .iter()
+                .map(|b| Block {
+                    norm_attn: Norm::new(&b.norm_attn),
+                    query: Dense::new(&b.query),
+                    key: Dense::new(&b.key),
+                    value: Dense::new(&b.value),
+                    out: Dense::new(&b.out),
+                    norm_ffn: Norm::new(&b.norm_ffn),
+                    ffn_in: Dense::new(&b.ffn_in),
+                    ffn_out: Dense::new(&b.ffn_out),
+                    heads: b.heads,
+                })
+                .collect(),
+            head: self.head.iter().map(Dense::new).collect(),
+            head_skip: self.head_skip,
+            frequency: self.frequency as f32,
+            d: self.encoding.weight.val().dims()[1] + 3,
+        }
+    }
+}
+
+impl FastDecoder {
+    /// Folds contextual part codes (`[m, dim_h]` row-major, one entry per blended shape with
+    /// its weight; all with the same `m`) into every layer.
+    pub fn fold(&self, sources: &[(&[f32], f32)]) -> FoldedShape {
+        let d = self.d;
+        let dim_h = self.blocks.first().map_or(0, |b| b.key.input);
+        let m = sources.first().map_or(0, |(c, _)| c.len() / dim_h.max(1));
+        let heads = self.blocks.first().map_or(1, |b| b.heads);
+        let groups = sources.len() * heads;
+        let layers = self
+            .blocks
+            .iter()
+            .map(|b| {
+                let dh = d / b.heads;
+                let scale = 1.0 / (dh as f32).sqrt();
+                let mut scores = vec![0.0f32; d * groups * m];
+                let mut folded_values = vec![0.0f32; groups * m * d];
+                let (mut keys, mut vals) = (Vec::new(), Vec::new());
+                for (s, &(codes, weight)) in sources.iter().enumerate() {
+                    b.key.forward(codes, m, &mut keys);
+                    b.value.forward(codes, m, &mut vals);
+                    for h in 0..b.heads {
+                        let g = s * b.heads + h;
+                        // M[i, g m + j] = sum_c Wq[i, h dh + c] K[j, h dh + c] / sqrt(dh).
+                        for i in 0..d {
+                            let wq = &b.query.weight[i * d + h * dh..i * d + (h + 1) * dh];
+                            for j in 0..m {
+                                let k = &keys[j * d + h * dh..j * d + (h + 1) * dh];
+                                let dot: f32 = wq.iter().zip(k).map(|(a, b)| a * b).sum();
+                                scores[i * groups * m + g * m + j] = dot * scale;
+                            }
+                        }
+                        // U[g m + j, :] = w sum_c V[j, h dh + c] Wo[h dh + c, :].
+                        for j in 0..m {
+                            let row = &mut folded_values[(g * m + j) * d..(g * m + j + 1) * d];
+                            for c in 0..dh {
+                                let v = vals[j * d + h * dh + c] * weight;
+                                let wo = &b.out.weight[(h * dh + c) * d..(h * dh + c + 1) * d];
+                                for (r, &w) in row.iter_mut().zip(wo) {
+                                    *r += v * w;
+                                }
+                            }
+                        }
+                    }
+                }
+                FoldedLayer {
+                    scores,
+                    values: folded_values,
+                }
+            })
+            .collect();
+        FoldedShape {
+            layers,
+            parts: m,
+            groups,
+            group_weight: sources
+                .iter()
+                .flat_map(|&(_, w)| std::iter::repeat_n(w, heads))
+                .collect(),
+        }
+    }
+
+    /// Logits (and, with `attention`, per-part attention totals) for `points`.
+    pub fn forward(&self, shape: &FoldedShape, points: &[[f32; 3]], attention: bool) -> FastOutput {
+        let n = points.len();
+        let d = self.d;
+        let m = shape.parts;
+        let gm = shape.groups * m;
+        let mut pe = vec![0.0f32; n * d];
+        let mut waves = Vec::new();
+        let flat: Vec<f32> = points.iter().flatten().copied().collect();
+        self.encoding.forward(&flat, n, &mut waves);
+        for (r, p) in points.iter().enumerate() {
+            let row = &mut pe[r * d..(r + 1) * d];
+            row[..3].copy_from_slice(p);
+            for (o, &w) in row[3..]
+                .iter_mut()
+                .zip(&waves[r * (d - 3)..(r + 1) * (d - 3)])
+            {
+                *o = fast_sin(self.frequency * w);
+            }
+        }
+        let mut x = pe.clone();
+        let (mut t, mut s, mut h) = (Vec::new(), vec![0.0f32; n * gm], Vec::new());
+        let mut totals = if attention {
+            vec![0.0f32; n * m]
+        } else {
+            Vec::new()
+        };
+        for (block, folded) in self.blocks.iter().zip(&shape.layers) {
+            block.norm_attn.forward(&x, &mut t);
+            matmul(&mut s, &t, &folded.scores, n, d, gm, false);
+            for (r, row) in s.chunks_exact_mut(gm).enumerate() {
+                for (g, group) in row.chunks_exact_mut(m).enumerate() {
+                    let max = group.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                    let mut sum = 0.0;
+                    for v in group.iter_mut() {
+                        *v = (*v - max).exp();
+                        sum += *v;
+                    }
+                    let inv = 1.0 / sum;
+                    for v in group.iter_mut() {
+                        *v *= inv;
+                    }
+                    if attention {
+                        let w = shape.group_weight[g];
+                        for (a, &v) in totals[r * m..(r + 1) * m].iter_mut().zip(group.iter()) {
+                            *a += w * v;
+                        }
+                    }
+                }
+            }
+            if let Some(bias) = &block.out.bias {
+                for row in x.chunks_exact_mut(d) {
+                    for (v, b) in row.iter_mut().zip(bias) {
+                        *v += b;
+                    }
+                }
+            }
+            matmul(&mut x, &s, &folded.values, n, gm, d, true);
+            block.norm_ffn.forward(&x, &mut t);
+            block.ffn_in.forward(&t, n, &mut h);
+            for v in h.iter_mut() {
+                *v = v.max(0.0);
+            }
+            if let Some(bias) = &block.ffn_out.bias {
+                for row in x.chunks_exact_mut(d) {
+                    for (v, b) in row.iter_mut().zip(bias) {
+                        *v += b;
+                    }
+                }
+            }
+            matmul(
+                &mut x,
+                &h,
+                &block.ffn_out.weight,
+                n,
+                block.ffn_out.input,
+                d,
+                true,
+            );
+        }
+        let mut input = vec![0.0f32; n * 2 * d];
+        for r in 0..n {
+            input[r * 2 * d..r * 2 * d + d].copy_from_slice(&pe[r * d..(r + 1) * d]);
+            input[r * 2 * d + d..(r + 1) * 2 * d].copy_from_slice(&x[r * d..(r + 1) * d]);
+        }
+        let mut current = input.clone();
+        let mut next = Vec::new();
+        let last = self.head.len() - 1;
+        for (i, layer) in self.head.iter().enumerate() {
+            if self.head_skip == Some(i) {
+                let width = current.len() / n;
+                let mut joined = vec![0.0f32; n * (width + 2 * d)];
+                for r in 0..n {
+                    let row = &mut joined[r * (width + 2 * d)..(r + 1) * (width + 2 * d)];
+                    row[..width].copy_from_slice(&current[r * width..(r + 1) * width]);
+                    row[width..].copy_from_slice(&input[r * 2 * d..(r + 1) * 2 * d]);
+                }
+                current = joined;
+            }
+            layer.forward(&current, n, &mut next);
+            if i < last {
+                for v in next.iter_mut() {
+                    *v = v.max(0.0);
+                }
+            }
+            std::mem::swap(&mut current, &mut next);
+        }
+        FastOutput {
+            logits: current,
+            attention: totals,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::fast_sin;
+    use crate::model::config::SpaghettiConfig;
+    use crate::model::layers::{BlendSource, OccupancyDecoder};
+    use crate::model::train::TrainConfig;
+    use burn::tensor::{Device, Distribution, Tensor};
+
+    fn config(head_skip: Option<usize>) -> SpaghettiConfig {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml");
+        let text = std::fs::read_to_string(path).unwrap();
+        let mut c = serde_saphyr::from_str::<TrainConfig>(&text).unwrap().model;
+        c.head_skip = head_skip;
+        c
+    }
+
+    #[test]
+    fn fast_sine_is_within_a_millionth() {
+        let worst = (-2_000_000..2_000_000)
+            .map(|i| i as f32 * 1.3e-3)
+            .map(|x| (fast_sin(x) as f64 - (x as f64).sin()).abs())
+            .fold(0.0, f64::max);
+        assert!(worst < 1e-6, "{worst:e}");
+    }
+
+    #[test]
+    fn matches_the_burn_decoder_with_blends_and_attention() {
+        for skip in [None, Some(1)] {
+            let c = config(skip);
+            let device = Device::flex();
+            device.seed(3);
+            let decoder = OccupancyDecoder::new(&c, &device);
+            let fast = decoder.compile();
+            let m = c.parts;
+            let codes: Vec<Tensor<3>> = (0..2)
+                .map(|_| Tensor::random([1, m, c.dim_h], Distribution::Normal(0.0, 1.0), &device))
+                .collect();
+            let points =
+                Tensor::<3>::random([1, 300, 3], Distribution::Uniform(-1.0, 1.0), &device);
+            let p: Vec<[f32; 3]> = points
+                .clone()
+                .into_data()
+                .try_into_vec::<f32>()
+                .unwrap()
+                .chunks_exact(3)
+                .map(|c| [c[0], c[1], c[2]])
+                .collect();
+            let flat: Vec<Vec<f32>> = codes
+                .iter()
+                .map(|t| t.clone().into_data().try_into_vec::<f32>().unwrap())
+                .collect();
+            let sources: Vec<BlendSource> = codes
+                .iter()
+                .zip([0.3, 0.7])
+                .map(|(z, w)| BlendSource {
+                    kv: decoder.keys_values(z.clone()),
+                    bias: None,
+                    weight: w,
+                })
+                .collect();
+            let reference = decoder.forward_blend(points, &sources);
+            let folded = fast.fold(&[(&flat[0], 0.3), (&flat[1], 0.7)]);
+            let out = fast.forward(&folded, &p, true);
+            let close = |a: Vec<f32>, b: &[f32]| {
+                a.iter()
+                    .zip(b)
+                    .map(|(x, y)| (x - y).abs() / (1.0 + y.abs()))
+                    .fold(0.0f32, f32::max)
+            };
+            let logits: Vec<f32> = reference.logits.into_data().try_into_vec::<f32>().unwrap();
+            let attention: Vec<f32> = reference
+                .attention
+                .into_data()
+                .try_into_vec::<f32>()
+                .unwrap();
+            assert!(close(logits, &out.logits) < 1e-4, "logits, skip {skip:?}");
+            assert!(
+                close(attention, &out.attention) < 1e-4,
+                "attention, skip {skip:?}"
+            );
+        }
+    }
+}
