@@ -7,7 +7,7 @@ use clap::Args;
 use spaghetti::data::dataset::record_path;
 use spaghetti::data::prepare::{PrepareOptions, prepare_one};
 use spaghetti::data::synth::{Category, ProceduralShape};
-use spaghetti::edit::{BUNDLED_MODEL, Coloring, PreparedShape, ShapeModel};
+use spaghetti::edit::{BUNDLED_MODEL, PreparedShape, ShapeModel};
 use spaghetti::geometry::{RefineOptions, extract_coarse_to_fine};
 use spaghetti::mesh_io::write_mesh;
 use spaghetti::model::InversionConfig;
@@ -29,6 +29,9 @@ pub struct ExtractArgs {
     /// Cells per axis of the dense first grid.
     #[arg(long, default_value_t = 32)]
     coarse: u32,
+    /// Cells with an occupancy logit within this distance of 0 are refined too.
+    #[arg(long, default_value_t = 1.0)]
+    band: f32,
     /// Points of the dense-evaluation sample that gives the plain dense rate.
     #[arg(long, default_value_t = 262_144)]
     dense_sample: usize,
@@ -54,6 +57,7 @@ pub fn run(a: ExtractArgs) -> Result<()> {
     let options = RefineOptions {
         coarse: a.coarse,
         resolution: a.resolution,
+        band: a.band,
         ..RefineOptions::default()
     };
     let model = ShapeModel::load(&a.model)?;
@@ -76,10 +80,10 @@ pub fn run(a: ExtractArgs) -> Result<()> {
     })?;
     let extract_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let (labelled, _) = model.mesh(&shape, &options, Coloring::Parts)?;
-    let full_s = t.elapsed().as_secs_f64();
-    let label_s = (full_s - extract_s).max(0.0);
-    assert_eq!(labelled.faces.len(), mesh.faces.len());
+    let labels = model.dominant_parts(&shape, &mesh.positions);
+    let label_s = t.elapsed().as_secs_f64();
+    assert_eq!(labels.len(), mesh.positions.len());
+    let full_s = extract_s + label_s;
     let rate = dense_rate(&model, &shape, a.dense_sample);
     let c2f_rate = stats.queries as f64 / extract_s;
     let dense_s = stats.dense_queries as f64 / rate;

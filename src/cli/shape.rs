@@ -34,6 +34,9 @@ pub struct OutputArgs {
     /// Cells per axis of the first, dense grid.
     #[arg(long, default_value_t = 32)]
     pub coarse: u32,
+    /// Cells with an occupancy logit within this distance of 0 are refined too.
+    #[arg(long, default_value_t = 1.0)]
+    pub band: f32,
     /// Pixels of the PNG previews.
     #[arg(long, default_value_t = 512)]
     pub preview: u32,
@@ -44,6 +47,7 @@ impl OutputArgs {
         RefineOptions {
             coarse: self.coarse,
             resolution: self.resolution,
+            band: self.band,
             ..RefineOptions::default()
         }
     }

@@ -3,11 +3,12 @@
 //! A dense coarse grid is evaluated first. At every level the cells the surface crosses
 //! (corner values straddle the level) are found and the surface is *followed*: a crossing
 //! cell face leads to the neighbour behind it, which is evaluated and added, until every piece
-//! of surface seen is closed. Those cells (optionally dilated by a margin) are split in eight
-//! for the next level. At the target resolution the crossing cells go to the sparse marching
-//! cubes, so the mesh is identical to dense marching cubes at the same resolution whenever the
-//! coarse grid sees every piece of surface; a piece that fits between coarse samples (a
-//! feature thinner than about one coarse cell) can be missed.
+//! of surface seen is closed. Those cells, and cells with a corner value within a band of the
+//! level (where surface may appear only at finer levels), optionally dilated by a margin, are
+//! split in eight for the next level. At the target resolution the crossing cells go to the
+//! sparse marching cubes, so the mesh is identical to dense marching cubes at the same
+//! resolution whenever every piece of surface is seen by a split or crossing cell; a piece far
+//! from any sample within the band can be missed.
 
 use super::marching_cubes::{GridSpec, extract_cells};
 use super::mesh::TriMesh;
@@ -28,10 +29,15 @@ pub struct RefineOptions {
     /// also followed across cell faces at every level, so 0 already closes every surface piece
     /// that the coarser level saw).
     pub margin: u32,
+    /// Cells with a corner value within this distance of the level are split even when the
+    /// surface does not cross them, so surface that appears only at finer levels (a small
+    /// piece between coarse samples) is still found; 0 splits crossing cells only.
+    pub band: f32,
 }
 
 impl Default for RefineOptions {
-    /// 256^3 cells over `[-1, 1]^3`, refined from 32^3 without margin, level 0.
+    /// 256^3 cells over `[-1, 1]^3`, refined from 32^3 without margin, splitting cells within
+    /// 1 of level 0 (occupancy logits).
     fn default() -> Self {
         Self {
             coarse: 32,
@@ -39,6 +45,7 @@ impl Default for RefineOptions {
             half: 1.0,
             level: 0.0,
             margin: 0,
+            band: 1.0,
         }
     }
 }
@@ -149,6 +156,18 @@ impl<F: FnMut(&[[f32; 3]]) -> Vec<f32>> Samples<F> {
         })
     }
 
+    /// Whether a corner of `cell` lies within `band` of the level.
+    fn near(&self, [i, j, k]: [u32; 3], step: u32, band: f32) -> bool {
+        (0..8u32).any(|c| {
+            let p = [
+                i + (c & 1) * step,
+                j + ((c >> 1) & 1) * step,
+                k + (c >> 2) * step,
+            ];
+            (self.values[&self.key(p)] - self.level).abs() < band
+        })
+    }
+
     /// The crossing cells among `cells`, completed by following the surface: a face whose
     /// corners straddle the level is shared with a neighbour that the surface must cross too,
     /// so neighbours are added (and evaluated) until no crossing face leads outside the set.
@@ -235,9 +254,18 @@ pub fn extract_coarse_to_fine(
                 .flat_map(move |j| (0..options.coarse).map(move |i| [i * step, j * step, k * step]))
         })
         .collect();
-    let mut surface = samples.follow_surface(cells, step, n);
+    let mut surface = samples.follow_surface(cells.clone(), step, n);
     for _ in 0..doublings {
-        let active = dilate(&surface, step, n, options.margin);
+        let mut split = surface.clone();
+        if options.band > 0.0 {
+            split.extend(
+                cells
+                    .iter()
+                    .copied()
+                    .filter(|&c| samples.near(c, step, options.band)),
+            );
+        }
+        let active = dilate(&split, step, n, options.margin);
         step /= 2;
         cells = active
             .iter()
@@ -251,7 +279,7 @@ pub fn extract_coarse_to_fine(
                 })
             })
             .collect();
-        surface = samples.follow_surface(cells, step, n);
+        surface = samples.follow_surface(cells.clone(), step, n);
     }
     let stats = ExtractionStats {
         queries: samples.queries,
@@ -312,6 +340,7 @@ mod tests {
         let options = RefineOptions {
             coarse: 32,
             resolution: 128,
+            band: 0.0,
             ..RefineOptions::default()
         };
         let (mesh, stats) =
@@ -331,7 +360,10 @@ mod tests {
 
     #[test]
     fn at_256_it_equals_dense_with_under_three_percent_of_the_queries() {
-        let options = RefineOptions::default();
+        let options = RefineOptions {
+            band: 0.0,
+            ..RefineOptions::default()
+        };
         let (mesh, stats) =
             extract_coarse_to_fine(&options, |pts| pts.iter().map(|&p| shape(p)).collect())
                 .unwrap();
@@ -343,6 +375,31 @@ mod tests {
             stats.queries,
             stats.dense_queries
         );
+    }
+
+    #[test]
+    fn the_band_finds_a_small_piece_between_coarse_samples() {
+        // A ball of radius 0.02 centred between coarse samples (spacing 1/16).
+        let c = [0.5 + 1.0 / 32.0, -0.5 + 1.0 / 32.0, 0.5 + 1.0 / 32.0];
+        let ball = |p: [f32; 3]| {
+            let d = ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt();
+            shape(p).max(0.02 - d)
+        };
+        let with = |band: f32| {
+            let options = RefineOptions {
+                resolution: 128,
+                band,
+                ..RefineOptions::default()
+            };
+            extract_coarse_to_fine(&options, |p| p.iter().map(|&q| ball(q)).collect())
+                .unwrap()
+                .0
+                .component_count()
+        };
+        let grid = GridSpec::cube(129, 1.0);
+        let dense = marching_cubes(&grid.sample(ball), &grid, 0.0).component_count();
+        assert_eq!(with(0.05), dense);
+        assert_eq!(with(0.0), dense - 1, "without a band the ball is missed");
     }
 
     #[test]
