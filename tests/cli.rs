@@ -287,6 +287,21 @@ fn train_checkpoints_resumes_and_evaluates() {
         }
         ok(&args)
     };
+    #[cfg(not(feature = "wgpu"))]
+    fails(
+        &[
+            "train",
+            "--config",
+            "configs/tiny.yaml",
+            "--data",
+            p,
+            "--out",
+            r,
+            "--device",
+            "gpu",
+        ],
+        "without the `wgpu` feature",
+    );
     assert!(train("20", false).contains("trained 20 steps on 3 shapes"));
     assert!(
         run.join("model/model.bpk").exists()

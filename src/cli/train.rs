@@ -32,6 +32,35 @@ pub struct TrainArgs {
     /// stream), so the result equals an uninterrupted run of the same length.
     #[arg(long)]
     resume: bool,
+    /// Where to train: `cpu` (burn's flex backend) or `gpu` (burn's wgpu backend: needs a build
+    /// with `--features wgpu` and a Vulkan, Metal or DirectX GPU).
+    #[arg(long, value_enum, default_value_t = TrainDevice::Cpu)]
+    device: TrainDevice,
+}
+
+/// Training devices.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum TrainDevice {
+    /// burn's flex CPU backend.
+    Cpu,
+    /// The default GPU adapter through wgpu (cargo feature `wgpu`).
+    Gpu,
+}
+
+impl TrainDevice {
+    fn device(self) -> Result<Device> {
+        match self {
+            TrainDevice::Cpu => Ok(Device::flex()),
+            #[cfg(feature = "wgpu")]
+            TrainDevice::Gpu => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
+            #[cfg(not(feature = "wgpu"))]
+            TrainDevice::Gpu => {
+                bail!(
+                    "--device gpu: this binary was built without the `wgpu` feature (cargo build --release --features wgpu)"
+                )
+            }
+        }
+    }
 }
 
 /// The checkpoint with the most steps under `out` (`model/` or `checkpoints/step-N/`).
@@ -55,6 +84,7 @@ fn newest_checkpoint(out: &Path) -> Result<PathBuf> {
 }
 
 pub fn run(a: TrainArgs) -> Result<()> {
+    let device = a.device.device()?.autodiff();
     let mut config = TrainConfig::from_yaml_file(&a.config)?;
     if let Some(steps) = a.steps {
         config.steps = steps;
@@ -85,7 +115,6 @@ pub fn run(a: TrainArgs) -> Result<()> {
         })
         .collect();
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    let device = Device::flex().autodiff();
     let steps = config.steps;
     let mut csv = String::from("step,total,occupancy,gmm,disentangle,latent\n");
     let mut trainer = if a.resume {
