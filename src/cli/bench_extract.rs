@@ -2,14 +2,11 @@
 //! evaluation in the same run), for a trained model and for the paper preset's sizes, and
 //! inversion seconds per shape.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::Args;
-use spaghetti::data::dataset::record_path;
-use spaghetti::data::prepare::{PrepareOptions, prepare_one};
-use spaghetti::data::synth::{Category, ProceduralShape};
+use spaghetti::data::prepare::PrepareOptions;
 use spaghetti::edit::{BUNDLED_MODEL, PreparedShape, ShapeModel};
 use spaghetti::geometry::{RefineOptions, extract_coarse_to_fine};
-use spaghetti::mesh_io::write_mesh;
 use spaghetti::model::InversionConfig;
 use spaghetti::model::train::TrainConfig;
 use std::path::PathBuf;
@@ -132,16 +129,7 @@ pub fn run(a: ExtractArgs) -> Result<()> {
     );
 
     if a.invert > 0 {
-        let dir = tempfile_dir()?;
-        let samples = (0..a.invert as u64)
-            .map(|i| {
-                let s = ProceduralShape::generate(Category::Chair, 7, 9000 + i);
-                let path = dir.join(format!("unseen_{i}.ply"));
-                write_mesh(&path, &s.mesh())?;
-                std::fs::write(record_path(&path), serde_json::to_vec(&s.record())?)?;
-                prepare_one(&path, &PrepareOptions::default()).map_err(anyhow::Error::msg)
-            })
-            .collect::<Result<Vec<_>>>()?;
+        let samples = super::bench::prepared_chairs(7, 9000, a.invert, &PrepareOptions::default())?;
         let names: Vec<String> = (0..a.invert).map(|i| format!("unseen_{i}")).collect();
         let t = Instant::now();
         let (_, result) = model.invert(&samples, &names, &InversionConfig::new(), |_| {})?;
@@ -153,13 +141,6 @@ pub fn run(a: ExtractArgs) -> Result<()> {
             result.steps[0],
             result.steps[1]
         );
-        std::fs::remove_dir_all(&dir).ok();
     }
     Ok(())
-}
-
-fn tempfile_dir() -> Result<PathBuf> {
-    let dir = std::env::temp_dir().join(format!("spaghetti-bench-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    Ok(dir)
 }

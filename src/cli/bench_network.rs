@@ -5,12 +5,9 @@
 use anyhow::{Context, Result};
 use burn::tensor::Device;
 use clap::Args;
-use spaghetti::data::dataset::record_path;
-use spaghetti::data::prepare::{PrepareOptions, prepare_one};
-use spaghetti::data::synth::{Category, ProceduralShape};
+use spaghetti::data::prepare::PrepareOptions;
 use spaghetti::edit::ShapeModel;
 use spaghetti::geometry::SeededRng;
-use spaghetti::mesh_io::write_mesh;
 use spaghetti::model::train::{TrainConfig, Trainer};
 use spaghetti::peers;
 use std::path::PathBuf;
@@ -43,23 +40,15 @@ pub struct NetworkArgs {
 }
 
 pub fn run(a: NetworkArgs) -> Result<()> {
-    let dir = std::env::temp_dir().join(format!("spaghetti-bench-net-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let options = PrepareOptions {
         interior: a.interior_points,
         uniform: a.occupancy_points,
         near: a.occupancy_points,
         ..PrepareOptions::default()
     };
-    let data = (0..a.batch_shapes as u64)
-        .map(|i| {
-            let s = ProceduralShape::generate(Category::Chair, 1, i);
-            let path = dir.join(format!("chair_{i}.ply"));
-            write_mesh(&path, &s.mesh())?;
-            std::fs::write(record_path(&path), serde_json::to_vec(&s.record())?)?;
-            prepare_one(&path, &options).map_err(anyhow::Error::msg)
-        })
-        .collect::<Result<Vec<_>>>()?;
+    let data = super::bench::prepared_chairs(1, 0, a.batch_shapes, &options)?;
+    let dir = std::env::temp_dir().join(format!("spaghetti-bench-net-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
 
     for preset in &a.presets {
         let mut config = TrainConfig::from_yaml_file(preset)?;

@@ -335,6 +335,14 @@ mod tests {
         sphere.max(bar)
     }
 
+    /// Coarse-to-fine and dense marching cubes of [`shape`] with `options`.
+    fn both(options: &RefineOptions) -> ((TriMesh, ExtractionStats), TriMesh) {
+        let refined =
+            extract_coarse_to_fine(options, |pts| pts.iter().map(|&p| shape(p)).collect()).unwrap();
+        let grid = options.grid();
+        (refined, marching_cubes(&grid.sample(shape), &grid, 0.0))
+    }
+
     #[test]
     fn equals_dense_marching_cubes_with_far_fewer_queries() {
         let options = RefineOptions {
@@ -343,11 +351,7 @@ mod tests {
             band: 0.0,
             ..RefineOptions::default()
         };
-        let (mesh, stats) =
-            extract_coarse_to_fine(&options, |pts| pts.iter().map(|&p| shape(p)).collect())
-                .unwrap();
-        let grid = options.grid();
-        let dense = marching_cubes(&grid.sample(shape), &grid, 0.0);
+        let ((mesh, stats), dense) = both(&options);
         assert_eq!(mesh, dense);
         assert!(mesh.is_watertight());
         assert!(
@@ -364,11 +368,8 @@ mod tests {
             band: 0.0,
             ..RefineOptions::default()
         };
-        let (mesh, stats) =
-            extract_coarse_to_fine(&options, |pts| pts.iter().map(|&p| shape(p)).collect())
-                .unwrap();
-        let grid = options.grid();
-        assert_eq!(mesh, marching_cubes(&grid.sample(shape), &grid, 0.0));
+        let ((mesh, stats), dense) = both(&options);
+        assert_eq!(mesh, dense);
         assert!(
             stats.queries * 100 < 3 * stats.dense_queries,
             "{} of {}",
@@ -421,11 +422,8 @@ mod tests {
             resolution: 24,
             ..RefineOptions::default()
         };
-        let (mesh, stats) =
-            extract_coarse_to_fine(&options, |pts| pts.iter().map(|&p| shape(p)).collect())
-                .unwrap();
+        let ((mesh, stats), dense) = both(&options);
         assert_eq!(stats.queries, stats.dense_queries);
-        let grid = options.grid();
-        assert_eq!(mesh, marching_cubes(&grid.sample(shape), &grid, 0.0));
+        assert_eq!(mesh, dense);
     }
 }
