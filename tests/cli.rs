@@ -81,6 +81,11 @@ fn help_is_everywhere() {
         &["invert", "--help"],
         &["edit", "--help"],
         &["bench", "extract", "--help"],
+        &["run", "--help"],
+        &["serve", "--help"],
+        &["pipeline", "run", "--help"],
+        &["history", "--help"],
+        &["replay", "--help"],
     ] {
         assert!(ok(args).contains("Usage"), "{args:?}");
     }
@@ -346,30 +351,6 @@ fn train_checkpoints_resumes_and_evaluates() {
             r,
         ],
         "configs/missing.yaml",
-    );
-}
-
-#[test]
-fn the_main_job_runs() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("demo");
-    let stdout = ok(&["demo", "--out", out.to_str().unwrap(), "--count", "3"]);
-    assert!(
-        stdout.contains("wrote 3 chair shapes") && stdout.contains("3 prepared"),
-        "{stdout}"
-    );
-    assert!(out.join("chairs/contact_sheet.png").exists());
-    assert_eq!(
-        std::fs::read_dir(out.join("samples"))
-            .unwrap()
-            .filter(|e| e
-                .as_ref()
-                .unwrap()
-                .path()
-                .extension()
-                .is_some_and(|x| x == "spgs"))
-            .count(),
-        3
     );
 }
 

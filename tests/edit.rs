@@ -90,7 +90,7 @@ fn unseen_chairs_invert_to_their_exact_occupancy() {
             &samples,
             &names,
             &InversionConfig::new().with_seed(3),
-            |_| {},
+            |_| std::ops::ControlFlow::Continue(()),
         )
         .unwrap();
     assert!(result.steps[0] > 0 && result.steps[1] > 0);

@@ -132,7 +132,9 @@ pub fn run(a: ExtractArgs) -> Result<()> {
         let samples = super::bench::prepared_chairs(7, 9000, a.invert, &PrepareOptions::default())?;
         let names: Vec<String> = (0..a.invert).map(|i| format!("unseen_{i}")).collect();
         let t = Instant::now();
-        let (_, result) = model.invert(&samples, &names, &InversionConfig::new(), |_| {})?;
+        let (_, result) = model.invert(&samples, &names, &InversionConfig::new(), |_| {
+            std::ops::ControlFlow::Continue(())
+        })?;
         let s = t.elapsed().as_secs_f64();
         println!(
             "  inversion of {} unseen chairs in one batch: {s:.1} s, {:.2} s per shape (steps {} + {})",

@@ -1,4 +1,4 @@
-//! `spaghetti data ...` and the demo job.
+//! `spaghetti data ...`: procedural shapes and training samples.
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
@@ -56,16 +56,6 @@ pub struct PrepareArgs {
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-}
-
-#[derive(Args)]
-pub struct DemoArgs {
-    /// Output folder.
-    #[arg(long, default_value = "out/demo")]
-    out: PathBuf,
-    /// Number of chairs.
-    #[arg(long, default_value_t = 32)]
-    count: u64,
 }
 
 pub fn run(command: DataCommand) -> Result<()> {
@@ -182,17 +172,4 @@ fn prepare(input: &Path, out: &Path, options: &PrepareOptions) -> Result<()> {
         );
     }
     Ok(())
-}
-
-pub fn demo(a: DemoArgs) -> Result<()> {
-    let shapes = a.out.join("chairs");
-    let samples = a.out.join("samples");
-    synth(&SynthArgs {
-        category: Category::Chair,
-        count: a.count,
-        seed: 1,
-        out: shapes.clone(),
-        sheet: 16,
-    })?;
-    prepare(&shapes, &samples, &PrepareOptions::default())
 }

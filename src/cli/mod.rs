@@ -6,6 +6,7 @@ mod bench_extract;
 mod bench_network;
 mod data;
 mod eval;
+mod jobs;
 mod mesh;
 mod shape;
 mod train;
@@ -45,8 +46,31 @@ enum Command {
     Invert(shape::InvertArgs),
     /// Mix parts of two shapes, stretch parts, interpolate attention.
     Edit(shape::EditArgs),
-    /// The main job: synthesise a small chair set and prepare its samples.
-    Demo(data::DemoArgs),
+    /// The main job: run scripts/demo.rhai through the job system on the bundled model.
+    Demo(jobs::DemoCommand),
+    /// Run a recipe as a job here, through the store (no daemon needed).
+    Run(jobs::RunCommand),
+    /// Queue a recipe for the daemon.
+    Submit(jobs::SubmitCommand),
+    /// List jobs.
+    Jobs(jobs::JobsCommand),
+    /// Show one job and its artifacts.
+    Job(jobs::JobCommand),
+    /// Cancel a queued or running job.
+    Cancel(jobs::JobCommand),
+    /// Queue a failed or cancelled job again.
+    Retry(jobs::JobCommand),
+    /// Print a job's event log.
+    Events(jobs::EventsCommand),
+    /// The lineage of an artifact, saved shape or job.
+    History(jobs::HistoryCommand),
+    /// Re-run a job and check its artifacts are byte-identical.
+    Replay(jobs::ReplayCommand),
+    /// The daemon: run queued jobs on one shared model and serve the HTTP API.
+    Serve(jobs::ServeCommand),
+    /// YAML pipelines: one job per input.
+    #[command(subcommand)]
+    Pipeline(jobs::PipelineCommand),
 }
 
 /// Parses arguments, runs the command and reports any error on one line.
@@ -69,7 +93,18 @@ pub fn main() -> ExitCode {
         Command::Generate(a) => shape::generate(a),
         Command::Invert(a) => shape::invert(a),
         Command::Edit(a) => shape::edit(a),
-        Command::Demo(a) => data::demo(a),
+        Command::Demo(a) => jobs::demo(a),
+        Command::Run(a) => jobs::run(a),
+        Command::Submit(a) => jobs::submit(a),
+        Command::Jobs(a) => jobs::jobs(a),
+        Command::Job(a) => jobs::job(a, jobs::JobAction::Show),
+        Command::Cancel(a) => jobs::job(a, jobs::JobAction::Cancel),
+        Command::Retry(a) => jobs::job(a, jobs::JobAction::Retry),
+        Command::Events(a) => jobs::events(a),
+        Command::History(a) => jobs::history(a),
+        Command::Replay(a) => jobs::replay(a),
+        Command::Serve(a) => jobs::serve(a),
+        Command::Pipeline(c) => jobs::pipeline(c),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -188,6 +188,7 @@ pub fn invert(a: InvertArgs) -> Result<()> {
         };
         bar.set_position(done as u64 + 1);
         bar.set_message(format!("stage {} loss {:.4}", p.stage, p.loss));
+        std::ops::ControlFlow::Continue(())
     })?;
     bar.finish_and_clear();
     println!(

@@ -1,5 +1,6 @@
 //! Part editing: the editable [`PartSet`], a loaded [`ShapeModel`] that decodes, generates and
-//! inverts part sets, and the part operations (transforms, mixing, interpolation targets).
+//! inverts part sets, the part operations (transforms, mixing, interpolation targets), and the
+//! [`ModelWorker`] that shares one model between concurrent jobs.
 //!
 //! Architecture invariant: reads checkpoints and part-set files but writes nothing; callers
 //! decide where part sets and meshes go.
@@ -7,9 +8,11 @@
 pub mod ops;
 pub mod part_set;
 pub mod shape_model;
+pub mod worker;
 
 pub use ops::{
     Affine, add, centroid, interpolation_target, remove, replace, select_where, transform, twin,
 };
 pub use part_set::{Part, PartOrigin, PartSet, PartSetFileError};
-pub use shape_model::{BUNDLED_MODEL, Coloring, EditError, PreparedShape, ShapeModel};
+pub use shape_model::{BUNDLED_MODEL, Coloring, EditError, PreparedShape, ShapeModel, model_id};
+pub use worker::{CancelToken, ModelWorker, WorkerError, WorkerStats};

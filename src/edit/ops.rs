@@ -252,6 +252,7 @@ mod tests {
                     origin: PartOrigin {
                         shape: "s".into(),
                         index: i,
+                        label: None,
                     },
                     edited: false,
                 })

@@ -4,6 +4,7 @@
 //! [`PartSetHeader`], then per part its surface code (`f32 x dim_h`) followed by its Gaussian in
 //! the canonical order `[mu(3), P row-major(9), phi(1), lambda(3)]` (`f32 x 16`).
 
+use crate::data::samples::ShapeSamples;
 use crate::geometry::Gaussian;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -18,6 +19,9 @@ pub struct PartOrigin {
     pub shape: String,
     /// The part's index in its source shape.
     pub index: usize,
+    /// The ground-truth part name (e.g. `leg`) where the source had labels.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label: Option<String>,
 }
 
 /// One part: an intrinsic surface code `s_j` and an extrinsic Gaussian.
@@ -197,6 +201,35 @@ impl PartSet {
         })
     }
 
+    /// Gives each part the ground-truth name most of the labelled interior points it explains
+    /// carry (a point is explained by the part whose weighted Gaussian density is highest there);
+    /// parts that explain no labelled point keep no label. Does nothing for unlabelled samples.
+    pub fn assign_labels(&mut self, samples: &ShapeSamples) {
+        let names = &samples.header.part_names;
+        if names.is_empty() || self.is_empty() {
+            return;
+        }
+        let mut votes = vec![vec![0usize; names.len()]; self.len()];
+        for (x, &label) in samples.interior.iter().zip(&samples.interior_parts) {
+            if usize::from(label) >= names.len() {
+                continue;
+            }
+            let score = |p: &Part| p.gaussian.log_density(*x) + p.gaussian.phi;
+            let best = (0..self.len())
+                .max_by(|&a, &b| score(&self.parts[a]).total_cmp(&score(&self.parts[b])))
+                .expect("a non-empty part set");
+            votes[best][usize::from(label)] += 1;
+        }
+        for (part, v) in self.parts.iter_mut().zip(votes) {
+            let (top, &count) = v
+                .iter()
+                .enumerate()
+                .max_by_key(|&(_, c)| *c)
+                .expect("at least one name");
+            part.origin.label = (count > 0).then(|| names[top].clone());
+        }
+    }
+
     /// Reads a `.spgp` file.
     pub fn read(path: &Path) -> Result<Self, PartSetFileError> {
         let bytes = std::fs::read(path).map_err(|e| PartSetFileError {
@@ -222,6 +255,7 @@ mod tests {
                 origin: PartOrigin {
                     shape: format!("chair_{i}"),
                     index: 2 * i,
+                    label: None,
                 },
                 edited: i == 1,
             })

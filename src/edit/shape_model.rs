@@ -17,12 +17,13 @@ use crate::model::{
 use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
 use sha2::{Digest, Sha256};
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 /// Points per decoder call: large enough to amortise per-call overhead, small enough that a
 /// chunk's activations stay in cache-friendly sizes.
-const CHUNK: usize = 4096;
+pub(crate) const CHUNK: usize = 4096;
 
 /// The bundled model's folder (a checkpoint committed with the sources).
 pub const BUNDLED_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/chairs-small");
@@ -93,6 +94,16 @@ pub enum Coloring {
     None,
 }
 
+/// The identifier of the checkpoint in `dir` without loading it: the SHA-256 of its weights.
+pub fn model_id(dir: &Path) -> Result<String, CheckpointError> {
+    let weights = dir.join("model.bpk");
+    let bytes = std::fs::read(&weights).map_err(|e| CheckpointError {
+        path: weights.clone(),
+        message: e.to_string(),
+    })?;
+    Ok(hex::encode(Sha256::digest(&bytes)))
+}
+
 /// A trained model loaded for editing.
 pub struct ShapeModel {
     id: String,
@@ -113,12 +124,7 @@ impl ShapeModel {
     pub fn load(dir: &Path) -> Result<Self, CheckpointError> {
         let device = Device::flex();
         let ckpt = load_checkpoint(dir, &device)?;
-        let weights = dir.join("model.bpk");
-        let bytes = std::fs::read(&weights).map_err(|e| CheckpointError {
-            path: weights.clone(),
-            message: e.to_string(),
-        })?;
-        let id = hex::encode(Sha256::digest(&bytes));
+        let id = model_id(dir)?;
         let latents = ckpt
             .latents
             .codes
@@ -246,7 +252,7 @@ impl ShapeModel {
         samples: &[ShapeSamples],
         names: &[String],
         config: &InversionConfig,
-        progress: impl FnMut(InversionProgress),
+        progress: impl FnMut(InversionProgress) -> ControlFlow<()>,
     ) -> Result<(Vec<PartSet>, Inversion), CheckpointError> {
         let device = Device::flex().autodiff();
         let network = match self.trainable.get() {
@@ -281,6 +287,7 @@ impl ShapeModel {
                             origin: PartOrigin {
                                 shape: names[s].clone(),
                                 index: j,
+                                label: None,
                             },
                             edited: false,
                         }
@@ -403,11 +410,19 @@ impl ShapeModel {
         options: &RefineOptions,
         coloring: Coloring,
     ) -> Result<(TriMesh, ExtractionStats), EditError> {
-        let (mut mesh, stats) = extract_coarse_to_fine(options, |p| self.occupancy(shape, p))?;
-        if mesh.faces.is_empty() {
-            return Ok((mesh, stats));
-        }
+        let (mesh, stats) = extract_coarse_to_fine(options, |p| self.occupancy(shape, p))?;
         let labels = self.dominant_parts(shape, &mesh.positions);
+        Ok((shape.label_mesh(mesh, &labels, coloring), stats))
+    }
+}
+
+impl PreparedShape {
+    /// Attaches vertex labels (one dominant part per vertex) to an extracted mesh: face labels
+    /// by majority, part names, and colours as `coloring` asks.
+    pub fn label_mesh(&self, mut mesh: TriMesh, labels: &[u16], coloring: Coloring) -> TriMesh {
+        if mesh.faces.is_empty() {
+            return mesh;
+        }
         mesh.face_parts = Some(
             mesh.faces
                 .iter()
@@ -417,7 +432,7 @@ impl ShapeModel {
                 })
                 .collect(),
         );
-        mesh.part_names = shape.names.clone();
+        mesh.part_names = self.names.clone();
         mesh.colors = match coloring {
             Coloring::None => None,
             Coloring::Parts => Some(labels.iter().map(|&l| part_color(l)).collect()),
@@ -425,7 +440,7 @@ impl ShapeModel {
                 labels
                     .iter()
                     .map(|&l| {
-                        if shape.edited[l as usize] {
+                        if self.edited[l as usize] {
                             part_color(l)
                         } else {
                             [0.72, 0.72, 0.72]
@@ -434,7 +449,7 @@ impl ShapeModel {
                     .collect(),
             ),
         };
-        Ok((mesh, stats))
+        mesh
     }
 }
 

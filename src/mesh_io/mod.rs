@@ -164,13 +164,19 @@ pub fn write_mesh(path: &Path, mesh: &TriMesh) -> Result<(), MeshIoError> {
         line: None,
         problem,
     };
-    let bytes = match MeshFormat::from_path(path) {
-        Some(MeshFormat::Obj) => obj::write(mesh),
-        Some(MeshFormat::Ply) => ply::write(mesh),
-        Some(MeshFormat::Glb) => glb::write(mesh),
-        _ => return Err(fail(MeshIoProblem::UnsupportedFormat)),
-    };
+    let format = MeshFormat::from_path(path).ok_or(MeshIoProblem::UnsupportedFormat);
+    let bytes = format.and_then(|f| encode_mesh(f, mesh)).map_err(fail)?;
     write_atomically(path, &bytes).map_err(|e| fail(e.into()))
+}
+
+/// The bytes of a mesh file in `format` (OBJ, PLY or GLB; OFF and glTF are read only).
+pub fn encode_mesh(format: MeshFormat, mesh: &TriMesh) -> Result<Vec<u8>, MeshIoProblem> {
+    match format {
+        MeshFormat::Obj => Ok(obj::write(mesh)),
+        MeshFormat::Ply => Ok(ply::write(mesh)),
+        MeshFormat::Glb => Ok(glb::write(mesh)),
+        MeshFormat::Off | MeshFormat::Gltf => Err(MeshIoProblem::UnsupportedFormat),
+    }
 }
 
 /// Writes `bytes` to a temporary file beside `path`, syncs it and renames it into place.

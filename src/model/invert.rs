@@ -15,6 +15,7 @@ use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Tensor, TensorData};
+use std::ops::ControlFlow;
 
 /// Step counts, rates and stopping rule of an inversion.
 #[derive(Config, Debug)]
@@ -145,7 +146,7 @@ fn optimise<M: Module>(
     steps: usize,
     lr: f64,
     c: &InversionConfig,
-    progress: &mut impl FnMut(InversionProgress),
+    progress: &mut impl FnMut(InversionProgress) -> ControlFlow<()>,
     mut loss: impl FnMut(&M) -> Tensor<1>,
 ) -> (M, usize, f32) {
     let mut optimizer = AdamConfig::new().init();
@@ -157,12 +158,15 @@ fn optimise<M: Module>(
         let grads = GradientsParams::from_grads(l.backward(), &vars);
         vars = optimizer.step(lr * warmup(step, c.warmup), vars, grads);
         taken = step + 1;
-        progress(InversionProgress {
+        let flow = progress(InversionProgress {
             stage,
             step,
             steps,
             loss: value,
         });
+        if flow.is_break() {
+            break;
+        }
         if plateau.update(f64::from(value)) && taken >= c.min_steps {
             break;
         }
@@ -172,14 +176,15 @@ fn optimise<M: Module>(
 
 /// Inverts `shapes` (their prepared samples) starting from the shape code `start` (`[dim_z]`,
 /// e.g. the mean of the fitted latent distribution). `device` must have autodiff; `model` is
-/// frozen. `progress` is called after every step.
+/// frozen. `progress` is called after every step; when it breaks, the current stage ends and
+/// the next stops after its first step (callers that cancel discard the result).
 pub fn invert(
     model: &Spaghetti,
     start: &[f32],
     shapes: &[ShapeSamples],
     c: &InversionConfig,
     device: &Device,
-    mut progress: impl FnMut(InversionProgress),
+    mut progress: impl FnMut(InversionProgress) -> ControlFlow<()>,
 ) -> Inversion {
     let model = model.clone().no_grad();
     let b = shapes.len();

@@ -1,0 +1,276 @@
+//! [`ModelWorker`]: the one owner of a loaded model in a process, serving every running job.
+//!
+//! Decoder queries (occupancy logits and part labels, the bulk of mesh extraction) from all
+//! callers go through one queue; the worker thread takes everything waiting and evaluates it as
+//! one parallel batch, so many small requests from concurrent jobs keep all cores busy. Results
+//! are the same bits as [`ShapeModel::occupancy`] and [`ShapeModel::dominant_parts`]: each
+//! chunk of points is decoded on its own, whatever else is in the batch. Inversions run one at
+//! a time (each is batched over its own shapes and uses every core); batching inversions of
+//! different jobs together would make one job's result depend on what else was running.
+
+use super::part_set::PartSet;
+use super::shape_model::{CHUNK, Coloring, EditError, PreparedShape, ShapeModel};
+use crate::data::samples::ShapeSamples;
+use crate::geometry::{ExtractionStats, RefineOptions, TriMesh, extract_coarse_to_fine};
+use crate::model::{Inversion, InversionConfig, InversionProgress};
+use rayon::prelude::*;
+use std::ops::ControlFlow;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, mpsc};
+
+/// A flag that asks long model calls to stop; clones share the flag.
+#[derive(Clone, Debug, Default)]
+pub struct CancelToken(Arc<AtomicBool>);
+
+impl CancelToken {
+    /// A token that is not cancelled.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Asks every holder to stop.
+    pub fn cancel(&self) {
+        self.0.store(true, Ordering::SeqCst);
+    }
+
+    /// Whether [`cancel`](Self::cancel) was called.
+    pub fn is_cancelled(&self) -> bool {
+        self.0.load(Ordering::SeqCst)
+    }
+}
+
+/// Why a worker call did not finish.
+#[derive(Debug, thiserror::Error)]
+pub enum WorkerError {
+    /// The caller's token was cancelled.
+    #[error("cancelled")]
+    Cancelled,
+    /// The operation itself failed.
+    #[error(transparent)]
+    Edit(#[from] EditError),
+    /// The model could not be loaded for inversion.
+    #[error(transparent)]
+    Checkpoint(#[from] crate::checkpoint::CheckpointError),
+}
+
+/// Counters of the decoder queue.
+#[derive(Debug, Default)]
+pub struct WorkerStats {
+    requests: AtomicU64,
+    batches: AtomicU64,
+    points: AtomicU64,
+}
+
+impl WorkerStats {
+    /// Requests answered, batches evaluated and points decoded so far.
+    pub fn snapshot(&self) -> (u64, u64, u64) {
+        (
+            self.requests.load(Ordering::Relaxed),
+            self.batches.load(Ordering::Relaxed),
+            self.points.load(Ordering::Relaxed),
+        )
+    }
+}
+
+enum Query {
+    Logits,
+    Labels,
+}
+
+enum Answer {
+    Logits(Vec<f32>),
+    Labels(Vec<u16>),
+}
+
+struct Request {
+    shape: Arc<PreparedShape>,
+    points: Vec<[f32; 3]>,
+    query: Query,
+    reply: mpsc::Sender<Answer>,
+}
+
+/// Shared handle to the process's model: cheap to clone, safe to use from any thread.
+#[derive(Clone)]
+pub struct ModelWorker {
+    model: Arc<ShapeModel>,
+    queue: mpsc::Sender<Request>,
+    inversions: Arc<Mutex<()>>,
+    stats: Arc<WorkerStats>,
+}
+
+impl ModelWorker {
+    /// Starts the worker thread for `model`; it ends when the last handle is dropped.
+    pub fn start(model: ShapeModel) -> Self {
+        let model = Arc::new(model);
+        let stats = Arc::new(WorkerStats::default());
+        let (queue, requests) = mpsc::channel::<Request>();
+        let (m, st) = (model.clone(), stats.clone());
+        std::thread::Builder::new()
+            .name("model-worker".into())
+            .spawn(move || serve(&m, &st, &requests))
+            .expect("spawning the model worker thread");
+        Self {
+            model,
+            queue,
+            inversions: Arc::new(Mutex::new(())),
+            stats,
+        }
+    }
+
+    /// The model (for cheap calls: training shapes, generation, preparing part sets).
+    pub fn model(&self) -> &ShapeModel {
+        &self.model
+    }
+
+    /// Queue counters.
+    pub fn stats(&self) -> &WorkerStats {
+        &self.stats
+    }
+
+    /// Prepares a part set (mixing network, keys and values) for decoding.
+    pub fn prepare(&self, set: &PartSet) -> Result<Arc<PreparedShape>, EditError> {
+        self.model.prepare(set).map(Arc::new)
+    }
+
+    /// Prepares an attention blend of part sets (see [`ShapeModel::prepare_blend`]).
+    pub fn prepare_blend(&self, sets: &[(&PartSet, f64)]) -> Result<Arc<PreparedShape>, EditError> {
+        self.model.prepare_blend(sets).map(Arc::new)
+    }
+
+    fn ask(&self, shape: &Arc<PreparedShape>, points: &[[f32; 3]], query: Query) -> Answer {
+        let (reply, answer) = mpsc::channel();
+        self.queue
+            .send(Request {
+                shape: shape.clone(),
+                points: points.to_vec(),
+                query,
+                reply,
+            })
+            .expect("the model worker outlives its handles");
+        answer
+            .recv()
+            .expect("the model worker answers every request")
+    }
+
+    /// Occupancy logits at `points`, through the shared queue.
+    pub fn occupancy(&self, shape: &Arc<PreparedShape>, points: &[[f32; 3]]) -> Vec<f32> {
+        match self.ask(shape, points, Query::Logits) {
+            Answer::Logits(l) => l,
+            Answer::Labels(_) => unreachable!("logits asked"),
+        }
+    }
+
+    /// Dominant part per point, through the shared queue.
+    pub fn dominant_parts(&self, shape: &Arc<PreparedShape>, points: &[[f32; 3]]) -> Vec<u16> {
+        match self.ask(shape, points, Query::Labels) {
+            Answer::Labels(l) => l,
+            Answer::Logits(_) => unreachable!("labels asked"),
+        }
+    }
+
+    /// [`ShapeModel::mesh`] through the shared queue; stops early when `cancel` is set.
+    pub fn mesh(
+        &self,
+        shape: &Arc<PreparedShape>,
+        options: &RefineOptions,
+        coloring: Coloring,
+        cancel: &CancelToken,
+    ) -> Result<(TriMesh, ExtractionStats), WorkerError> {
+        // Once cancelled, every query reads "outside": no cell crosses the surface, so the
+        // refinement ends at once and the result is discarded below.
+        let (mesh, stats) = extract_coarse_to_fine(options, |p| {
+            if cancel.is_cancelled() {
+                vec![-1.0; p.len()]
+            } else {
+                self.occupancy(shape, p)
+            }
+        })
+        .map_err(EditError::from)?;
+        if cancel.is_cancelled() {
+            return Err(WorkerError::Cancelled);
+        }
+        let labels = self.dominant_parts(shape, &mesh.positions);
+        Ok((shape.label_mesh(mesh, &labels, coloring), stats))
+    }
+
+    /// [`ShapeModel::invert`], one inversion at a time per process; stops when `cancel` is set.
+    pub fn invert(
+        &self,
+        samples: &[ShapeSamples],
+        names: &[String],
+        config: &InversionConfig,
+        cancel: &CancelToken,
+        mut progress: impl FnMut(InversionProgress),
+    ) -> Result<(Vec<PartSet>, Inversion), WorkerError> {
+        let _turn = self.inversions.lock().unwrap_or_else(|e| e.into_inner());
+        let result = self.model.invert(samples, names, config, |p| {
+            progress(p);
+            if cancel.is_cancelled() {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        })?;
+        if cancel.is_cancelled() {
+            return Err(WorkerError::Cancelled);
+        }
+        Ok(result)
+    }
+}
+
+/// The worker loop: wait for one request, take every other waiting one, decode all their
+/// chunks in one parallel pass, answer each.
+fn serve(model: &ShapeModel, stats: &WorkerStats, requests: &mpsc::Receiver<Request>) {
+    while let Ok(first) = requests.recv() {
+        let mut batch = vec![first];
+        batch.extend(requests.try_iter());
+        let chunks: Vec<(usize, usize)> = batch
+            .iter()
+            .enumerate()
+            .flat_map(|(r, req)| (0..req.points.len().div_ceil(CHUNK)).map(move |c| (r, c)))
+            .collect();
+        let mut results: Vec<Answer> = chunks
+            .par_iter()
+            .map(|&(r, c)| {
+                let req = &batch[r];
+                let end = ((c + 1) * CHUNK).min(req.points.len());
+                let points = &req.points[c * CHUNK..end];
+                match req.query {
+                    Query::Logits => Answer::Logits(model.occupancy(&req.shape, points)),
+                    Query::Labels => Answer::Labels(model.dominant_parts(&req.shape, points)),
+                }
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .rev()
+            .collect();
+        stats.batches.fetch_add(1, Ordering::Relaxed);
+        for req in &batch {
+            let parts = req.points.len().div_ceil(CHUNK);
+            let answer = match req.query {
+                Query::Logits => Answer::Logits(
+                    (0..parts)
+                        .flat_map(|_| match results.pop() {
+                            Some(Answer::Logits(l)) => l,
+                            _ => unreachable!("one logits answer per chunk"),
+                        })
+                        .collect(),
+                ),
+                Query::Labels => Answer::Labels(
+                    (0..parts)
+                        .flat_map(|_| match results.pop() {
+                            Some(Answer::Labels(l)) => l,
+                            _ => unreachable!("one labels answer per chunk"),
+                        })
+                        .collect(),
+                ),
+            };
+            stats.requests.fetch_add(1, Ordering::Relaxed);
+            stats
+                .points
+                .fetch_add(req.points.len() as u64, Ordering::Relaxed);
+            // A caller that gave up (its thread ended) no longer listens; nothing to do.
+            let _ = req.reply.send(answer);
+        }
+    }
+}

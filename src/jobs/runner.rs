@@ -1,0 +1,436 @@
+//! [`Runner`]: claims jobs from a [`JobStore`] and runs their recipes on the shared
+//! [`ModelWorker`], with heartbeats, cancellation, staged artifacts and graceful shutdown.
+
+use super::{Finish, JobId, JobState, JobStore, Lease, StoreError};
+use crate::edit::{CancelToken, ModelWorker};
+use crate::recipe::{
+    self, Artifact, Limits, Operation, Recipe, RecipeContext, RecipeHost, Sandbox, StoredShape,
+};
+use serde_json::json;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use tokio::runtime::Handle;
+use tokio::sync::{Notify, Semaphore, watch};
+use tokio::task::JoinSet;
+
+/// How a runner claims and runs jobs.
+#[derive(Clone, Debug)]
+pub struct RunnerConfig {
+    /// Worker name recorded with each claim.
+    pub owner: String,
+    /// Lease length; a job whose worker stops heartbeating is taken over after this.
+    pub lease: Duration,
+    /// Heartbeat interval (well below `lease`).
+    pub heartbeat: Duration,
+    /// How often an idle runner looks for work (submissions in the same process wake it).
+    pub poll: Duration,
+    /// Limits of each recipe run.
+    pub limits: Limits,
+}
+
+impl Default for RunnerConfig {
+    fn default() -> Self {
+        Self {
+            owner: format!("worker-{}", std::process::id()),
+            lease: Duration::from_secs(30),
+            heartbeat: Duration::from_secs(5),
+            poll: Duration::from_millis(250),
+            limits: Limits::default(),
+        }
+    }
+}
+
+/// Why a running job was told to stop.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum StopReason {
+    Cancelled,
+    LeaseLost,
+    Shutdown,
+}
+
+#[derive(Default)]
+struct RunControl {
+    cancel: CancelToken,
+    reason: Mutex<Option<StopReason>>,
+}
+
+impl RunControl {
+    fn stop(&self, reason: StopReason) {
+        self.reason
+            .lock()
+            .expect("not poisoned")
+            .get_or_insert(reason);
+        self.cancel.cancel();
+    }
+
+    fn reason(&self) -> Option<StopReason> {
+        *self.reason.lock().expect("not poisoned")
+    }
+}
+
+/// Runs jobs of one store on one model.
+pub struct Runner<S: JobStore> {
+    store: S,
+    worker: ModelWorker,
+    config: RunnerConfig,
+    wake: Notify,
+    running: Mutex<HashMap<JobId, Arc<RunControl>>>,
+}
+
+/// The [`RecipeHost`] of one attempt: every report is a fenced write to the store.
+struct StoreHost<S: JobStore> {
+    store: S,
+    lease: Lease,
+    handle: Handle,
+    artifacts: Mutex<Vec<Artifact>>,
+}
+
+impl<S: JobStore> StoreHost<S> {
+    fn append(&self, kind: &str, data: serde_json::Value) -> Result<(), String> {
+        self.handle
+            .block_on(self.store.append(&self.lease, kind, &data))
+            .map_err(|e| e.to_string())
+    }
+}
+
+impl<S: JobStore> RecipeHost for StoreHost<S> {
+    fn operation(&self, op: &Operation) -> Result<(), String> {
+        self.append("operation", json!(op))
+    }
+
+    fn log(&self, message: &str) -> Result<(), String> {
+        self.append("log", json!({ "message": message }))
+    }
+
+    fn progress(&self, fraction: f64, message: &str) -> Result<(), String> {
+        self.append(
+            "progress",
+            json!({ "fraction": fraction, "message": message }),
+        )
+    }
+
+    fn artifact(&self, artifact: &Artifact) -> Result<(), String> {
+        self.append("artifact", json!(artifact))?;
+        let mut all = self.artifacts.lock().expect("not poisoned");
+        all.retain(|a| a.name != artifact.name);
+        all.push(artifact.clone());
+        Ok(())
+    }
+
+    fn load_shape(&self, name: &str) -> Result<StoredShape, String> {
+        match self
+            .handle
+            .block_on(self.store.load_shape(name, self.lease.job.id))
+        {
+            Ok(Some((row, bytes))) => Ok(StoredShape {
+                bytes,
+                sha256: row.sha256,
+            }),
+            Ok(None) => Err(format!("no shape is saved under the name '{name}'")),
+            Err(e) => Err(e.to_string()),
+        }
+    }
+
+    fn save_shape(&self, name: &str, shape: &StoredShape) -> Result<(), String> {
+        self.handle
+            .block_on(
+                self.store
+                    .save_shape(&self.lease, name, &shape.sha256, &shape.bytes),
+            )
+            .map_err(|e| e.to_string())
+    }
+}
+
+fn staging_prefix(job: JobId) -> String {
+    format!(".staging-{job}-")
+}
+
+/// Removes staging folders that earlier attempts of `job` left behind.
+fn remove_stale_staging(output: &Path, job: JobId) -> std::io::Result<()> {
+    let Ok(entries) = std::fs::read_dir(output) else {
+        return Ok(());
+    };
+    for e in entries {
+        let e = e?;
+        if e.file_name()
+            .to_string_lossy()
+            .starts_with(&staging_prefix(job))
+        {
+            std::fs::remove_dir_all(e.path())?;
+        }
+    }
+    Ok(())
+}
+
+/// Moves every staged artifact into the output folder, then removes the staging folder.
+fn publish(staging: &Path, output: &Path, artifacts: &[Artifact]) -> std::io::Result<()> {
+    for a in artifacts {
+        let to = output.join(&a.name);
+        if let Some(parent) = to.parent() {
+            std::fs::create_dir_all(parent)?;
+        }
+        std::fs::rename(staging.join(&a.name), &to)?;
+    }
+    std::fs::remove_dir_all(staging)
+}
+
+impl<S: JobStore> Runner<S> {
+    /// A runner over `store` using `worker`.
+    pub fn new(store: S, worker: ModelWorker, config: RunnerConfig) -> Self {
+        Self {
+            store,
+            worker,
+            config,
+            wake: Notify::new(),
+            running: Mutex::new(HashMap::new()),
+        }
+    }
+
+    /// The store.
+    pub fn store(&self) -> &S {
+        &self.store
+    }
+
+    /// The model worker.
+    pub fn worker(&self) -> &ModelWorker {
+        &self.worker
+    }
+
+    /// Wakes an idle [`serve`](Self::serve) loop (after a submission in this process).
+    pub fn wake(&self) {
+        self.wake.notify_one();
+    }
+
+    /// Jobs this runner is running now.
+    pub fn running(&self) -> Vec<JobId> {
+        self.running
+            .lock()
+            .expect("not poisoned")
+            .keys()
+            .copied()
+            .collect()
+    }
+
+    /// Claims job `id` and runs it here; `None` if another worker holds it or it is not
+    /// runnable.
+    pub async fn run_one(&self, id: JobId) -> Result<Option<JobState>, StoreError> {
+        match self
+            .store
+            .claim(&self.config.owner, self.config.lease, Some(id))
+            .await?
+        {
+            Some(lease) => self.execute(lease).await.map(Some),
+            None => Ok(None),
+        }
+    }
+
+    /// Runs one claimed attempt to its end and records how it ended.
+    pub async fn execute(&self, lease: Lease) -> Result<JobState, StoreError> {
+        let job = lease.job.clone();
+        let control = Arc::new(RunControl::default());
+        self.running
+            .lock()
+            .expect("not poisoned")
+            .insert(job.id, control.clone());
+        let result = self.attempt(&lease, &control).await;
+        self.running.lock().expect("not poisoned").remove(&job.id);
+        result
+    }
+
+    async fn attempt(
+        &self,
+        lease: &Lease,
+        control: &Arc<RunControl>,
+    ) -> Result<JobState, StoreError> {
+        let job = &lease.job;
+        let no_publish =
+            || -> Box<dyn FnOnce() -> std::io::Result<()> + Send> { Box::new(|| Ok(())) };
+        if job.model_id != self.worker.model().id() {
+            let error = json!({
+                "message": format!(
+                    "the job needs model {}, this worker serves {}",
+                    job.model_id,
+                    self.worker.model().id()
+                )
+            });
+            let finish = Finish::Failed {
+                error,
+                retry: false,
+            };
+            self.store.finish(lease, finish, no_publish()).await?;
+            return Ok(JobState::Failed);
+        }
+        let staging: PathBuf =
+            job.output_dir
+                .join(format!("{}{}", staging_prefix(job.id), lease.fence));
+        let setup = remove_stale_staging(&job.output_dir, job.id)
+            .map_err(|e| e.to_string())
+            .and_then(|()| Sandbox::new(&job.input_roots, &staging).map_err(|e| e.to_string()));
+        let sandbox = match setup {
+            Ok(s) => s,
+            Err(message) => {
+                let finish = Finish::Failed {
+                    error: json!({ "message": message }),
+                    retry: true,
+                };
+                self.store.finish(lease, finish, no_publish()).await?;
+                return Ok(JobState::Failed);
+            }
+        };
+        let host = Arc::new(StoreHost {
+            store: self.store.clone(),
+            lease: lease.clone(),
+            handle: Handle::current(),
+            artifacts: Mutex::new(Vec::new()),
+        });
+        let heartbeat = {
+            let (store, lease, control) = (self.store.clone(), lease.clone(), control.clone());
+            let (every, extend) = (self.config.heartbeat, self.config.lease);
+            tokio::spawn(async move {
+                loop {
+                    tokio::time::sleep(every).await;
+                    match store.heartbeat(&lease, extend).await {
+                        Ok(true) => control.stop(StopReason::Cancelled),
+                        Ok(false) => {}
+                        Err(StoreError::LeaseLost(_)) => {
+                            control.stop(StopReason::LeaseLost);
+                            return;
+                        }
+                        Err(e) => tracing::warn!(job = lease.job.id, "heartbeat failed: {e}"),
+                    }
+                }
+            })
+        };
+        let recipe = Recipe {
+            name: job.recipe_name.clone(),
+            text: job.recipe_text.clone(),
+        };
+        let ctx = RecipeContext {
+            worker: self.worker.clone(),
+            sandbox,
+            host: host.clone(),
+            params: job.params.clone(),
+            limits: self.config.limits,
+            cancel: control.cancel.clone(),
+        };
+        tracing::info!(job = job.id, attempt = job.attempts, recipe = %job.recipe_name, "running");
+        let outcome = tokio::task::spawn_blocking(move || recipe::run(&recipe, ctx)).await;
+        heartbeat.abort();
+        let discard = |staging: &Path| {
+            let _ = std::fs::remove_dir_all(staging);
+        };
+        let (finish, state) = match (outcome, control.reason()) {
+            (Ok(Ok(_)), _) => {
+                let artifacts = host.artifacts.lock().expect("not poisoned").clone();
+                let (from, to, list) = (staging.clone(), job.output_dir.clone(), artifacts.clone());
+                let publish_files: Box<dyn FnOnce() -> std::io::Result<()> + Send> =
+                    Box::new(move || publish(&from, &to, &list));
+                let done = self
+                    .store
+                    .finish(lease, Finish::Succeeded(artifacts), publish_files)
+                    .await;
+                if done.is_err() {
+                    discard(&staging);
+                }
+                done?;
+                tracing::info!(job = job.id, "succeeded");
+                return Ok(JobState::Succeeded);
+            }
+            (_, Some(StopReason::LeaseLost)) => {
+                discard(&staging);
+                tracing::warn!(job = job.id, "lease lost; another worker owns the job now");
+                return Err(StoreError::LeaseLost(job.id));
+            }
+            (_, Some(StopReason::Shutdown)) => (Finish::Released, JobState::Queued),
+            (_, Some(StopReason::Cancelled)) => (Finish::Cancelled, JobState::Cancelled),
+            (Ok(Err(e)), None) => (
+                Finish::Failed {
+                    error: json!(e),
+                    retry: false,
+                },
+                JobState::Failed,
+            ),
+            (Err(panic), None) => (
+                Finish::Failed {
+                    error: json!({ "message": format!("internal error: {panic}") }),
+                    retry: false,
+                },
+                JobState::Failed,
+            ),
+        };
+        discard(&staging);
+        self.store.finish(lease, finish, no_publish()).await?;
+        tracing::info!(job = job.id, state = state.as_str(), "finished");
+        Ok(state)
+    }
+
+    /// Claims and runs up to `concurrency` jobs at a time until `shutdown` turns true; then
+    /// stops claiming, lets running jobs finish for `grace`, and hands the rest back.
+    pub async fn serve(
+        self: Arc<Self>,
+        concurrency: usize,
+        mut shutdown: watch::Receiver<bool>,
+        grace: Duration,
+    ) {
+        let slots = Arc::new(Semaphore::new(concurrency.max(1)));
+        let mut tasks = JoinSet::new();
+        while !*shutdown.borrow() {
+            let permit = tokio::select! {
+                p = slots.clone().acquire_owned() => p.expect("semaphore open"),
+                _ = shutdown.changed() => break,
+            };
+            match self
+                .store
+                .claim(&self.config.owner, self.config.lease, None)
+                .await
+            {
+                Ok(Some(lease)) => {
+                    let me = self.clone();
+                    tasks.spawn(async move {
+                        let _slot = permit;
+                        let id = lease.job.id;
+                        if let Err(e) = me.execute(lease).await {
+                            tracing::warn!(job = id, "{e}");
+                        }
+                    });
+                }
+                Ok(None) => {
+                    drop(permit);
+                    tokio::select! {
+                        () = tokio::time::sleep(self.config.poll) => {}
+                        () = self.wake.notified() => {}
+                        _ = shutdown.changed() => break,
+                    }
+                }
+                Err(e) => {
+                    drop(permit);
+                    tracing::warn!("claiming: {e}");
+                    tokio::time::sleep(self.config.poll).await;
+                }
+            }
+            while tasks.try_join_next().is_some() {}
+        }
+        tracing::info!(running = tasks.len(), "shutting down: no new jobs");
+        let drained =
+            tokio::time::timeout(grace, async { while tasks.join_next().await.is_some() {} }).await;
+        if drained.is_err() {
+            let controls: Vec<_> = self
+                .running
+                .lock()
+                .expect("not poisoned")
+                .values()
+                .cloned()
+                .collect();
+            tracing::info!(
+                jobs = controls.len(),
+                "grace period over: handing jobs back"
+            );
+            for c in controls {
+                c.stop(StopReason::Shutdown);
+            }
+            while tasks.join_next().await.is_some() {}
+        }
+    }
+}

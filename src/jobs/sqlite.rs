@@ -1,0 +1,712 @@
+//! [`SqliteStore`]: the embedded [`JobStore`]: one SQLite file in WAL mode, migrations from
+//! `migrations/`, every write through a single connection, reads through a small pool.
+//!
+//! Lock waits between processes (a daemon and a CLI on the same file) go through SQLite's busy
+//! handler with a 5-second budget; transactions that read then write start with
+//! `BEGIN IMMEDIATE`, so they take the write lock up front and never fail half-way on upgrade.
+
+use super::{
+    ArtifactRow, Event, Finish, Job, JobFilter, JobId, JobState, JobStore, Lease, NewJob, ShapeRow,
+    StoreError, Submitted,
+};
+use serde_json::{Value, json};
+use sqlx::sqlite::{
+    SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteRow,
+    SqliteSynchronous,
+};
+use sqlx::{Row, SqliteConnection};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+/// Milliseconds since the Unix epoch.
+pub fn now_ms() -> i64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as i64)
+}
+
+fn ms(d: Duration) -> i64 {
+    d.as_millis() as i64
+}
+
+/// The embedded job store.
+#[derive(Clone, Debug)]
+pub struct SqliteStore {
+    writer: SqlitePool,
+    reader: SqlitePool,
+    data_dir: PathBuf,
+    /// First retry delay after a retryable failure (doubles per attempt).
+    backoff: Duration,
+}
+
+const JOB_COLUMNS: &str = "id, recipe_name, recipe_text, params, model_id, input_roots, \
+    output_dir, fingerprint, idempotency_key, priority, state, attempts, max_attempts, fence, \
+    cancel_requested, error, pipeline, replay_of, created_ms, started_ms, finished_ms";
+
+fn json_column(row: &SqliteRow, name: &str) -> Result<Value, sqlx::Error> {
+    let text: String = row.try_get(name)?;
+    serde_json::from_str(&text).map_err(|e| sqlx::Error::Decode(Box::new(e)))
+}
+
+fn job_from_row(row: &SqliteRow) -> Result<Job, sqlx::Error> {
+    let state: String = row.try_get("state")?;
+    let params = match json_column(row, "params")? {
+        Value::Object(m) => m,
+        _ => serde_json::Map::new(),
+    };
+    let roots: Vec<PathBuf> = serde_json::from_value(json_column(row, "input_roots")?)
+        .map_err(|e| sqlx::Error::Decode(Box::new(e)))?;
+    let error: Option<String> = row.try_get("error")?;
+    Ok(Job {
+        id: row.try_get("id")?,
+        recipe_name: row.try_get("recipe_name")?,
+        recipe_text: row.try_get("recipe_text")?,
+        params,
+        model_id: row.try_get("model_id")?,
+        input_roots: roots,
+        output_dir: PathBuf::from(row.try_get::<String, _>("output_dir")?),
+        fingerprint: row.try_get("fingerprint")?,
+        idempotency_key: row.try_get("idempotency_key")?,
+        priority: row.try_get("priority")?,
+        state: JobState::parse(&state)
+            .ok_or_else(|| sqlx::Error::Decode(format!("unknown job state {state}").into()))?,
+        attempts: row.try_get("attempts")?,
+        max_attempts: row.try_get("max_attempts")?,
+        fence: row.try_get("fence")?,
+        cancel_requested: row.try_get::<i64, _>("cancel_requested")? != 0,
+        error: error.map(|e| serde_json::from_str(&e).unwrap_or(Value::String(e))),
+        pipeline: row.try_get("pipeline")?,
+        replay_of: row.try_get("replay_of")?,
+        created_ms: row.try_get("created_ms")?,
+        started_ms: row.try_get("started_ms")?,
+        finished_ms: row.try_get("finished_ms")?,
+    })
+}
+
+fn artifact_from_row(row: &SqliteRow) -> Result<ArtifactRow, sqlx::Error> {
+    Ok(ArtifactRow {
+        job_id: row.try_get("job_id")?,
+        name: row.try_get("name")?,
+        path: PathBuf::from(row.try_get::<String, _>("path")?),
+        sha256: row.try_get("sha256")?,
+        bytes: row.try_get("bytes")?,
+        media_type: row.try_get("media_type")?,
+    })
+}
+
+/// Appends a store-written event inside an open transaction.
+async fn store_event(
+    conn: &mut SqliteConnection,
+    job: JobId,
+    fence: i64,
+    kind: &str,
+    data: &Value,
+) -> Result<(), sqlx::Error> {
+    sqlx::query("INSERT INTO events (job_id, fence, at_ms, kind, data) VALUES (?, ?, ?, ?, ?)")
+        .bind(job)
+        .bind(fence)
+        .bind(now_ms())
+        .bind(kind)
+        .bind(data.to_string())
+        .execute(conn)
+        .await?;
+    Ok(())
+}
+
+impl SqliteStore {
+    /// Opens (creating if needed) `DATA_DIR/spaghetti.db` and applies the migrations.
+    pub async fn open(data_dir: &Path) -> Result<Self, StoreError> {
+        std::fs::create_dir_all(data_dir)?;
+        let file = data_dir.join("spaghetti.db");
+        let options = SqliteConnectOptions::new()
+            .filename(&file)
+            .create_if_missing(true)
+            .journal_mode(SqliteJournalMode::Wal)
+            .synchronous(SqliteSynchronous::Normal)
+            .busy_timeout(Duration::from_secs(5))
+            .foreign_keys(true);
+        let writer = SqlitePoolOptions::new()
+            .max_connections(1)
+            .connect_with(options.clone())
+            .await?;
+        sqlx::migrate!("./migrations").run(&writer).await?;
+        let reader = SqlitePoolOptions::new()
+            .max_connections(4)
+            .connect_with(options.read_only(true))
+            .await?;
+        Ok(Self {
+            writer,
+            reader,
+            data_dir: data_dir.to_path_buf(),
+            backoff: Duration::from_secs(2),
+        })
+    }
+
+    /// The data folder (the database, default job outputs, replays).
+    pub fn data_dir(&self) -> &Path {
+        &self.data_dir
+    }
+
+    /// Sets the first retry delay (tests use short ones).
+    pub fn with_backoff(mut self, backoff: Duration) -> Self {
+        self.backoff = backoff;
+        self
+    }
+
+    async fn job_in(conn: &mut SqliteConnection, id: JobId) -> Result<Option<Job>, StoreError> {
+        let sql = format!("SELECT {JOB_COLUMNS} FROM jobs WHERE id = ?");
+        let row = sqlx::query(sqlx::AssertSqlSafe(sql))
+            .bind(id)
+            .fetch_optional(conn)
+            .await?;
+        Ok(row.as_ref().map(job_from_row).transpose()?)
+    }
+
+    async fn shape_where(&self, cond: &str, key: &str) -> Result<Option<ShapeRow>, StoreError> {
+        let sql = format!(
+            "SELECT s.name, s.job_id, s.sha256 FROM shapes s JOIN jobs j ON j.id = s.job_id \
+             WHERE {cond} AND j.state = 'succeeded' ORDER BY s.id DESC LIMIT 1"
+        );
+        let row = sqlx::query(sqlx::AssertSqlSafe(sql))
+            .bind(key)
+            .fetch_optional(&self.reader)
+            .await?;
+        Ok(row
+            .map(|r| -> Result<_, sqlx::Error> {
+                Ok(ShapeRow {
+                    name: r.try_get("name")?,
+                    job_id: r.try_get("job_id")?,
+                    sha256: r.try_get("sha256")?,
+                })
+            })
+            .transpose()?)
+    }
+
+    /// Checks, inside a transaction, that `lease` still holds its job.
+    async fn check_fence(conn: &mut SqliteConnection, lease: &Lease) -> Result<(), StoreError> {
+        let held =
+            sqlx::query("SELECT 1 FROM jobs WHERE id = ? AND fence = ? AND state = 'running'")
+                .bind(lease.job.id)
+                .bind(lease.fence)
+                .fetch_optional(conn)
+                .await?;
+        held.map(drop).ok_or(StoreError::LeaseLost(lease.job.id))
+    }
+}
+
+impl JobStore for SqliteStore {
+    async fn submit(&self, new: &NewJob) -> Result<Submitted, StoreError> {
+        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
+        if let Some(key) = &new.idempotency_key {
+            let sql = format!("SELECT {JOB_COLUMNS} FROM jobs WHERE idempotency_key = ?");
+            if let Some(row) = sqlx::query(sqlx::AssertSqlSafe(sql))
+                .bind(key)
+                .fetch_optional(&mut *tx)
+                .await?
+            {
+                let job = job_from_row(&row)?;
+                tx.commit().await?;
+                return Ok(Submitted {
+                    job,
+                    created: false,
+                });
+            }
+        }
+        let now = now_ms();
+        let id: JobId = sqlx::query(
+            "INSERT INTO jobs (recipe_name, recipe_text, params, model_id, input_roots, \
+             output_dir, fingerprint, idempotency_key, priority, max_attempts, run_after_ms, \
+             pipeline, replay_of, created_ms) \
+             VALUES (?, ?, ?, ?, ?, '', ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+        )
+        .bind(&new.recipe_name)
+        .bind(&new.recipe_text)
+        .bind(Value::Object(new.params.clone()).to_string())
+        .bind(&new.model_id)
+        .bind(json!(new.input_roots).to_string())
+        .bind(&new.fingerprint)
+        .bind(&new.idempotency_key)
+        .bind(new.priority)
+        .bind(new.max_attempts.max(1))
+        .bind(now)
+        .bind(&new.pipeline)
+        .bind(new.replay_of)
+        .bind(now)
+        .fetch_one(&mut *tx)
+        .await?
+        .try_get("id")?;
+        let output = new
+            .output_dir
+            .clone()
+            .unwrap_or_else(|| self.data_dir.join("jobs").join(id.to_string()));
+        sqlx::query("UPDATE jobs SET output_dir = ? WHERE id = ?")
+            .bind(output.to_string_lossy().into_owned())
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+        for (path, sha) in &new.inputs {
+            sqlx::query("INSERT OR IGNORE INTO job_inputs (job_id, path, sha256) VALUES (?, ?, ?)")
+                .bind(id)
+                .bind(path)
+                .bind(sha)
+                .execute(&mut *tx)
+                .await?;
+        }
+        store_event(&mut tx, id, 0, "state", &json!({ "state": "queued" })).await?;
+        let job = Self::job_in(&mut tx, id)
+            .await?
+            .ok_or(StoreError::NoSuchJob(id))?;
+        tx.commit().await?;
+        Ok(Submitted { job, created: true })
+    }
+
+    async fn claim(
+        &self,
+        owner: &str,
+        lease: Duration,
+        only: Option<JobId>,
+    ) -> Result<Option<Lease>, StoreError> {
+        let now = now_ms();
+        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
+        // Expired leases: cancelled if a cancel was asked, failed if out of attempts.
+        for (state, error) in [
+            ("cancelled", "NULL"),
+            (
+                "failed",
+                "'{\"message\":\"the worker stopped and no attempts are left\"}'",
+            ),
+        ] {
+            let cond = if state == "cancelled" {
+                "cancel_requested = 1"
+            } else {
+                "attempts >= max_attempts"
+            };
+            let sql = format!(
+                "UPDATE jobs SET state = '{state}', error = COALESCE({error}, error), \
+                 finished_ms = ?1, lease_owner = NULL, lease_until_ms = NULL \
+                 WHERE state = 'running' AND lease_until_ms < ?1 AND {cond} RETURNING id, fence"
+            );
+            let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
+                .bind(now)
+                .fetch_all(&mut *tx)
+                .await?;
+            for r in rows {
+                let (id, fence): (JobId, i64) = (r.try_get("id")?, r.try_get("fence")?);
+                let data = json!({ "state": state, "reason": "lease expired" });
+                store_event(&mut tx, id, fence, "state", &data).await?;
+            }
+        }
+        let picked: Option<SqliteRow> = sqlx::query(
+            "SELECT id, state FROM jobs WHERE cancel_requested = 0 AND (?2 IS NULL OR id = ?2) \
+             AND ((state = 'queued' AND run_after_ms <= ?1) \
+                  OR (state = 'running' AND lease_until_ms < ?1)) \
+             ORDER BY priority DESC, id LIMIT 1",
+        )
+        .bind(now)
+        .bind(only)
+        .fetch_optional(&mut *tx)
+        .await?;
+        let Some(picked) = picked else {
+            tx.commit().await?;
+            return Ok(None);
+        };
+        let (id, was): (JobId, String) = (picked.try_get("id")?, picked.try_get("state")?);
+        sqlx::query(
+            "UPDATE jobs SET state = 'running', fence = fence + 1, attempts = attempts + 1, \
+             lease_owner = ?, lease_until_ms = ?, started_ms = ?, finished_ms = NULL WHERE id = ?",
+        )
+        .bind(owner)
+        .bind(now + ms(lease))
+        .bind(now)
+        .bind(id)
+        .execute(&mut *tx)
+        .await?;
+        let job = Self::job_in(&mut tx, id)
+            .await?
+            .ok_or(StoreError::NoSuchJob(id))?;
+        // Shapes saved by an attempt that never finished are not part of any result.
+        sqlx::query("DELETE FROM shapes WHERE job_id = ? AND fence < ?")
+            .bind(id)
+            .bind(job.fence)
+            .execute(&mut *tx)
+            .await?;
+        let data = json!({
+            "state": "running",
+            "attempt": job.attempts,
+            "worker": owner,
+            "took_over": was == "running",
+        });
+        store_event(&mut tx, id, job.fence, "state", &data).await?;
+        tx.commit().await?;
+        Ok(Some(Lease {
+            fence: job.fence,
+            job,
+            owner: owner.into(),
+        }))
+    }
+
+    async fn heartbeat(&self, lease: &Lease, extend: Duration) -> Result<bool, StoreError> {
+        let row = sqlx::query(
+            "UPDATE jobs SET lease_until_ms = ? WHERE id = ? AND fence = ? AND state = 'running' \
+             RETURNING cancel_requested",
+        )
+        .bind(now_ms() + ms(extend))
+        .bind(lease.job.id)
+        .bind(lease.fence)
+        .fetch_optional(&self.writer)
+        .await?;
+        match row {
+            Some(r) => Ok(r.try_get::<i64, _>("cancel_requested")? != 0),
+            None => Err(StoreError::LeaseLost(lease.job.id)),
+        }
+    }
+
+    async fn append(&self, lease: &Lease, kind: &str, data: &Value) -> Result<(), StoreError> {
+        let done = sqlx::query(
+            "INSERT INTO events (job_id, fence, at_ms, kind, data) \
+             SELECT ?1, ?2, ?3, ?4, ?5 WHERE EXISTS \
+             (SELECT 1 FROM jobs WHERE id = ?1 AND fence = ?2 AND state = 'running')",
+        )
+        .bind(lease.job.id)
+        .bind(lease.fence)
+        .bind(now_ms())
+        .bind(kind)
+        .bind(data.to_string())
+        .execute(&self.writer)
+        .await?;
+        if done.rows_affected() == 0 {
+            return Err(StoreError::LeaseLost(lease.job.id));
+        }
+        Ok(())
+    }
+
+    async fn save_shape(
+        &self,
+        lease: &Lease,
+        name: &str,
+        sha256: &str,
+        bytes: &[u8],
+    ) -> Result<(), StoreError> {
+        let done = sqlx::query(
+            "INSERT INTO shapes (name, job_id, fence, sha256, data, created_ms) \
+             SELECT ?1, ?2, ?3, ?4, ?5, ?6 WHERE EXISTS \
+             (SELECT 1 FROM jobs WHERE id = ?2 AND fence = ?3 AND state = 'running')",
+        )
+        .bind(name)
+        .bind(lease.job.id)
+        .bind(lease.fence)
+        .bind(sha256)
+        .bind(bytes)
+        .bind(now_ms())
+        .execute(&self.writer)
+        .await?;
+        if done.rows_affected() == 0 {
+            return Err(StoreError::LeaseLost(lease.job.id));
+        }
+        Ok(())
+    }
+
+    async fn load_shape(
+        &self,
+        name: &str,
+        by: JobId,
+    ) -> Result<Option<(ShapeRow, Vec<u8>)>, StoreError> {
+        let row = sqlx::query(
+            "SELECT s.name, s.job_id, s.sha256, s.data FROM shapes s JOIN jobs j ON j.id = s.job_id \
+             WHERE s.name = ? AND (j.state = 'succeeded' OR s.job_id = ?) \
+             ORDER BY s.id DESC LIMIT 1",
+        )
+        .bind(name)
+        .bind(by)
+        .fetch_optional(&self.reader)
+        .await?;
+        Ok(row
+            .map(|r| -> Result<_, sqlx::Error> {
+                Ok((
+                    ShapeRow {
+                        name: r.try_get("name")?,
+                        job_id: r.try_get("job_id")?,
+                        sha256: r.try_get("sha256")?,
+                    },
+                    r.try_get("data")?,
+                ))
+            })
+            .transpose()?)
+    }
+
+    async fn finish(
+        &self,
+        lease: &Lease,
+        finish: Finish,
+        publish: Box<dyn FnOnce() -> std::io::Result<()> + Send>,
+    ) -> Result<(), StoreError> {
+        let id = lease.job.id;
+        let now = now_ms();
+        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
+        Self::check_fence(&mut tx, lease).await?;
+        let (state, data) = match &finish {
+            Finish::Succeeded(artifacts) => {
+                publish()?;
+                for a in artifacts {
+                    let path = lease.job.output_dir.join(&a.name);
+                    sqlx::query(
+                        "INSERT INTO artifacts (job_id, name, path, sha256, bytes, media_type, \
+                         created_ms) VALUES (?, ?, ?, ?, ?, ?, ?) \
+                         ON CONFLICT (job_id, name) DO UPDATE SET path = excluded.path, \
+                         sha256 = excluded.sha256, bytes = excluded.bytes, \
+                         media_type = excluded.media_type, created_ms = excluded.created_ms",
+                    )
+                    .bind(id)
+                    .bind(&a.name)
+                    .bind(path.to_string_lossy().into_owned())
+                    .bind(&a.sha256)
+                    .bind(a.bytes as i64)
+                    .bind(&a.media_type)
+                    .bind(now)
+                    .execute(&mut *tx)
+                    .await?;
+                }
+                sqlx::query(
+                    "UPDATE jobs SET state = 'succeeded', error = NULL, finished_ms = ?, \
+                     lease_owner = NULL, lease_until_ms = NULL WHERE id = ?",
+                )
+                .bind(now)
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+                (
+                    "succeeded",
+                    json!({ "state": "succeeded", "artifacts": artifacts.len() }),
+                )
+            }
+            Finish::Failed { error, retry } => {
+                let again = *retry && lease.job.attempts < lease.job.max_attempts;
+                let delay = ms(self.backoff) << (lease.job.attempts - 1).clamp(0, 16);
+                let state = if again { "queued" } else { "failed" };
+                sqlx::query(
+                    "UPDATE jobs SET state = ?, error = ?, run_after_ms = ?, \
+                     finished_ms = CASE WHEN ? = 'failed' THEN ? END, \
+                     lease_owner = NULL, lease_until_ms = NULL WHERE id = ?",
+                )
+                .bind(state)
+                .bind(error.to_string())
+                .bind(now + delay)
+                .bind(state)
+                .bind(now)
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+                let data = if again {
+                    json!({ "state": "queued", "retry_in_ms": delay, "error": error })
+                } else {
+                    json!({ "state": "failed", "error": error })
+                };
+                (state, data)
+            }
+            Finish::Cancelled => {
+                sqlx::query(
+                    "UPDATE jobs SET state = 'cancelled', finished_ms = ?, lease_owner = NULL, \
+                     lease_until_ms = NULL WHERE id = ?",
+                )
+                .bind(now)
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+                ("cancelled", json!({ "state": "cancelled" }))
+            }
+            Finish::Released => {
+                sqlx::query(
+                    "UPDATE jobs SET state = 'queued', attempts = attempts - 1, \
+                     lease_owner = NULL, lease_until_ms = NULL WHERE id = ?",
+                )
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+                (
+                    "queued",
+                    json!({ "state": "queued", "reason": "handed back at shutdown" }),
+                )
+            }
+        };
+        debug_assert!(JobState::parse(state).is_some());
+        store_event(&mut tx, id, lease.fence, "state", &data).await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    async fn cancel(&self, id: JobId) -> Result<Job, StoreError> {
+        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
+        let job = Self::job_in(&mut tx, id)
+            .await?
+            .ok_or(StoreError::NoSuchJob(id))?;
+        match job.state {
+            JobState::Queued => {
+                sqlx::query(
+                    "UPDATE jobs SET state = 'cancelled', cancel_requested = 1, finished_ms = ? \
+                     WHERE id = ?",
+                )
+                .bind(now_ms())
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+                store_event(&mut tx, id, 0, "state", &json!({ "state": "cancelled" })).await?;
+            }
+            JobState::Running => {
+                sqlx::query("UPDATE jobs SET cancel_requested = 1 WHERE id = ?")
+                    .bind(id)
+                    .execute(&mut *tx)
+                    .await?;
+                store_event(&mut tx, id, 0, "cancel_requested", &json!({})).await?;
+            }
+            s => {
+                return Err(StoreError::WrongState {
+                    id,
+                    state: s.as_str(),
+                    why: "only queued or running jobs can be cancelled",
+                });
+            }
+        }
+        let job = Self::job_in(&mut tx, id)
+            .await?
+            .ok_or(StoreError::NoSuchJob(id))?;
+        tx.commit().await?;
+        Ok(job)
+    }
+
+    async fn retry(&self, id: JobId) -> Result<Job, StoreError> {
+        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
+        let job = Self::job_in(&mut tx, id)
+            .await?
+            .ok_or(StoreError::NoSuchJob(id))?;
+        if !matches!(job.state, JobState::Failed | JobState::Cancelled) {
+            return Err(StoreError::WrongState {
+                id,
+                state: job.state.as_str(),
+                why: "only failed or cancelled jobs can be retried",
+            });
+        }
+        sqlx::query(
+            "UPDATE jobs SET state = 'queued', cancel_requested = 0, run_after_ms = ?, \
+             finished_ms = NULL, max_attempts = MAX(max_attempts, attempts + 1) WHERE id = ?",
+        )
+        .bind(now_ms())
+        .bind(id)
+        .execute(&mut *tx)
+        .await?;
+        store_event(
+            &mut tx,
+            id,
+            0,
+            "state",
+            &json!({ "state": "queued", "reason": "retry" }),
+        )
+        .await?;
+        let job = Self::job_in(&mut tx, id)
+            .await?
+            .ok_or(StoreError::NoSuchJob(id))?;
+        tx.commit().await?;
+        Ok(job)
+    }
+
+    async fn get(&self, id: JobId) -> Result<Option<Job>, StoreError> {
+        let mut conn = self.reader.acquire().await?;
+        Self::job_in(&mut conn, id).await
+    }
+
+    async fn list(&self, filter: &JobFilter) -> Result<Vec<Job>, StoreError> {
+        let sql = format!(
+            "SELECT {JOB_COLUMNS} FROM jobs WHERE (?1 IS NULL OR state = ?1) \
+             AND (?2 IS NULL OR pipeline = ?2) AND (?3 IS NULL OR recipe_name = ?3) \
+             ORDER BY id DESC LIMIT ?4"
+        );
+        let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
+            .bind(filter.state.map(JobState::as_str))
+            .bind(&filter.pipeline)
+            .bind(&filter.recipe)
+            .bind(filter.limit.unwrap_or(100).clamp(1, 100_000))
+            .fetch_all(&self.reader)
+            .await?;
+        Ok(rows.iter().map(job_from_row).collect::<Result<_, _>>()?)
+    }
+
+    async fn by_fingerprint(&self, fingerprint: &str) -> Result<Vec<Job>, StoreError> {
+        let sql = format!("SELECT {JOB_COLUMNS} FROM jobs WHERE fingerprint = ? ORDER BY id DESC");
+        let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
+            .bind(fingerprint)
+            .fetch_all(&self.reader)
+            .await?;
+        Ok(rows.iter().map(job_from_row).collect::<Result<_, _>>()?)
+    }
+
+    async fn events(&self, id: JobId, after: i64) -> Result<Vec<Event>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT id, job_id, fence, at_ms, kind, data FROM events WHERE job_id = ? AND id > ? \
+             ORDER BY id",
+        )
+        .bind(id)
+        .bind(after)
+        .fetch_all(&self.reader)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                Ok(Event {
+                    id: r.try_get("id")?,
+                    job_id: r.try_get("job_id")?,
+                    fence: r.try_get("fence")?,
+                    at_ms: r.try_get("at_ms")?,
+                    kind: r.try_get("kind")?,
+                    data: json_column(r, "data")?,
+                })
+            })
+            .collect::<Result<_, sqlx::Error>>()
+            .map_err(StoreError::from)
+    }
+
+    async fn artifacts(&self, id: JobId) -> Result<Vec<ArtifactRow>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT job_id, name, path, sha256, bytes, media_type FROM artifacts \
+             WHERE job_id = ? ORDER BY name",
+        )
+        .bind(id)
+        .fetch_all(&self.reader)
+        .await?;
+        Ok(rows
+            .iter()
+            .map(artifact_from_row)
+            .collect::<Result<_, _>>()?)
+    }
+
+    async fn find_artifacts(&self, key: &str) -> Result<Vec<ArtifactRow>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT job_id, name, path, sha256, bytes, media_type FROM artifacts \
+             WHERE sha256 = ?1 OR path = ?1 OR name = ?1 ORDER BY id DESC",
+        )
+        .bind(key)
+        .fetch_all(&self.reader)
+        .await?;
+        Ok(rows
+            .iter()
+            .map(artifact_from_row)
+            .collect::<Result<_, _>>()?)
+    }
+
+    async fn find_shape(&self, sha256: &str) -> Result<Option<ShapeRow>, StoreError> {
+        self.shape_where("s.sha256 = ?", sha256).await
+    }
+
+    async fn shape_named(&self, name: &str) -> Result<Option<ShapeRow>, StoreError> {
+        self.shape_where("s.name = ?", name).await
+    }
+
+    async fn inputs(&self, id: JobId) -> Result<Vec<(String, String)>, StoreError> {
+        let rows =
+            sqlx::query("SELECT path, sha256 FROM job_inputs WHERE job_id = ? ORDER BY path")
+                .bind(id)
+                .fetch_all(&self.reader)
+                .await?;
+        rows.iter()
+            .map(|r| Ok((r.try_get("path")?, r.try_get("sha256")?)))
+            .collect::<Result<_, sqlx::Error>>()
+            .map_err(StoreError::from)
+    }
+}

@@ -1,0 +1,1006 @@
+//! The functions recipes call (documented for users in `docs/recipes.md`).
+//!
+//! Every function that makes or consumes shapes records an [`Operation`] with its arguments and
+//! the content hashes of what it read and produced. Shapes are values: operations return new
+//! shapes and never change their inputs.
+
+use super::host::{Artifact, Operation, RecipeHost, StoredShape};
+use super::sandbox::Sandbox;
+use super::{RecipeContext, RecipeOutcome, STOP_CANCELLED};
+use crate::data::prepare::{PrepareOptions, prepare_one};
+use crate::edit::{
+    self, Affine, CancelToken, Coloring, ModelWorker, PartSet, PreparedShape, WorkerError,
+};
+use crate::geometry::RefineOptions;
+use crate::mesh_io::{MeshFormat, encode_mesh, write_atomically};
+use crate::model::InversionConfig;
+use crate::render;
+use glam::Vec3;
+use rhai::{Array, Dynamic, Engine, EvalAltResult, FnPtr, INT, Map, NativeCallContext};
+use serde_json::{Value, json};
+use sha2::{Digest, Sha256};
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+type Fail = Box<EvalAltResult>;
+type Res<T> = Result<T, Fail>;
+
+fn fail(message: impl std::fmt::Display) -> Fail {
+    message.to_string().into()
+}
+
+fn stop(reason: &str) -> Fail {
+    EvalAltResult::ErrorTerminated(Dynamic::from(reason.to_string()), rhai::Position::NONE).into()
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    hex::encode(Sha256::digest(bytes))
+}
+
+/// Distance within which a part's mirror image counts as its twin.
+const TWIN_TOLERANCE: f32 = 0.1;
+
+/// A shape in a recipe: a part set, or an attention blend of two part sets.
+#[derive(Clone)]
+pub struct Shape {
+    name: String,
+    value: ShapeValue,
+    hash: String,
+}
+
+#[derive(Clone)]
+enum ShapeValue {
+    Parts(Arc<PartSet>),
+    Blend {
+        base: Arc<PartSet>,
+        target: Arc<PartSet>,
+        alpha: f64,
+    },
+}
+
+impl Shape {
+    fn parts(name: String, set: PartSet) -> Self {
+        let hash = sha256_hex(&set.to_bytes());
+        Self {
+            name,
+            value: ShapeValue::Parts(Arc::new(set)),
+            hash,
+        }
+    }
+
+    fn set(&self, what: &str) -> Res<&PartSet> {
+        match &self.value {
+            ShapeValue::Parts(s) => Ok(s),
+            ShapeValue::Blend { .. } => Err(fail(format!(
+                "{what}: '{}' is an attention blend; edit its inputs before interpolating",
+                self.name
+            ))),
+        }
+    }
+}
+
+/// Counters shared by all functions of one run.
+#[derive(Default)]
+pub(super) struct RunState {
+    operations: Mutex<usize>,
+    artifacts: Mutex<Vec<String>>,
+}
+
+impl RunState {
+    pub(super) fn outcome(&self) -> RecipeOutcome {
+        RecipeOutcome {
+            operations: *self.operations.lock().expect("not poisoned"),
+            artifacts: self.artifacts.lock().expect("not poisoned").clone(),
+        }
+    }
+}
+
+struct Api {
+    worker: ModelWorker,
+    sandbox: Sandbox,
+    host: Arc<dyn RecipeHost>,
+    cancel: CancelToken,
+    state: Arc<RunState>,
+}
+
+fn host<T>(r: Result<T, String>) -> Res<T> {
+    r.map_err(|m| stop(&m))
+}
+
+fn worker<T>(r: Result<T, WorkerError>) -> Res<T> {
+    r.map_err(|e| match e {
+        WorkerError::Cancelled => stop(STOP_CANCELLED),
+        other => fail(other),
+    })
+}
+
+fn number(d: &Dynamic, what: &str) -> Res<f64> {
+    if let Some(i) = d.clone().try_cast::<INT>() {
+        return Ok(i as f64);
+    }
+    d.clone()
+        .try_cast::<f64>()
+        .ok_or_else(|| fail(format!("{what}: expected a number, got {}", d.type_name())))
+}
+
+fn vec3(d: &Dynamic, what: &str) -> Res<Vec3> {
+    let a = d
+        .clone()
+        .try_cast::<Array>()
+        .ok_or_else(|| fail(format!("{what}: expected [x, y, z], got {}", d.type_name())))?;
+    if a.len() != 3 {
+        return Err(fail(format!("{what}: expected 3 numbers, got {}", a.len())));
+    }
+    Ok(Vec3::new(
+        number(&a[0], what)? as f32,
+        number(&a[1], what)? as f32,
+        number(&a[2], what)? as f32,
+    ))
+}
+
+fn indices(a: &Array, what: &str) -> Res<Vec<usize>> {
+    a.iter()
+        .map(|d| {
+            d.as_int()
+                .ok()
+                .and_then(|i| usize::try_from(i).ok())
+                .ok_or_else(|| fail(format!("{what}: part indices must be integers >= 0")))
+        })
+        .collect()
+}
+
+fn index_array(v: &[usize]) -> Array {
+    v.iter().map(|&i| Dynamic::from(i as INT)).collect()
+}
+
+fn check_options(options: &Map, allowed: &[&str], what: &str) -> Res<()> {
+    for key in options.keys() {
+        if !allowed.contains(&key.as_str()) {
+            return Err(fail(format!(
+                "{what}: unknown option '{key}' (known: {})",
+                allowed.join(", ")
+            )));
+        }
+    }
+    Ok(())
+}
+
+fn option<T: Clone + 'static>(options: &Map, key: &str, what: &str) -> Res<Option<T>> {
+    options
+        .get(key)
+        .map(|d| {
+            d.clone().try_cast::<T>().ok_or_else(|| {
+                fail(format!(
+                    "{what}: option '{key}' has the wrong type ({})",
+                    d.type_name()
+                ))
+            })
+        })
+        .transpose()
+}
+
+fn count(options: &Map, key: &str, what: &str) -> Res<Option<usize>> {
+    option::<INT>(options, key, what)?
+        .map(|i| usize::try_from(i).map_err(|_| fail(format!("{what}: '{key}' must be >= 0"))))
+        .transpose()
+}
+
+fn from_json(v: &Value) -> Dynamic {
+    match v {
+        Value::Null => Dynamic::UNIT,
+        Value::Bool(b) => Dynamic::from(*b),
+        Value::Number(n) => n.as_i64().map_or_else(
+            || Dynamic::from(n.as_f64().unwrap_or(f64::NAN)),
+            Dynamic::from,
+        ),
+        Value::String(s) => Dynamic::from(s.clone()),
+        Value::Array(a) => Dynamic::from(a.iter().map(from_json).collect::<Array>()),
+        Value::Object(m) => Dynamic::from(
+            m.iter()
+                .map(|(k, v)| (k.as_str().into(), from_json(v)))
+                .collect::<Map>(),
+        ),
+    }
+}
+
+/// The `params` constant scripts see.
+pub(super) fn params_map(params: &serde_json::Map<String, Value>) -> Map {
+    params
+        .iter()
+        .map(|(k, v)| (k.as_str().into(), from_json(v)))
+        .collect()
+}
+
+impl Api {
+    fn record(
+        &self,
+        name: &str,
+        args: Value,
+        inputs: Vec<String>,
+        outputs: Vec<String>,
+        start: Instant,
+    ) -> Res<()> {
+        *self.state.operations.lock().expect("not poisoned") += 1;
+        host(self.host.operation(&Operation {
+            name: name.into(),
+            args,
+            inputs,
+            outputs,
+            millis: start.elapsed().as_secs_f64() * 1e3,
+        }))
+    }
+
+    fn model_id(&self) -> &str {
+        self.worker.model().id()
+    }
+
+    fn training_shape(&self, index: INT) -> Res<Shape> {
+        let start = Instant::now();
+        let i = usize::try_from(index).map_err(|_| fail("training_shape: index must be >= 0"))?;
+        let set = self.worker.model().training_shape(i).map_err(fail)?;
+        let name = set.parts[0].origin.shape.clone();
+        let shape = Shape::parts(name, set);
+        self.record(
+            "training_shape",
+            json!({ "index": index, "model": self.model_id() }),
+            vec![],
+            vec![shape.hash.clone()],
+            start,
+        )?;
+        Ok(shape)
+    }
+
+    fn load_shape(&self, name: &str) -> Res<Shape> {
+        let start = Instant::now();
+        let stored = host(self.host.load_shape(name)).map_err(|_| {
+            fail(format!(
+                "load_shape: no shape is saved under the name '{name}'"
+            ))
+        })?;
+        let set = PartSet::from_bytes(&stored.bytes, Path::new(name)).map_err(fail)?;
+        self.check_model(&set, name)?;
+        let shape = Shape::parts(name.into(), set);
+        self.record(
+            "load_shape",
+            json!({ "name": name }),
+            vec![stored.sha256],
+            vec![shape.hash.clone()],
+            start,
+        )?;
+        Ok(shape)
+    }
+
+    fn check_model(&self, set: &PartSet, what: &str) -> Res<()> {
+        if set.model != self.model_id() {
+            return Err(fail(format!(
+                "{what}: made with model {}, but this job runs model {}",
+                set.model,
+                self.model_id()
+            )));
+        }
+        Ok(())
+    }
+
+    fn read_part_set(&self, path: &str) -> Res<Shape> {
+        let start = Instant::now();
+        let real = self.sandbox.input(path).map_err(fail)?;
+        let bytes = std::fs::read(&real).map_err(|e| fail(format!("{path}: {e}")))?;
+        let set = PartSet::from_bytes(&bytes, Path::new(path)).map_err(fail)?;
+        self.check_model(&set, path)?;
+        let name = stem(path);
+        let shape = Shape::parts(name, set);
+        self.record(
+            "read_part_set",
+            json!({ "path": path }),
+            vec![sha256_hex(&bytes)],
+            vec![shape.hash.clone()],
+            start,
+        )?;
+        Ok(shape)
+    }
+
+    fn invert(&self, paths: &[String], options: &Map) -> Res<Vec<Shape>> {
+        let what = "invert";
+        check_options(options, &["seed", "latent_steps", "part_steps"], what)?;
+        let start = Instant::now();
+        let defaults = InversionConfig::new();
+        let seed = option::<INT>(options, "seed", what)?.unwrap_or(0);
+        let config = InversionConfig::new()
+            .with_seed(seed as u64)
+            .with_latent_steps(
+                count(options, "latent_steps", what)?.unwrap_or(defaults.latent_steps),
+            )
+            .with_part_steps(count(options, "part_steps", what)?.unwrap_or(defaults.part_steps));
+        let mut inputs = Vec::new();
+        let mut samples = Vec::new();
+        for p in paths {
+            let real = self.sandbox.input(p).map_err(fail)?;
+            let bytes = std::fs::read(&real).map_err(|e| fail(format!("{p}: {e}")))?;
+            inputs.push(sha256_hex(&bytes));
+            let prepare = PrepareOptions {
+                seed: seed as u64,
+                ..PrepareOptions::default()
+            };
+            samples.push(prepare_one(&real, &prepare).map_err(|e| fail(format!("{p}: {e}")))?);
+        }
+        let names: Vec<String> = paths.iter().map(|p| stem(p)).collect();
+        let total = (config.latent_steps + config.part_steps) as f64;
+        let mut last = Instant::now();
+        let (sets, _) = worker(
+            self.worker
+                .invert(&samples, &names, &config, &self.cancel, |p| {
+                    if last.elapsed().as_millis() >= 500 {
+                        last = Instant::now();
+                        let done = if p.stage == 1 {
+                            p.step
+                        } else {
+                            config.latent_steps + p.step
+                        };
+                        let _ = self.host.progress(
+                            done as f64 / total,
+                            &format!(
+                                "inverting: stage {} step {} loss {:.4}",
+                                p.stage, p.step, p.loss
+                            ),
+                        );
+                    }
+                }),
+        )?;
+        let shapes: Vec<Shape> = sets
+            .into_iter()
+            .zip(&samples)
+            .zip(names)
+            .map(|((mut set, s), name)| {
+                set.assign_labels(s);
+                Shape::parts(name, set)
+            })
+            .collect();
+        self.record(
+            "invert",
+            json!({
+                "paths": paths,
+                "seed": seed,
+                "latent_steps": config.latent_steps,
+                "part_steps": config.part_steps,
+            }),
+            inputs,
+            shapes.iter().map(|s| s.hash.clone()).collect(),
+            start,
+        )?;
+        Ok(shapes)
+    }
+
+    fn generate(&self, n: INT, seed: INT) -> Res<Vec<Shape>> {
+        let start = Instant::now();
+        let n = usize::try_from(n)
+            .ok()
+            .filter(|&n| (1..=1000).contains(&n))
+            .ok_or_else(|| fail("generate: count must be between 1 and 1000"))?;
+        let shapes: Vec<Shape> = self
+            .worker
+            .model()
+            .generate(n, seed as u64)
+            .into_iter()
+            .map(|set| Shape::parts(set.parts[0].origin.shape.clone(), set))
+            .collect();
+        self.record(
+            "generate",
+            json!({ "count": n, "seed": seed, "model": self.model_id() }),
+            vec![],
+            shapes.iter().map(|s| s.hash.clone()).collect(),
+            start,
+        )?;
+        Ok(shapes)
+    }
+
+    /// Records a pure edit of `inputs` that produced `out`.
+    fn edited(
+        &self,
+        name: &str,
+        args: Value,
+        inputs: &[&Shape],
+        out: Shape,
+        start: Instant,
+    ) -> Res<Shape> {
+        self.record(
+            name,
+            args,
+            inputs.iter().map(|s| s.hash.clone()).collect(),
+            vec![out.hash.clone()],
+            start,
+        )?;
+        Ok(out)
+    }
+
+    fn transform(
+        &self,
+        op: &str,
+        shape: &Shape,
+        parts: &Array,
+        map: impl FnOnce(Vec3) -> Affine,
+        options: &Map,
+        args: Value,
+    ) -> Res<Shape> {
+        check_options(options, &["about", "mirror"], op)?;
+        let start = Instant::now();
+        let mut set = shape.set(op)?.clone();
+        let chosen = indices(parts, op)?;
+        let pivot = match options.get("about") {
+            Some(p) => vec3(p, op)?,
+            None => edit::centroid(&set, &chosen).map_err(|e| fail(format!("{op}: {e}")))?,
+        };
+        let mirror = option::<bool>(options, "mirror", op)?.unwrap_or(false);
+        edit::transform(&mut set, &chosen, &map(pivot), mirror)
+            .map_err(|e| fail(format!("{op}: {e}")))?;
+        let out = Shape::parts(shape.name.clone(), set);
+        let mut args = args;
+        args["parts"] = json!(chosen);
+        args["about"] = json!(pivot.to_array());
+        args["mirror"] = json!(mirror);
+        self.edited(op, args, &[shape], out, start)
+    }
+
+    fn replace(&self, shape: &Shape, own: &Array, donor: &Shape, taken: &Array) -> Res<Shape> {
+        let start = Instant::now();
+        let mut set = shape.set("replace")?.clone();
+        let (own, taken) = (indices(own, "replace")?, indices(taken, "replace")?);
+        edit::replace(&mut set, &own, donor.set("replace")?, &taken)
+            .map_err(|e| fail(format!("replace: {e}")))?;
+        let out = Shape::parts(shape.name.clone(), set);
+        let args = json!({ "parts": own, "donor": donor.name, "donor_parts": taken });
+        self.edited("replace", args, &[shape, donor], out, start)
+    }
+
+    fn add(&self, shape: &Shape, donor: &Shape, taken: &Array) -> Res<Shape> {
+        let start = Instant::now();
+        let mut set = shape.set("add")?.clone();
+        let taken = indices(taken, "add")?;
+        edit::add(&mut set, donor.set("add")?, &taken).map_err(|e| fail(format!("add: {e}")))?;
+        let out = Shape::parts(shape.name.clone(), set);
+        let args = json!({ "donor": donor.name, "donor_parts": taken });
+        self.edited("add", args, &[shape, donor], out, start)
+    }
+
+    fn remove(&self, shape: &Shape, parts: &Array) -> Res<Shape> {
+        let start = Instant::now();
+        let mut set = shape.set("remove")?.clone();
+        let chosen = indices(parts, "remove")?;
+        edit::remove(&mut set, &chosen).map_err(|e| fail(format!("remove: {e}")))?;
+        let out = Shape::parts(shape.name.clone(), set);
+        self.edited("remove", json!({ "parts": chosen }), &[shape], out, start)
+    }
+
+    fn interpolate(&self, a: &Shape, b: &Shape, alpha: f64, parts: Option<&Array>) -> Res<Shape> {
+        let start = Instant::now();
+        if !(0.0..=1.0).contains(&alpha) {
+            return Err(fail(format!(
+                "interpolate: alpha {alpha} must lie in [0, 1]"
+            )));
+        }
+        let (sa, sb) = (a.set("interpolate")?, b.set("interpolate")?);
+        let chosen = match parts {
+            Some(p) => indices(p, "interpolate")?,
+            None => (0..sa.len()).collect(),
+        };
+        let target = edit::interpolation_target(sa, sb, &chosen)
+            .map_err(|e| fail(format!("interpolate: {e}")))?;
+        let hash = sha256_hex(
+            format!(
+                "blend {} {} {alpha} {chosen:?}",
+                a.hash,
+                sha256_hex(&target.to_bytes())
+            )
+            .as_bytes(),
+        );
+        let out = Shape {
+            name: format!("{}~{}@{alpha}", a.name, b.name),
+            value: ShapeValue::Blend {
+                base: Arc::new(sa.clone()),
+                target: Arc::new(target),
+                alpha,
+            },
+            hash,
+        };
+        let args = json!({ "alpha": alpha, "parts": chosen, "with": b.name });
+        self.edited("interpolate", args, &[a, b], out, start)
+    }
+
+    fn prepared(&self, shape: &Shape) -> Res<Arc<PreparedShape>> {
+        match &shape.value {
+            ShapeValue::Parts(s) => self.worker.prepare(s),
+            ShapeValue::Blend {
+                base,
+                target,
+                alpha,
+            } => self
+                .worker
+                .prepare_blend(&[(base.as_ref(), 1.0 - alpha), (target.as_ref(), *alpha)]),
+        }
+        .map_err(fail)
+    }
+
+    fn save_shape(&self, shape: &Shape, name: &str) -> Res<()> {
+        let start = Instant::now();
+        let bytes = shape.set("save_shape")?.to_bytes();
+        if name.is_empty() || name.len() > 200 || name.chars().any(char::is_control) {
+            return Err(fail("save_shape: names are 1 to 200 printable characters"));
+        }
+        let stored = StoredShape {
+            sha256: sha256_hex(&bytes),
+            bytes,
+        };
+        host(self.host.save_shape(name, &stored))?;
+        self.record(
+            "save_shape",
+            json!({ "name": name }),
+            vec![shape.hash.clone()],
+            vec![stored.sha256],
+            start,
+        )
+    }
+
+    fn write(&self, name: &str, bytes: &[u8], media_type: &str) -> Res<Artifact> {
+        let path = self.sandbox.output(name).map_err(fail)?;
+        write_atomically(&path, bytes).map_err(|e| fail(format!("writing {name}: {e}")))?;
+        let artifact = Artifact {
+            name: name.into(),
+            sha256: sha256_hex(bytes),
+            bytes: bytes.len() as u64,
+            media_type: media_type.into(),
+        };
+        host(self.host.artifact(&artifact))?;
+        self.state
+            .artifacts
+            .lock()
+            .expect("not poisoned")
+            .push(name.into());
+        Ok(artifact)
+    }
+
+    fn export(&self, shape: &Shape, name: &str, options: &Map) -> Res<String> {
+        let what = "export_mesh";
+        check_options(
+            options,
+            &[
+                "format",
+                "resolution",
+                "coarse",
+                "band",
+                "colors",
+                "preview",
+                "preview_size",
+                "part_set",
+            ],
+            what,
+        )?;
+        let start = Instant::now();
+        let format = option::<rhai::ImmutableString>(options, "format", what)?
+            .map_or_else(|| "glb".to_string(), |s| s.to_lowercase());
+        let (mesh_format, media) = match format.as_str() {
+            "glb" => (MeshFormat::Glb, "model/gltf-binary"),
+            "ply" => (MeshFormat::Ply, "application/x-ply"),
+            "obj" => (MeshFormat::Obj, "model/obj"),
+            other => {
+                return Err(fail(format!(
+                    "export_mesh: format '{other}': expected glb, ply or obj"
+                )));
+            }
+        };
+        let refine = RefineOptions {
+            resolution: count(options, "resolution", what)?.unwrap_or(256) as u32,
+            coarse: count(options, "coarse", what)?.unwrap_or(32) as u32,
+            band: options
+                .get("band")
+                .map(|b| number(b, "export_mesh: band"))
+                .transpose()?
+                .unwrap_or(1.0) as f32,
+            ..RefineOptions::default()
+        };
+        let colors = option::<rhai::ImmutableString>(options, "colors", what)?
+            .map_or_else(|| "parts".to_string(), |s| s.to_string());
+        let coloring = match colors.as_str() {
+            "parts" => Coloring::Parts,
+            "edited" => Coloring::HighlightEdited,
+            "none" => Coloring::None,
+            other => {
+                return Err(fail(format!(
+                    "export_mesh: colors '{other}': expected parts, edited or none"
+                )));
+            }
+        };
+        let preview = option::<bool>(options, "preview", what)?.unwrap_or(true);
+        let preview_size = count(options, "preview_size", what)?
+            .unwrap_or(512)
+            .clamp(16, 4096);
+        let with_set = option::<bool>(options, "part_set", what)?
+            .unwrap_or(matches!(shape.value, ShapeValue::Parts(_)));
+        // Check every name before the expensive part.
+        let mesh_name = format!("{name}.{format}");
+        self.sandbox.output(&mesh_name).map_err(fail)?;
+
+        let prepared = self.prepared(shape)?;
+        let (mesh, stats) = worker(self.worker.mesh(&prepared, &refine, coloring, &self.cancel))?;
+        if mesh.faces.is_empty() {
+            return Err(fail(format!(
+                "export_mesh: '{}' decodes to an empty shape (no surface at level 0)",
+                shape.name
+            )));
+        }
+        let mut outputs = Vec::new();
+        let bytes = encode_mesh(mesh_format, &mesh).map_err(fail)?;
+        outputs.push(self.write(&mesh_name, &bytes, media)?.sha256);
+        if preview {
+            let image = render::render(&mesh, &render::Camera::default(), preview_size as u32);
+            outputs.push(
+                self.write(&format!("{name}.png"), &image.to_png(), "image/png")?
+                    .sha256,
+            );
+        }
+        if with_set {
+            let set = shape.set("export_mesh with part_set")?;
+            let file = self.write(
+                &format!("{name}.spgp"),
+                &set.to_bytes(),
+                "application/x-spaghetti-parts",
+            )?;
+            outputs.push(file.sha256);
+        }
+        self.record(
+            what,
+            json!({
+                "name": name,
+                "shape": shape.name,
+                "format": format,
+                "resolution": refine.resolution,
+                "coarse": refine.coarse,
+                "band": refine.band,
+                "colors": colors,
+                "preview": preview.then_some(preview_size),
+                "faces": mesh.faces.len(),
+                "queries": stats.queries,
+            }),
+            vec![shape.hash.clone()],
+            outputs,
+            start,
+        )?;
+        Ok(mesh_name)
+    }
+
+    fn part_info(&self, set: &PartSet, i: usize) -> Map {
+        let p = &set.parts[i];
+        let g = &p.gaussian;
+        let mut m = Map::new();
+        m.insert("index".into(), Dynamic::from(i as INT));
+        m.insert("x".into(), Dynamic::from(f64::from(g.mu[0])));
+        m.insert("y".into(), Dynamic::from(f64::from(g.mu[1])));
+        m.insert("z".into(), Dynamic::from(f64::from(g.mu[2])));
+        m.insert(
+            "size".into(),
+            Dynamic::from(
+                g.lambda
+                    .iter()
+                    .map(|l| Dynamic::from(f64::from(l.sqrt())))
+                    .collect::<Array>(),
+            ),
+        );
+        m.insert(
+            "label".into(),
+            p.origin.label.clone().map_or(Dynamic::UNIT, Dynamic::from),
+        );
+        m.insert("source".into(), Dynamic::from(p.origin.shape.clone()));
+        m.insert("source_index".into(), Dynamic::from(p.origin.index as INT));
+        m.insert("edited".into(), Dynamic::from(p.edited));
+        m
+    }
+
+    fn parts_where(&self, ctx: &NativeCallContext, shape: &Shape, f: &FnPtr) -> Res<Array> {
+        let set = shape.set("parts_where")?;
+        let mut out = Array::new();
+        for i in 0..set.len() {
+            let keep: bool = f.call_within_context(ctx, (self.part_info(set, i),))?;
+            if keep {
+                out.push(Dynamic::from(i as INT));
+            }
+        }
+        Ok(out)
+    }
+}
+
+fn stem(path: &str) -> String {
+    Path::new(path)
+        .file_stem()
+        .map_or_else(|| path.to_string(), |s| s.to_string_lossy().into_owned())
+}
+
+fn shapes_array(v: Vec<Shape>) -> Array {
+    v.into_iter().map(Dynamic::from).collect()
+}
+
+fn strings(a: &Array, what: &str) -> Res<Vec<String>> {
+    a.iter()
+        .map(|d| {
+            d.clone()
+                .into_string()
+                .map_err(|_| fail(format!("{what}: expected an array of paths")))
+        })
+        .collect()
+}
+
+/// Registers every recipe function on `engine`, bound to `ctx`.
+pub(super) fn register(engine: &mut Engine, ctx: &RecipeContext) -> Arc<RunState> {
+    let state = Arc::new(RunState::default());
+    let api = Arc::new(Api {
+        worker: ctx.worker.clone(),
+        sandbox: ctx.sandbox.clone(),
+        host: ctx.host.clone(),
+        cancel: ctx.cancel.clone(),
+        state: state.clone(),
+    });
+    let params = ctx.params.clone();
+
+    engine
+        .register_type_with_name::<Shape>("Shape")
+        .register_get("name", |s: &mut Shape| s.name.clone())
+        .register_get("hash", |s: &mut Shape| s.hash.clone())
+        .register_get("part_count", |s: &mut Shape| match &s.value {
+            ShapeValue::Parts(p) => p.len() as INT,
+            ShapeValue::Blend { base, .. } => base.len() as INT,
+        })
+        .register_fn("to_string", |s: &mut Shape| format!("Shape({})", s.name))
+        .register_fn("to_debug", |s: &mut Shape| {
+            format!("Shape({}, {})", s.name, &s.hash[..12])
+        });
+
+    // Parameters.
+    let p = params.clone();
+    engine.register_fn("param", move |name: &str| -> Res<Dynamic> {
+        p.get(name)
+            .map(from_json)
+            .ok_or_else(|| fail(format!("param: no parameter '{name}' was given")))
+    });
+    engine.register_fn("param", move |name: &str, default: Dynamic| -> Dynamic {
+        params.get(name).map_or(default, from_json)
+    });
+
+    // Sources.
+    let a = api.clone();
+    engine.register_fn("training_shape", move |i: INT| a.training_shape(i));
+    let a = api.clone();
+    engine.register_fn("load_shape", move |name: &str| a.load_shape(name));
+    let a = api.clone();
+    engine.register_fn("read_part_set", move |path: &str| a.read_part_set(path));
+    let a = api.clone();
+    engine.register_fn("invert", move |path: &str| -> Res<Shape> {
+        Ok(a.invert(&[path.to_string()], &Map::new())?.remove(0))
+    });
+    let a = api.clone();
+    engine.register_fn("invert", move |path: &str, o: Map| -> Res<Shape> {
+        Ok(a.invert(&[path.to_string()], &o)?.remove(0))
+    });
+    let a = api.clone();
+    engine.register_fn("invert_all", move |paths: Array| -> Res<Array> {
+        Ok(shapes_array(
+            a.invert(&strings(&paths, "invert_all")?, &Map::new())?,
+        ))
+    });
+    let a = api.clone();
+    engine.register_fn("invert_all", move |paths: Array, o: Map| -> Res<Array> {
+        Ok(shapes_array(a.invert(&strings(&paths, "invert_all")?, &o)?))
+    });
+    let a = api.clone();
+    engine.register_fn("generate", move |seed: INT| -> Res<Shape> {
+        Ok(a.generate(1, seed)?.remove(0))
+    });
+    let a = api.clone();
+    engine.register_fn("generate", move |n: INT, seed: INT| -> Res<Array> {
+        Ok(shapes_array(a.generate(n, seed)?))
+    });
+
+    // Selections.
+    engine.register_fn("all_parts", |s: &mut Shape| -> Res<Array> {
+        Ok(index_array(
+            &(0..s.set("all_parts")?.len()).collect::<Vec<_>>(),
+        ))
+    });
+    engine.register_fn("parts_below", |s: &mut Shape, y: Dynamic| -> Res<Array> {
+        let y = number(&y, "parts_below")?;
+        let set = s.set("parts_below")?;
+        Ok(index_array(&edit::select_where(set, |g| {
+            f64::from(g.mu[1]) < y
+        })))
+    });
+    engine.register_fn("parts_above", |s: &mut Shape, y: Dynamic| -> Res<Array> {
+        let y = number(&y, "parts_above")?;
+        let set = s.set("parts_above")?;
+        Ok(index_array(&edit::select_where(set, |g| {
+            f64::from(g.mu[1]) > y
+        })))
+    });
+    engine.register_fn(
+        "parts_labelled",
+        |s: &mut Shape, label: &str| -> Res<Array> {
+            let set = s.set("parts_labelled")?;
+            if set.parts.iter().all(|p| p.origin.label.is_none()) {
+                return Err(fail(format!(
+                    "parts_labelled: '{}' has no ground-truth labels (only shapes inverted from \
+                 labelled procedural meshes have them)",
+                    s.name
+                )));
+            }
+            let chosen: Vec<usize> = (0..set.len())
+                .filter(|&i| set.parts[i].origin.label.as_deref() == Some(label))
+                .collect();
+            Ok(index_array(&chosen))
+        },
+    );
+    let a = api.clone();
+    engine.register_fn(
+        "parts_where",
+        move |ctx: NativeCallContext, s: &mut Shape, f: FnPtr| a.parts_where(&ctx, s, &f),
+    );
+    let a = api.clone();
+    engine.register_fn("part", move |s: &mut Shape, i: INT| -> Res<Map> {
+        let set = s.set("part")?;
+        let i = usize::try_from(i)
+            .ok()
+            .filter(|&i| i < set.len())
+            .ok_or_else(|| {
+                fail(format!(
+                    "part: index {i} is out of range (there are {})",
+                    set.len()
+                ))
+            })?;
+        Ok(a.part_info(set, i))
+    });
+    engine.register_fn("twin", |s: &mut Shape, i: INT| -> Res<INT> {
+        let set = s.set("twin")?;
+        let i = usize::try_from(i).map_err(|_| fail("twin: index must be >= 0"))?;
+        Ok(edit::twin(set, i, TWIN_TOLERANCE).map_or(-1, |t| t as INT))
+    });
+
+    // Transforms.
+    for with_options in [false, true] {
+        let a = api.clone();
+        let f = move |s: &mut Shape, parts: Array, v: Array, o: Map| -> Res<Shape> {
+            let t = vec3(&Dynamic::from(v), "translate")?;
+            a.transform(
+                "translate",
+                s,
+                &parts,
+                |_| Affine::translate(t),
+                &o,
+                json!({ "by": t.to_array() }),
+            )
+        };
+        if with_options {
+            engine.register_fn("translate", f);
+        } else {
+            engine.register_fn("translate", move |s: &mut Shape, parts: Array, v: Array| {
+                f(s, parts, v, Map::new())
+            });
+        }
+        let a = api.clone();
+        let f = move |s: &mut Shape,
+                      parts: Array,
+                      axis: Array,
+                      degrees: Dynamic,
+                      o: Map|
+              -> Res<Shape> {
+            let axis = vec3(&Dynamic::from(axis), "rotate")?;
+            if axis.length() < 1e-6 {
+                return Err(fail("rotate: the axis must not be zero"));
+            }
+            let deg = number(&degrees, "rotate")?;
+            a.transform(
+                "rotate",
+                s,
+                &parts,
+                |p| Affine::rotate(axis, deg.to_radians() as f32, p),
+                &o,
+                json!({ "axis": axis.to_array(), "degrees": deg }),
+            )
+        };
+        if with_options {
+            engine.register_fn("rotate", f);
+        } else {
+            engine.register_fn(
+                "rotate",
+                move |s: &mut Shape, parts: Array, axis: Array, d: Dynamic| {
+                    f(s, parts, axis, d, Map::new())
+                },
+            );
+        }
+        let a = api.clone();
+        let f = move |s: &mut Shape, parts: Array, factor: Dynamic, o: Map| -> Res<Shape> {
+            let k = if factor.is_array() {
+                vec3(&factor, "scale")?
+            } else {
+                Vec3::splat(number(&factor, "scale")? as f32)
+            };
+            if k.min_element() <= 0.0 {
+                return Err(fail("scale: factors must be positive"));
+            }
+            a.transform(
+                "scale",
+                s,
+                &parts,
+                |p| Affine::scale(k, p),
+                &o,
+                json!({ "factors": k.to_array() }),
+            )
+        };
+        if with_options {
+            engine.register_fn("scale", f);
+        } else {
+            engine.register_fn("scale", move |s: &mut Shape, parts: Array, k: Dynamic| {
+                f(s, parts, k, Map::new())
+            });
+        }
+    }
+
+    // Mixing.
+    let a = api.clone();
+    engine.register_fn(
+        "replace",
+        move |s: &mut Shape, own: Array, donor: Shape, taken: Array| {
+            a.replace(s, &own, &donor, &taken)
+        },
+    );
+    let a = api.clone();
+    engine.register_fn("add", move |s: &mut Shape, donor: Shape, taken: Array| {
+        a.add(s, &donor, &taken)
+    });
+    let a = api.clone();
+    engine.register_fn("remove", move |s: &mut Shape, parts: Array| {
+        a.remove(s, &parts)
+    });
+
+    // Interpolation.
+    let a = api.clone();
+    engine.register_fn(
+        "interpolate",
+        move |x: Shape, y: Shape, alpha: Dynamic| -> Res<Shape> {
+            a.interpolate(&x, &y, number(&alpha, "interpolate")?, None)
+        },
+    );
+    let a = api.clone();
+    engine.register_fn(
+        "interpolate",
+        move |x: Shape, y: Shape, alpha: Dynamic, parts: Array| -> Res<Shape> {
+            a.interpolate(&x, &y, number(&alpha, "interpolate")?, Some(&parts))
+        },
+    );
+
+    // Storing and exporting.
+    let a = api.clone();
+    engine.register_fn("save_shape", move |s: &mut Shape, name: &str| {
+        a.save_shape(s, name)
+    });
+    let a = api.clone();
+    engine.register_fn("export_mesh", move |s: &mut Shape, name: &str| {
+        a.export(s, name, &Map::new())
+    });
+    let a = api.clone();
+    engine.register_fn("export_mesh", move |s: &mut Shape, name: &str, o: Map| {
+        a.export(s, name, &o)
+    });
+
+    // Reporting.
+    let a = api.clone();
+    engine.register_fn("log", move |message: &str| host(a.host.log(message)));
+    let a = api.clone();
+    engine.register_fn("progress", move |fraction: Dynamic| -> Res<()> {
+        let f = number(&fraction, "progress")?.clamp(0.0, 1.0);
+        host(a.host.progress(f, ""))
+    });
+    let a = api;
+    engine.register_fn(
+        "progress",
+        move |fraction: Dynamic, message: &str| -> Res<()> {
+            let f = number(&fraction, "progress")?.clamp(0.0, 1.0);
+            host(a.host.progress(f, message))
+        },
+    );
+    state
+}

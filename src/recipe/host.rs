@@ -1,0 +1,58 @@
+//! [`RecipeHost`]: what a running recipe reports to, and the shapes it can load and save by
+//! name. The job layer implements it over its store; the recipe layer knows nothing of SQL.
+
+use serde::Serialize;
+
+/// One operation a recipe ran, for the audit log.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Operation {
+    /// The recipe function (`invert`, `translate`, `export`, ...).
+    pub name: String,
+    /// Its arguments (selections, vectors, seeds, options, file paths).
+    pub args: serde_json::Value,
+    /// Content hashes (SHA-256) of the shapes and files it read.
+    pub inputs: Vec<String>,
+    /// Content hashes of the shapes and files it produced.
+    pub outputs: Vec<String>,
+    /// Wall-clock milliseconds.
+    pub millis: f64,
+}
+
+/// A finished output file in the job's output folder.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct Artifact {
+    /// Name relative to the output folder (`mixed.glb`).
+    pub name: String,
+    /// SHA-256 of the bytes, hex.
+    pub sha256: String,
+    /// Size in bytes.
+    pub bytes: u64,
+    /// Media type (`model/gltf-binary`, `image/png`, ...).
+    pub media_type: String,
+}
+
+/// A shape stored under a name by an earlier recipe.
+#[derive(Clone, Debug)]
+pub struct StoredShape {
+    /// The `.spgp` bytes.
+    pub bytes: Vec<u8>,
+    /// Their SHA-256, hex.
+    pub sha256: String,
+}
+
+/// The recipe's outside world. Every method may refuse (for example when the job lost its
+/// lease); the recipe then stops with that message.
+pub trait RecipeHost: Send + Sync {
+    /// Records an operation.
+    fn operation(&self, op: &Operation) -> Result<(), String>;
+    /// Records a log line (also what the script prints).
+    fn log(&self, message: &str) -> Result<(), String>;
+    /// Records progress in `[0, 1]` with a message.
+    fn progress(&self, fraction: f64, message: &str) -> Result<(), String>;
+    /// Records a finished artifact.
+    fn artifact(&self, artifact: &Artifact) -> Result<(), String>;
+    /// Loads the newest shape saved under `name`.
+    fn load_shape(&self, name: &str) -> Result<StoredShape, String>;
+    /// Saves a shape (`.spgp` bytes) under `name`; its lineage is this job.
+    fn save_shape(&self, name: &str, shape: &StoredShape) -> Result<(), String>;
+}

@@ -1,0 +1,189 @@
+//! [`Sandbox`]: the only paths a recipe can reach: files under its input roots (read) and names
+//! inside its job's output folder (write).
+
+use std::path::{Component, Path, PathBuf};
+
+/// A path a recipe asked for and may not have.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum SandboxError {
+    /// A read outside every input root (or through a link that leads out).
+    #[error("reading '{0}' is refused: it is not inside an input root")]
+    OutsideInputs(String),
+    /// A read of something that does not exist under any root.
+    #[error("'{0}' was not found under the input roots")]
+    NotFound(String),
+    /// An output name that is absolute, climbs with `..`, is hidden, or has odd characters.
+    #[error(
+        "output name '{0}' is refused: use relative names of letters, digits, '-', '_' and '.', \
+         with no '..' and no leading '.'"
+    )]
+    BadOutputName(String),
+    /// An output path that already exists as a link.
+    #[error("output '{0}' is refused: a link is in the way")]
+    LinkInTheWay(String),
+    /// The file system failed.
+    #[error("{0}")]
+    Io(String),
+}
+
+/// Input roots (canonical folders a recipe may read below) and the output folder.
+#[derive(Clone, Debug)]
+pub struct Sandbox {
+    inputs: Vec<PathBuf>,
+    output: PathBuf,
+}
+
+impl Sandbox {
+    /// A sandbox reading below `inputs` and writing into `output` (created if missing). Roots
+    /// that do not exist are dropped.
+    pub fn new(inputs: &[PathBuf], output: &Path) -> Result<Self, SandboxError> {
+        std::fs::create_dir_all(output)
+            .map_err(|e| SandboxError::Io(format!("{}: {e}", output.display())))?;
+        let output = output
+            .canonicalize()
+            .map_err(|e| SandboxError::Io(format!("{}: {e}", output.display())))?;
+        let inputs = inputs
+            .iter()
+            .filter_map(|r| r.canonicalize().ok())
+            .collect();
+        Ok(Self { inputs, output })
+    }
+
+    /// The canonical output folder.
+    pub fn output_dir(&self) -> &Path {
+        &self.output
+    }
+
+    /// The input roots.
+    pub fn input_roots(&self) -> &[PathBuf] {
+        &self.inputs
+    }
+
+    /// Resolves a path a recipe wants to read (see [`resolve_input`]).
+    pub fn input(&self, path: &str) -> Result<PathBuf, SandboxError> {
+        resolve_input(&self.inputs, path)
+    }
+
+    /// The path for output `name` (such as `chairs/mixed.glb`), after checking the name; parent
+    /// folders inside the output folder are created.
+    pub fn output(&self, name: &str) -> Result<PathBuf, SandboxError> {
+        let bad = || SandboxError::BadOutputName(name.into());
+        let rel = Path::new(name);
+        if name.is_empty() || name.len() > 200 {
+            return Err(bad());
+        }
+        for c in rel.components() {
+            let Component::Normal(part) = c else {
+                return Err(bad());
+            };
+            let part = part.to_str().ok_or_else(bad)?;
+            let ok_chars = part
+                .chars()
+                .all(|ch| ch.is_ascii_alphanumeric() || matches!(ch, '-' | '_' | '.'));
+            if part.starts_with('.') || !ok_chars {
+                return Err(bad());
+            }
+        }
+        let path = self.output.join(rel);
+        // No component below the output folder may be a link (it could point anywhere).
+        let mut at = self.output.clone();
+        for c in rel.components() {
+            at.push(c);
+            if at
+                .symlink_metadata()
+                .is_ok_and(|m| m.file_type().is_symlink())
+            {
+                return Err(SandboxError::LinkInTheWay(name.into()));
+            }
+        }
+        if let Some(parent) = path.parent() {
+            std::fs::create_dir_all(parent)
+                .map_err(|e| SandboxError::Io(format!("{}: {e}", parent.display())))?;
+        }
+        Ok(path)
+    }
+}
+
+/// Resolves a path below canonical `roots`: relative paths are tried under each root in order;
+/// absolute ones must lie inside a root. Links are followed, and must stay inside.
+pub fn resolve_input(roots: &[PathBuf], path: &str) -> Result<PathBuf, SandboxError> {
+    let asked = Path::new(path);
+    let candidates: Vec<PathBuf> = if asked.is_absolute() {
+        vec![asked.to_path_buf()]
+    } else {
+        roots.iter().map(|r| r.join(asked)).collect()
+    };
+    let mut outside = false;
+    for c in candidates {
+        let Ok(real) = c.canonicalize() else { continue };
+        if roots.iter().any(|r| real.starts_with(r)) {
+            return Ok(real);
+        }
+        outside = true;
+    }
+    if outside || (asked.is_absolute() && !roots.iter().any(|r| asked.starts_with(r))) {
+        Err(SandboxError::OutsideInputs(path.into()))
+    } else {
+        Err(SandboxError::NotFound(path.into()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sandbox() -> (tempfile::TempDir, Sandbox) {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(dir.path().join("in/sub")).unwrap();
+        std::fs::write(dir.path().join("in/sub/a.obj"), "v 0 0 0").unwrap();
+        std::fs::write(dir.path().join("secret"), "x").unwrap();
+        let s = Sandbox::new(&[dir.path().join("in")], &dir.path().join("out")).unwrap();
+        (dir, s)
+    }
+
+    #[test]
+    fn reads_only_below_the_roots() {
+        let (dir, s) = sandbox();
+        assert!(s.input("sub/a.obj").unwrap().ends_with("in/sub/a.obj"));
+        let abs = dir.path().join("in/sub/a.obj");
+        assert!(s.input(abs.to_str().unwrap()).is_ok());
+        assert_eq!(
+            s.input("/etc/passwd"),
+            Err(SandboxError::OutsideInputs("/etc/passwd".into()))
+        );
+        assert_eq!(
+            s.input("../secret"),
+            Err(SandboxError::OutsideInputs("../secret".into()))
+        );
+        assert_eq!(
+            s.input("sub/missing.obj"),
+            Err(SandboxError::NotFound("sub/missing.obj".into()))
+        );
+        std::os::unix::fs::symlink(dir.path().join("secret"), dir.path().join("in/link")).unwrap();
+        assert_eq!(
+            s.input("link"),
+            Err(SandboxError::OutsideInputs("link".into()))
+        );
+    }
+
+    #[test]
+    fn writes_only_checked_names_inside_the_output() {
+        let (dir, s) = sandbox();
+        assert!(
+            s.output("chairs/mixed.glb")
+                .unwrap()
+                .starts_with(s.output_dir())
+        );
+        for bad in ["../x", "/tmp/x", "a/../../x", ".hidden", "a b", ""] {
+            assert!(
+                matches!(s.output(bad), Err(SandboxError::BadOutputName(_))),
+                "{bad}"
+            );
+        }
+        std::os::unix::fs::symlink(dir.path(), s.output_dir().join("escape")).unwrap();
+        assert_eq!(
+            s.output("escape/x.glb"),
+            Err(SandboxError::LinkInTheWay("escape/x.glb".into()))
+        );
+    }
+}

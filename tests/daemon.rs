@@ -1,0 +1,509 @@
+//! The daemon and the CLI as processes: a real HTTP server on loopback, kill -9 of a worker in
+//! the middle of a job, concurrent submissions, pipelines and the main job.
+
+use serde_json::{Value, json};
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_spaghetti"));
+    c.env("RUST_LOG", "warn")
+        .current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+fn cli(args: &[&str]) -> Output {
+    bin().args(args).output().expect("binary runs")
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = cli(args);
+    assert!(
+        out.status.success(),
+        "{args:?} failed: {}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        String::from_utf8_lossy(&out.stdout)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// A `spaghetti serve` process and the address it listens on.
+struct Daemon {
+    child: Child,
+    addr: String,
+}
+
+impl Daemon {
+    fn start(data: &Path, extra: &[&str]) -> Self {
+        let mut child = bin()
+            .args(["serve", "--listen", "127.0.0.1:0", "--data"])
+            .arg(data)
+            .args(["--input-root", "examples"])
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("daemon starts");
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let addr = line
+            .trim()
+            .strip_prefix("listening on http://")
+            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+            .to_string();
+        Self { child, addr }
+    }
+
+    fn kill(&mut self) {
+        let _ = self.child.kill(); // SIGKILL
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// One HTTP/1.1 request with `Connection: close`; returns the status and the body.
+fn http(
+    addr: &str,
+    method: &str,
+    path: &str,
+    headers: &[(&str, &str)],
+    body: &str,
+) -> (u16, String) {
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+    let mut req = format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n");
+    for (k, v) in headers {
+        req.push_str(&format!("{k}: {v}\r\n"));
+    }
+    req.push_str(&format!(
+        "Content-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        body.len()
+    ));
+    s.write_all(req.as_bytes()).unwrap();
+    let mut raw = Vec::new();
+    s.read_to_end(&mut raw).unwrap();
+    let text = String::from_utf8_lossy(&raw).into_owned();
+    let status: u16 = text[9..12].parse().unwrap();
+    let (head, body) = text.split_once("\r\n\r\n").unwrap_or((&text, ""));
+    let body = if head
+        .to_ascii_lowercase()
+        .contains("transfer-encoding: chunked")
+    {
+        dechunk(body)
+    } else {
+        body.to_string()
+    };
+    (status, body)
+}
+
+fn dechunk(mut body: &str) -> String {
+    let mut out = String::new();
+    while let Some((size, rest)) = body.split_once("\r\n") {
+        let n = usize::from_str_radix(size.trim(), 16).unwrap_or(0);
+        if n == 0 {
+            break;
+        }
+        out.push_str(&rest[..n]);
+        body = &rest[n + 2..];
+    }
+    out
+}
+
+fn json_of(body: &str) -> Value {
+    serde_json::from_str(body).unwrap_or_else(|e| panic!("{e}: {body}"))
+}
+
+fn wait_for(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !done() {
+        assert!(start.elapsed() < timeout, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn job(addr: &str, id: i64) -> Value {
+    let (status, body) = http(addr, "GET", &format!("/jobs/{id}"), &[], "");
+    assert_eq!(status, 200, "{body}");
+    json_of(&body)
+}
+
+fn files_under(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for e in entries.flatten() {
+            if e.path().is_dir() {
+                out.extend(files_under(&e.path()));
+            } else {
+                out.push(e.path());
+            }
+        }
+    }
+    out
+}
+
+const SLOW_RECIPE: &str = "for i in 0..8 {\n    progress(i.to_float() / 8.0, `mesh ${i}`);\n    \
+    export_mesh(training_shape(i), `m${i}`, #{ resolution: 128, preview: false });\n}";
+
+#[test]
+fn a_killed_worker_s_job_completes_once_after_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let body = json!({ "recipe_text": SLOW_RECIPE, "recipe_name": "slow.rhai" }).to_string();
+    for round in 0..3 {
+        let mut daemon = Daemon::start(&data, &["--lease", "2", "--jobs", "1"]);
+        let (status, reply) = http(&daemon.addr, "POST", "/jobs", &[], &body);
+        assert_eq!(status, 201, "{reply}");
+        let id = json_of(&reply)["id"].as_i64().unwrap();
+        let output = PathBuf::from(json_of(&reply)["output_dir"].as_str().unwrap());
+        // Kill it once two meshes of the attempt are staged.
+        let events = format!("/jobs/{id}/events?follow=false");
+        wait_for("two staged artifacts", Duration::from_secs(120), || {
+            let (_, sse) = http(&daemon.addr, "GET", &events, &[], "");
+            sse.matches("event: artifact").count() >= 2
+        });
+        daemon.kill();
+        let visible: Vec<_> = files_under(&output)
+            .into_iter()
+            .filter(|p| {
+                !p.strip_prefix(&output)
+                    .unwrap()
+                    .to_string_lossy()
+                    .starts_with(".staging-")
+            })
+            .collect();
+        assert!(
+            visible.is_empty(),
+            "round {round}: visible before success: {visible:?}"
+        );
+
+        let daemon = Daemon::start(&data, &["--lease", "2", "--jobs", "1"]);
+        wait_for("the takeover to finish", Duration::from_secs(120), || {
+            job(&daemon.addr, id)["state"] == "succeeded"
+        });
+        let j = job(&daemon.addr, id);
+        assert_eq!(j["attempts"], 2, "round {round}: {j}");
+        let (_, sse) = http(&daemon.addr, "GET", &events, &[], "");
+        assert_eq!(sse.matches("\"state\":\"succeeded\"").count(), 1, "{sse}");
+        assert!(sse.contains("\"took_over\":true"), "{sse}");
+        let (_, list) = http(
+            &daemon.addr,
+            "GET",
+            &format!("/jobs/{id}/artifacts"),
+            &[],
+            "",
+        );
+        let artifacts = json_of(&list);
+        assert_eq!(artifacts.as_array().unwrap().len(), 16, "{artifacts}");
+        for a in artifacts.as_array().unwrap() {
+            let bytes = std::fs::read(a["path"].as_str().unwrap()).unwrap();
+            let sha = hex::encode(<sha2::Sha256 as sha2::Digest>::digest(&bytes));
+            assert_eq!(a["sha256"], sha.as_str());
+        }
+        // Exactly the artifacts, nothing staged or temporary left.
+        assert_eq!(files_under(&output).len(), 16, "{:?}", files_under(&output));
+    }
+}
+
+#[test]
+fn concurrent_http_submissions_are_neither_lost_nor_doubled() {
+    let dir = tempfile::tempdir().unwrap();
+    let daemon = Daemon::start(&dir.path().join("data"), &["--jobs", "2"]);
+    let addr = daemon.addr.clone();
+    let threads: Vec<_> = (0..200)
+        .map(|i| {
+            let addr = addr.clone();
+            std::thread::spawn(move || {
+                let body = json!({ "recipe_text": format!("log(\"{i}\");"), "params": { "i": i } })
+                    .to_string();
+                // Even submissions carry a key shared by pairs: 50 keys, 100 requests.
+                let key = format!("key-{}", i / 4);
+                let headers: Vec<(&str, &str)> = if i % 2 == 0 {
+                    vec![("Idempotency-Key", key.as_str())]
+                } else {
+                    vec![]
+                };
+                let (status, reply) = http(&addr, "POST", "/jobs", &headers, &body);
+                (i, status, json_of(&reply)["id"].as_i64().unwrap())
+            })
+        })
+        .collect();
+    let results: Vec<(usize, u16, i64)> = threads.into_iter().map(|t| t.join().unwrap()).collect();
+    let mut keyed: std::collections::HashMap<usize, Vec<(u16, i64)>> = Default::default();
+    for &(i, status, id) in &results {
+        if i % 2 == 0 {
+            keyed.entry(i / 4).or_default().push((status, id));
+        } else {
+            assert_eq!(status, 201);
+        }
+    }
+    assert_eq!(keyed.len(), 50);
+    for (key, replies) in &keyed {
+        assert_eq!(replies.len(), 2);
+        assert_eq!(replies[0].1, replies[1].1, "key {key} made two jobs");
+        let mut statuses: Vec<u16> = replies.iter().map(|r| r.0).collect();
+        statuses.sort();
+        assert_eq!(statuses, vec![200, 201], "key {key}");
+    }
+    let mut ids: Vec<i64> = results.iter().map(|r| r.2).collect();
+    ids.sort();
+    ids.dedup();
+    assert_eq!(ids.len(), 150);
+    let (_, all) = http(&addr, "GET", "/jobs?limit=1000", &[], "");
+    assert_eq!(json_of(&all).as_array().unwrap().len(), 150);
+    wait_for("all jobs to run", Duration::from_secs(120), || {
+        let (_, done) = http(&addr, "GET", "/jobs?state=succeeded&limit=1000", &[], "");
+        json_of(&done).as_array().unwrap().len() == 150
+    });
+}
+
+#[test]
+fn the_api_reports_bad_requests_clearly_and_serves_artifacts() {
+    let dir = tempfile::tempdir().unwrap();
+    let daemon = Daemon::start(&dir.path().join("data"), &["--recipes", "scripts"]);
+    let a = daemon.addr.as_str();
+    let (status, body) = http(a, "GET", "/health", &[], "");
+    assert_eq!(status, 200);
+    assert_eq!(json_of(&body)["status"], "ok");
+
+    let (status, body) = http(
+        a,
+        "POST",
+        "/jobs",
+        &[],
+        "{\"recipe\": \"mix_parts.rhai\",\n \"params\": [}",
+    );
+    assert_eq!(status, 400);
+    let e = json_of(&body);
+    assert_eq!(
+        (e["line"].as_u64(), e["column"].as_u64()),
+        (Some(2), Some(11)),
+        "{e}"
+    );
+    let (status, body) = http(
+        a,
+        "POST",
+        "/validate",
+        &[],
+        &json!({ "recipe_text": "let x = ;" }).to_string(),
+    );
+    assert_eq!(status, 400);
+    assert_eq!(
+        (
+            json_of(&body)["line"].as_u64(),
+            json_of(&body)["column"].as_u64()
+        ),
+        (Some(1), Some(9))
+    );
+    let (status, _) = http(
+        a,
+        "POST",
+        "/validate",
+        &[],
+        &json!({ "recipe": "demo.rhai" }).to_string(),
+    );
+    assert_eq!(status, 200);
+    let (status, body) = http(
+        a,
+        "POST",
+        "/jobs",
+        &[],
+        &json!({ "recipe": "../Cargo.toml" }).to_string(),
+    );
+    assert_eq!(status, 400, "{body}");
+    let (status, _) = http(a, "GET", "/jobs/999", &[], "");
+    assert_eq!(status, 404);
+
+    let body = json!({ "recipe": "mix_parts.rhai", "params": { "resolution": 64 } }).to_string();
+    let (status, reply) = http(a, "POST", "/jobs", &[], &body);
+    assert_eq!(status, 201, "{reply}");
+    let id = json_of(&reply)["id"].as_i64().unwrap();
+    wait_for("the job", Duration::from_secs(60), || {
+        job(a, id)["state"] == "succeeded"
+    });
+    let (status, glb) = http(
+        a,
+        "GET",
+        &format!("/jobs/{id}/artifacts/mixed.glb"),
+        &[],
+        "",
+    );
+    assert_eq!(status, 200);
+    assert!(glb.starts_with("glTF"));
+    let (_, sse) = http(a, "GET", &format!("/jobs/{id}/events"), &[], "");
+    for kind in [
+        "event: state",
+        "event: operation",
+        "event: log",
+        "event: artifact",
+    ] {
+        assert!(sse.contains(kind), "{kind} missing: {sse}");
+    }
+    let (status, _) = http(a, "POST", &format!("/jobs/{id}/cancel"), &[], "");
+    assert_eq!(status, 409, "a finished job cannot be cancelled");
+
+    // Off loopback the daemon insists on a token; with one, requests must carry it.
+    let out = cli(&[
+        "serve",
+        "--listen",
+        "0.0.0.0:0",
+        "--data",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("bearer token"));
+    let guarded = Daemon::start(&dir.path().join("data2"), &["--token", "s3cret"]);
+    assert_eq!(http(&guarded.addr, "GET", "/health", &[], "").0, 401);
+    let auth = [("Authorization", "Bearer s3cret")];
+    assert_eq!(http(&guarded.addr, "GET", "/health", &auth, "").0, 200);
+}
+
+#[test]
+fn pipelines_run_resume_and_report_yaml_errors_with_positions() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let d = data.to_str().unwrap();
+    let out = dir.path().join("inverted");
+    let args = [
+        "pipeline",
+        "run",
+        "pipelines/invert-folder.yaml",
+        "--data",
+        d,
+        "--output",
+        out.to_str().unwrap(),
+        "-p",
+        "latent_steps=8",
+        "-p",
+        "part_steps=8",
+        "-p",
+        "resolution=64",
+    ];
+    let first = cli(&args);
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    let err = String::from_utf8_lossy(&first.stderr);
+    assert!(
+        err.contains("3 inputs, 0 already succeeded") && err.contains("[3/3]"),
+        "{err}"
+    );
+    for stem in ["chair_00000", "chair_00001", "chair_00002"] {
+        assert!(
+            out.join(stem).join(format!("{stem}.glb")).is_file(),
+            "{stem}"
+        );
+        assert!(
+            out.join(stem).join(format!("{stem}.png")).is_file(),
+            "{stem}"
+        );
+    }
+    let again = cli(&args);
+    assert!(again.status.success());
+    let err = String::from_utf8_lossy(&again.stderr);
+    assert!(err.contains("3 already succeeded, running 0"), "{err}");
+
+    let sweep = dir.path().join("sweep");
+    ok(&[
+        "pipeline",
+        "run",
+        "pipelines/mix-sweep.yaml",
+        "--data",
+        d,
+        "--output",
+        sweep.to_str().unwrap(),
+        "-p",
+        "resolution=64",
+    ]);
+    assert_eq!(std::fs::read_dir(&sweep).unwrap().count(), 4);
+
+    let bad = dir.path().join("bad.yaml");
+    for (text, needle) in [
+        (
+            "recipe: ../x.rhai\ninputs:\n  glob: '*.ply'\noutput: o\nconcurency: 2\n",
+            "concurency",
+        ),
+        ("recipe: x.rhai\ninputs: [unclosed\n", "line 2"),
+        (
+            "recipe: x.rhai\ninputs:\n  glob: '*.ply'\noutput: o\nconcurrency: many\n",
+            "line 5",
+        ),
+    ] {
+        std::fs::write(&bad, text).unwrap();
+        let o = cli(&["pipeline", "run", bad.to_str().unwrap(), "--data", d]);
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains("bad.yaml") && err.contains(needle),
+            "{text}: {err}"
+        );
+        assert!(
+            err.contains("line") && err.contains("column"),
+            "{text}: {err}"
+        );
+    }
+}
+
+#[test]
+fn the_main_job_runs_through_the_store_and_prints_lineage() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().join("data");
+    let small = [
+        "-p",
+        "resolution=64",
+        "-p",
+        "latent_steps=8",
+        "-p",
+        "part_steps=8",
+    ];
+    let mut args = vec!["demo", "--data", d.to_str().unwrap()];
+    args.extend(small);
+    let stdout = ok(&args);
+    assert!(
+        stdout.contains("job 1") && stdout.contains("succeeded"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("lineage of") && stdout.contains("recipe demo.rhai"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("input   file chairs/chair_00000.ply"),
+        "{stdout}"
+    );
+    for f in [
+        "mixed_tall.glb",
+        "mixed_tall.png",
+        "interpolated.glb",
+        "generated.glb",
+    ] {
+        assert!(d.join("jobs/1").join(f).is_file(), "{f}");
+    }
+    // The CLI reads the same store: list, show, history by path, replay.
+    let d = d.to_str().unwrap();
+    assert!(ok(&["jobs", "--data", d]).contains("demo.rhai"));
+    let glb = dir.path().join("data/jobs/1/mixed_tall.glb");
+    assert!(ok(&["history", glb.to_str().unwrap(), "--data", d]).contains("job 1 (succeeded)"));
+    let replay = ok(&["replay", "1", "--data", d]);
+    assert!(
+        replay.contains("all 14 artifacts are byte-identical"),
+        "{replay}"
+    );
+    let events = ok(&["events", "1", "--data", d, "--json"]);
+    assert!(
+        events
+            .lines()
+            .all(|l| serde_json::from_str::<Value>(l).is_ok())
+    );
+}

@@ -1,0 +1,502 @@
+//! Recipes as jobs, in process: the example recipes on the bundled model through a real SQLite
+//! store, the sandbox, limits and cancellation, fencing, retries, lineage and replay.
+
+use serde_json::{Value, json};
+use spaghetti::edit::{ModelWorker, ShapeModel};
+use spaghetti::jobs::lineage::{self, InputLineage};
+use spaghetti::jobs::{
+    Finish, JobRequest, JobState, JobStore, NewJob, Runner, RunnerConfig, SqliteStore, StoreError,
+    prepare_job,
+};
+use spaghetti::recipe::{Limits, Recipe, RecipeErrorKind};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, OnceLock};
+use std::time::{Duration, Instant};
+
+fn worker() -> ModelWorker {
+    static WORKER: OnceLock<ModelWorker> = OnceLock::new();
+    WORKER
+        .get_or_init(|| ModelWorker::start(ShapeModel::bundled().expect("bundled model loads")))
+        .clone()
+}
+
+fn repo(path: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(path)
+}
+
+fn config(limits: Limits) -> RunnerConfig {
+    RunnerConfig {
+        lease: Duration::from_secs(5),
+        heartbeat: Duration::from_millis(100),
+        limits,
+        ..RunnerConfig::default()
+    }
+}
+
+async fn setup(limits: Limits) -> (tempfile::TempDir, Arc<Runner<SqliteStore>>) {
+    let dir = tempfile::tempdir().unwrap();
+    let store = SqliteStore::open(&dir.path().join("data")).await.unwrap();
+    (dir, Arc::new(Runner::new(store, worker(), config(limits))))
+}
+
+fn recipe(name: &str, text: &str) -> Recipe {
+    Recipe {
+        name: name.into(),
+        text: text.into(),
+    }
+}
+
+fn request(runner: &Runner<SqliteStore>, r: Recipe, params: Value) -> JobRequest {
+    let mut req = JobRequest::new(r, runner.worker().model().id(), vec![repo("examples")]);
+    req.params = params.as_object().cloned().unwrap_or_default();
+    req
+}
+
+async fn run(runner: &Runner<SqliteStore>, req: JobRequest) -> spaghetti::jobs::Job {
+    let job = runner
+        .store()
+        .submit(&prepare_job(req).unwrap())
+        .await
+        .unwrap()
+        .job;
+    runner.run_one(job.id).await.unwrap().expect("claimed");
+    runner.store().get(job.id).await.unwrap().unwrap()
+}
+
+fn small() -> Value {
+    json!({ "resolution": 64, "latent_steps": 8, "part_steps": 8, "count": 2 })
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn every_example_recipe_runs_and_replays_byte_for_byte() {
+    let (_dir, runner) = setup(Limits::default()).await;
+    let scripts = [
+        ("mix_parts.rhai", small(), 3),
+        ("stretch_legs.rhai", small(), 6),
+        ("interpolate_backs.rhai", small(), 6),
+        (
+            "invert.rhai",
+            json!({ "mesh": "chairs/chair_00001.ply", "resolution": 64, "latent_steps": 8, "part_steps": 8 }),
+            3,
+        ),
+        ("generate_batch.rhai", small(), 6),
+        ("demo.rhai", small(), 14),
+    ];
+    for (name, params, artifacts) in scripts {
+        let r = Recipe::read(&repo(&format!("scripts/{name}"))).unwrap();
+        let job = run(&runner, request(&runner, r, params)).await;
+        assert_eq!(job.state, JobState::Succeeded, "{name}: {:?}", job.error);
+        let rows = runner.store().artifacts(job.id).await.unwrap();
+        assert_eq!(rows.len(), artifacts, "{name}: {rows:?}");
+        for a in &rows {
+            let bytes = std::fs::read(&a.path).unwrap();
+            assert_eq!(bytes.len() as i64, a.bytes);
+            assert_eq!(
+                hex::encode(<sha2::Sha256 as sha2::Digest>::digest(&bytes)),
+                a.sha256
+            );
+            if a.name.ends_with(".glb") {
+                let mesh = spaghetti::mesh_io::read_mesh(&a.path).unwrap();
+                assert!(mesh.faces.len() > 100, "{name}: {} is nearly empty", a.name);
+            }
+        }
+        // Nothing but the published artifacts is left in the output folder.
+        let left = std::fs::read_dir(&job.output_dir).unwrap().count();
+        assert_eq!(
+            left,
+            artifacts,
+            "{name}: stray files in {}",
+            job.output_dir.display()
+        );
+    }
+    // The demo (inversion, mixing, interpolation, generation) reproduces byte for byte.
+    let demo = runner
+        .store()
+        .list(&Default::default())
+        .await
+        .unwrap()
+        .into_iter()
+        .find(|j| j.recipe_name == "demo.rhai")
+        .unwrap();
+    let report = lineage::replay(&runner, demo.id).await.unwrap();
+    assert!(report.identical(), "{report:?}");
+    assert_eq!(report.artifacts.len(), 14);
+    assert!(report.changed_inputs.is_empty());
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_sandbox_refuses_paths_outside_with_positions() {
+    let (dir, runner) = setup(Limits::default()).await;
+    let cases = [
+        (
+            "let s = read_part_set(\"/etc/passwd\");",
+            1,
+            9,
+            "not inside an input root",
+        ),
+        (
+            "let s = invert(\"../Cargo.toml\");",
+            1,
+            9,
+            "not inside an input root",
+        ),
+        (
+            "let s = training_shape(0);\n  export_mesh(s, \"../x\", #{ resolution: 64 });",
+            2,
+            3,
+            "'../x.glb' is refused",
+        ),
+        (
+            "let s = training_shape(0);\nexport_mesh(s, \"/tmp/x\", #{ resolution: 64 });",
+            2,
+            1,
+            "is refused",
+        ),
+        (
+            "let s = training_shape(0);\ns.translate([0], [0, 1]);",
+            2,
+            3,
+            "expected 3 numbers",
+        ),
+        (
+            "export_mesh(training_shape(0), \"x\", #{ resolution: 64, colour: \"parts\" });",
+            1,
+            1,
+            "unknown option 'colour'",
+        ),
+    ];
+    for (text, line, column, needle) in cases {
+        let job = run(
+            &runner,
+            request(&runner, recipe("bad.rhai", text), json!({})),
+        )
+        .await;
+        assert_eq!(job.state, JobState::Failed, "{text}");
+        let e = job.error.clone().unwrap();
+        assert_eq!(e["recipe"], "bad.rhai");
+        assert_eq!(
+            (e["line"].as_u64(), e["column"].as_u64()),
+            (Some(line), Some(column)),
+            "{text}: {e}"
+        );
+        assert!(
+            e["message"].as_str().unwrap().contains(needle),
+            "{text}: {e}"
+        );
+        assert_eq!(job.attempts, 1, "recipe errors are not retried");
+    }
+    assert!(!dir.path().join("x.glb").exists() && !Path::new("/tmp/x.glb").exists());
+
+    // A syntax error is refused at submission, with line and column.
+    let err = prepare_job(request(
+        &runner,
+        recipe("syntax.rhai", "let a = 1;\nlet b = (a + ;"),
+        json!({}),
+    ))
+    .unwrap_err();
+    assert_eq!(
+        (err.line, err.column, err.kind),
+        (Some(2), Some(14), RecipeErrorKind::Syntax)
+    );
+    assert!(err.to_string().starts_with("syntax.rhai:2:14: "), "{err}");
+    // Module imports do not exist in the sandboxed language.
+    assert!(
+        prepare_job(request(
+            &runner,
+            recipe("m.rhai", "import \"x\" as y;"),
+            json!({})
+        ))
+        .is_err()
+    );
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn runaway_recipes_are_stopped() {
+    // The operation limit stops a tight infinite loop.
+    let (_d, runner) = setup(Limits::default()).await;
+    let job = run(
+        &runner,
+        request(
+            &runner,
+            recipe("spin.rhai", "let i = 0;\nloop { i += 1; }"),
+            json!({}),
+        ),
+    )
+    .await;
+    assert_eq!(job.state, JobState::Failed);
+    assert!(
+        job.error.unwrap()["message"]
+            .as_str()
+            .unwrap()
+            .contains("Too many operations")
+    );
+
+    // The wall clock stops a loop the operation limit would allow.
+    let limits = Limits {
+        max_operations: 0,
+        wall_clock: Duration::from_millis(800),
+        ..Limits::default()
+    };
+    let (_d, runner) = setup(limits).await;
+    let start = Instant::now();
+    let job = run(
+        &runner,
+        request(&runner, recipe("spin.rhai", "loop { }"), json!({})),
+    )
+    .await;
+    assert_eq!(job.state, JobState::Failed);
+    let e = job.error.unwrap();
+    assert_eq!(e["kind"], "timed_out", "{e}");
+    assert!(start.elapsed() < Duration::from_secs(10));
+
+    // Cancelling a running job also stops a long model call (an inversion of 5000 steps).
+    let (_d, runner) = setup(Limits::default()).await;
+    let params =
+        json!({ "mesh": "chairs/chair_00000.ply", "latent_steps": 5000, "part_steps": 5000 });
+    let r = Recipe::read(&repo("scripts/invert.rhai")).unwrap();
+    let job = runner
+        .store()
+        .submit(&prepare_job(request(&runner, r, params)).unwrap())
+        .await
+        .unwrap()
+        .job;
+    let (r2, id) = (runner.clone(), job.id);
+    let running = tokio::spawn(async move { r2.run_one(id).await });
+    loop {
+        let events = runner.store().events(id, 0).await.unwrap();
+        if events.iter().any(|e| e.kind == "progress") {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let asked = Instant::now();
+    runner.store().cancel(id).await.unwrap();
+    let state = running.await.unwrap().unwrap();
+    assert_eq!(state, Some(JobState::Cancelled));
+    assert!(
+        asked.elapsed() < Duration::from_secs(10),
+        "{:?}",
+        asked.elapsed()
+    );
+    assert!(runner.store().artifacts(id).await.unwrap().is_empty());
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn lineage_follows_saved_shapes_back_to_input_files() {
+    let (_d, runner) = setup(Limits::default()).await;
+    let r = Recipe::read(&repo("scripts/invert.rhai")).unwrap();
+    let params = json!({ "mesh": "chairs/chair_00001.ply", "resolution": 64, "latent_steps": 8, "part_steps": 8, "seed": 4 });
+    let first = run(&runner, request(&runner, r, params)).await;
+    assert_eq!(first.state, JobState::Succeeded);
+    let text = "let s = load_shape(\"chair_00001\");\nlet legs = s.parts_labelled(\"legs\");\n\
+                if legs.is_empty() { throw \"no legs\"; }\n\
+                export_mesh(s.translate(legs, [0.0, -0.1, 0.0]), \"moved\", #{ resolution: 64 });";
+    let second = run(
+        &runner,
+        request(&runner, recipe("move.rhai", text), json!({})),
+    )
+    .await;
+    assert_eq!(second.state, JobState::Succeeded, "{:?}", second.error);
+
+    let moved = runner.store().artifacts(second.id).await.unwrap();
+    let glb = moved.iter().find(|a| a.name == "moved.glb").unwrap();
+    let l = lineage::lineage_of(runner.store(), &glb.sha256)
+        .await
+        .unwrap();
+    assert_eq!(l.job, second.id);
+    let [
+        InputLineage::Shape {
+            name,
+            made_by: Some(parent),
+            ..
+        },
+    ] = l.inputs.as_slice()
+    else {
+        panic!("{l:?}");
+    };
+    assert_eq!(name, "chair_00001");
+    assert_eq!(parent.job, first.id);
+    assert!(
+        parent.seeds.iter().any(|s| s["seed"] == 4),
+        "{:?}",
+        parent.seeds
+    );
+    let expected = hex::encode(<sha2::Sha256 as sha2::Digest>::digest(
+        std::fs::read(repo("examples/chairs/chair_00001.ply")).unwrap(),
+    ));
+    assert!(parent.inputs.iter().any(
+        |i| matches!(i, InputLineage::File { path, sha256 } if path.ends_with("chair_00001.ply") && *sha256 == expected)
+    ));
+    let tree = lineage::render(&l);
+    assert!(
+        tree.contains("input   shape 'chair_00001'") && tree.contains("chair_00001.ply"),
+        "{tree}"
+    );
+
+    // A shape saved by a job that failed afterwards is not visible to later jobs.
+    let ghost = "save_shape(training_shape(0), \"ghost\");\nthrow \"fails after saving\";";
+    assert_eq!(
+        run(
+            &runner,
+            request(&runner, recipe("g.rhai", ghost), json!({}))
+        )
+        .await
+        .state,
+        JobState::Failed
+    );
+    let load = run(
+        &runner,
+        request(
+            &runner,
+            recipe("l.rhai", "load_shape(\"ghost\");"),
+            json!({}),
+        ),
+    )
+    .await;
+    assert_eq!(load.state, JobState::Failed);
+    assert!(
+        load.error.unwrap()["message"]
+            .as_str()
+            .unwrap()
+            .contains("no shape is saved")
+    );
+}
+
+fn plain_job(runner: &Runner<SqliteStore>, max_attempts: i64) -> NewJob {
+    let mut req = request(runner, recipe("log.rhai", "log(\"hi\");"), json!({}));
+    req.max_attempts = max_attempts;
+    prepare_job(req).unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_stale_attempt_cannot_write_after_a_takeover() {
+    let (dir, runner) = setup(Limits::default()).await;
+    let store = runner.store();
+    let id = store.submit(&plain_job(&runner, 3)).await.unwrap().job.id;
+    let old = store
+        .claim("a", Duration::from_millis(50), None)
+        .await
+        .unwrap()
+        .unwrap();
+    assert!(
+        store
+            .claim("b", Duration::from_secs(5), None)
+            .await
+            .unwrap()
+            .is_none()
+    );
+    tokio::time::sleep(Duration::from_millis(120)).await;
+    let new = store
+        .claim("b", Duration::from_secs(5), None)
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(
+        (new.job.id, new.fence, new.job.attempts),
+        (id, old.fence + 1, 2)
+    );
+    let stale = |r: Result<(), StoreError>| matches!(r, Err(StoreError::LeaseLost(_)));
+    assert!(stale(store.append(&old, "log", &json!({})).await));
+    assert!(stale(store.save_shape(&old, "x", "00", b"x").await));
+    assert!(matches!(
+        store.heartbeat(&old, Duration::from_secs(1)).await,
+        Err(StoreError::LeaseLost(_))
+    ));
+    assert!(stale(
+        store
+            .finish(&old, Finish::Cancelled, Box::new(|| Ok(())))
+            .await
+    ));
+    store
+        .append(&new, "log", &json!({ "message": "mine" }))
+        .await
+        .unwrap();
+    store
+        .finish(&new, Finish::Succeeded(vec![]), Box::new(|| Ok(())))
+        .await
+        .unwrap();
+    let job = store.get(id).await.unwrap().unwrap();
+    assert_eq!((job.state, job.attempts), (JobState::Succeeded, 2));
+
+    // The event log is append-only, in the database itself.
+    let url = format!(
+        "sqlite://{}",
+        dir.path().join("data/spaghetti.db").display()
+    );
+    let pool = sqlx::SqlitePool::connect(&url).await.unwrap();
+    assert!(
+        sqlx::query("UPDATE events SET kind = 'x'")
+            .execute(&pool)
+            .await
+            .is_err()
+    );
+    assert!(
+        sqlx::query("DELETE FROM events")
+            .execute(&pool)
+            .await
+            .is_err()
+    );
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn retryable_failures_back_off_then_fail_for_good() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = SqliteStore::open(dir.path())
+        .await
+        .unwrap()
+        .with_backoff(Duration::from_millis(150));
+    let runner = Runner::new(store.clone(), worker(), config(Limits::default()));
+    let id = store.submit(&plain_job(&runner, 2)).await.unwrap().job.id;
+    let failing = Finish::Failed {
+        error: json!({ "message": "disk full" }),
+        retry: true,
+    };
+    let lease = store
+        .claim("w", Duration::from_secs(5), None)
+        .await
+        .unwrap()
+        .unwrap();
+    store
+        .finish(&lease, failing.clone(), Box::new(|| Ok(())))
+        .await
+        .unwrap();
+    assert_eq!(
+        store.get(id).await.unwrap().unwrap().state,
+        JobState::Queued
+    );
+    assert!(
+        store
+            .claim("w", Duration::from_secs(5), None)
+            .await
+            .unwrap()
+            .is_none(),
+        "backing off"
+    );
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let lease = store
+        .claim("w", Duration::from_secs(5), None)
+        .await
+        .unwrap()
+        .unwrap();
+    store
+        .finish(&lease, failing, Box::new(|| Ok(())))
+        .await
+        .unwrap();
+    let job = store.get(id).await.unwrap().unwrap();
+    assert_eq!((job.state, job.attempts), (JobState::Failed, 2));
+    assert_eq!(job.error.unwrap()["message"], "disk full");
+    // A manual retry queues it again and the runner finishes it.
+    store.retry(id).await.unwrap();
+    assert_eq!(runner.run_one(id).await.unwrap(), Some(JobState::Succeeded));
+    // Terminal jobs cannot be cancelled; queued ones are cancelled at once.
+    assert!(matches!(
+        store.cancel(id).await,
+        Err(StoreError::WrongState { .. })
+    ));
+    let queued = store.submit(&plain_job(&runner, 1)).await.unwrap().job.id;
+    assert_eq!(
+        store.cancel(queued).await.unwrap().state,
+        JobState::Cancelled
+    );
+    assert!(runner.run_one(queued).await.unwrap().is_none());
+}
