@@ -507,3 +507,55 @@ fn the_main_job_runs_through_the_store_and_prints_lineage() {
             .all(|l| serde_json::from_str::<Value>(l).is_ok())
     );
 }
+
+#[test]
+fn sigterm_stops_taking_work_and_hands_running_jobs_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let mut daemon = Daemon::start(&data, &["--grace", "0", "--jobs", "1"]);
+    let body = json!({ "recipe_text": SLOW_RECIPE, "recipe_name": "slow.rhai" }).to_string();
+    let id = json_of(&http(&daemon.addr, "POST", "/jobs", &[], &body).1)["id"]
+        .as_i64()
+        .unwrap();
+    let events = format!("/jobs/{id}/events?follow=false");
+    wait_for("the job to start", Duration::from_secs(60), || {
+        http(&daemon.addr, "GET", &events, &[], "")
+            .1
+            .contains("event: artifact")
+    });
+    let term = Command::new("kill")
+        .args(["-TERM", &daemon.child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(term.success());
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = daemon.child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "the daemon did not stop"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(status.success(), "{status}");
+    let shown = ok(&[
+        "job",
+        &id.to_string(),
+        "--data",
+        data.to_str().unwrap(),
+        "--json",
+    ]);
+    let j = &json_of(&shown)["job"];
+    assert_eq!(
+        (j["state"].as_str(), j["attempts"].as_i64()),
+        (Some("queued"), Some(0)),
+        "{j}"
+    );
+    let daemon = Daemon::start(&data, &["--jobs", "1"]);
+    wait_for("the handed-back job", Duration::from_secs(120), || {
+        job(&daemon.addr, id)["state"] == "succeeded"
+    });
+    assert_eq!(job(&daemon.addr, id)["attempts"], 1);
+}

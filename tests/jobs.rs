@@ -500,3 +500,21 @@ async fn retryable_failures_back_off_then_fail_for_good() {
     );
     assert!(runner.run_one(queued).await.unwrap().is_none());
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn every_example_in_the_recipe_guide_runs() {
+    let (_d, runner) = setup(Limits::default()).await;
+    let guide = std::fs::read_to_string(repo("docs/recipes.md")).unwrap();
+    let examples: Vec<&str> = guide
+        .split("```rhai\n")
+        .skip(1)
+        .map(|block| block.split("```").next().unwrap())
+        .collect();
+    assert!(examples.len() >= 18, "{} examples", examples.len());
+    for (i, text) in examples.iter().enumerate() {
+        let name = format!("guide_{i}.rhai");
+        let params = json!({ "base": 1 });
+        let job = run(&runner, request(&runner, recipe(&name, text), params)).await;
+        assert_eq!(job.state, JobState::Succeeded, "{text}\n{:?}", job.error);
+    }
+}

@@ -23,6 +23,8 @@ pub enum BenchCommand {
     Extract(super::bench_extract::ExtractArgs),
     /// The network against its PyTorch peer: decoder inference and a training step.
     Network(super::bench_network::NetworkArgs),
+    /// The job system's cost: mesh exports direct, as jobs one at a time, and concurrently.
+    Jobs(super::bench_jobs::JobsArgs),
     /// Marching cubes against scikit-image's `marching_cubes`.
     Mcubes {
         /// Grid resolutions to run.
@@ -127,6 +129,7 @@ pub fn run(command: BenchCommand) -> Result<()> {
         }
         BenchCommand::Extract(a) => super::bench_extract::run(a)?,
         BenchCommand::Network(a) => super::bench_network::run(a)?,
+        BenchCommand::Jobs(a) => super::bench_jobs::run(a)?,
         BenchCommand::Mcubes { sizes, repeats } => {
             for n in sizes {
                 let (grid, values) = peers::bumpy_sphere(n);
