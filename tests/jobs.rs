@@ -518,3 +518,74 @@ async fn every_example_in_the_recipe_guide_runs() {
         assert_eq!(job.state, JobState::Succeeded, "{text}\n{:?}", job.error);
     }
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn higher_priority_jobs_are_claimed_first() {
+    let (_d, runner) = setup(Limits::default()).await;
+    let store = runner.store();
+    let low = store.submit(&plain_job(&runner, 1)).await.unwrap().job.id;
+    let mut urgent = plain_job(&runner, 1);
+    urgent.priority = 5;
+    let high = store.submit(&urgent).await.unwrap().job.id;
+    let first = store
+        .claim("w", Duration::from_secs(5), None)
+        .await
+        .unwrap()
+        .unwrap();
+    let second = store
+        .claim("w", Duration::from_secs(5), None)
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!((first.job.id, second.job.id), (high, low));
+}
+
+#[test]
+fn the_shared_worker_batches_concurrent_meshes_without_changing_them() {
+    let w = worker();
+    let options = spaghetti::geometry::RefineOptions {
+        resolution: 64,
+        ..Default::default()
+    };
+    let direct: Vec<_> = (0..3)
+        .map(|i| {
+            let m = w.model();
+            let set = m.training_shape(i).unwrap();
+            m.mesh(
+                &m.prepare(&set).unwrap(),
+                &options,
+                spaghetti::edit::Coloring::Parts,
+            )
+            .unwrap()
+            .0
+        })
+        .collect();
+    let before = w.stats().snapshot();
+    let threads: Vec<_> = (0..3)
+        .map(|i| {
+            let w = w.clone();
+            std::thread::spawn(move || {
+                let set = w.model().training_shape(i).unwrap();
+                let prepared = w.prepare(&set).unwrap();
+                let cancel = spaghetti::edit::CancelToken::new();
+                w.mesh(
+                    &prepared,
+                    &options,
+                    spaghetti::edit::Coloring::Parts,
+                    &cancel,
+                )
+                .unwrap()
+                .0
+            })
+        })
+        .collect();
+    for (t, expected) in threads.into_iter().zip(&direct) {
+        let mesh = t.join().unwrap();
+        assert_eq!(mesh.positions, expected.positions);
+        assert_eq!(mesh.faces, expected.faces);
+        assert_eq!(mesh.face_parts, expected.face_parts);
+    }
+    let after = w.stats().snapshot();
+    assert!(after.0 - before.0 >= 6, "every mesh went through the queue");
+    assert!(after.1 - before.1 <= after.0 - before.0);
+}
