@@ -578,7 +578,11 @@ pub fn serve(a: ServeCommand) -> Result<()> {
         tracing::info!("signal received: stopping");
         let _ = stop.send(true);
         jobs.await?;
-        http.await??;
+        // Open event streams of jobs that were handed back never end by themselves.
+        match tokio::time::timeout(Duration::from_secs(5), http).await {
+            Ok(served) => served??,
+            Err(_) => tracing::info!("closing the remaining HTTP connections"),
+        }
         Ok(())
     })
 }

@@ -2,8 +2,9 @@
 //! `migrations/`, every write through a single connection, reads through a small pool.
 //!
 //! Lock waits between processes (a daemon and a CLI on the same file) go through SQLite's busy
-//! handler with a 5-second budget; transactions that read then write start with
-//! `BEGIN IMMEDIATE`, so they take the write lock up front and never fail half-way on upgrade.
+//! handler with a 5-second budget, and a write transaction that still finds the file busy is
+//! retried with backoff; transactions that read then write start with `BEGIN IMMEDIATE`, so they
+//! take the write lock up front and never fail half-way on upgrade.
 
 use super::{
     ArtifactRow, Event, Finish, Job, JobFilter, JobId, JobState, JobStore, Lease, NewJob, ShapeRow,
@@ -94,6 +95,14 @@ fn artifact_from_row(row: &SqliteRow) -> Result<ArtifactRow, sqlx::Error> {
     })
 }
 
+fn shape_from_row(row: &SqliteRow) -> Result<ShapeRow, sqlx::Error> {
+    Ok(ShapeRow {
+        name: row.try_get("name")?,
+        job_id: row.try_get("job_id")?,
+        sha256: row.try_get("sha256")?,
+    })
+}
+
 /// Appends a store-written event inside an open transaction.
 async fn store_event(
     conn: &mut SqliteConnection,
@@ -171,15 +180,26 @@ impl SqliteStore {
             .bind(key)
             .fetch_optional(&self.reader)
             .await?;
-        Ok(row
-            .map(|r| -> Result<_, sqlx::Error> {
-                Ok(ShapeRow {
-                    name: r.try_get("name")?,
-                    job_id: r.try_get("job_id")?,
-                    sha256: r.try_get("sha256")?,
-                })
-            })
-            .transpose()?)
+        Ok(row.as_ref().map(shape_from_row).transpose()?)
+    }
+
+    /// Starts a write transaction, retrying while another process holds the write lock past
+    /// the busy handler's budget (SQLITE_BUSY), with growing pauses.
+    async fn begin(&self) -> Result<sqlx::Transaction<'static, sqlx::Sqlite>, StoreError> {
+        let mut pause = Duration::from_millis(50);
+        for _ in 0..5 {
+            match self.writer.begin_with("BEGIN IMMEDIATE").await {
+                Err(sqlx::Error::Database(e))
+                    if e.code().is_some_and(|c| c == "5" || c == "517") =>
+                {
+                    tracing::warn!("job store busy; retrying in {pause:?}");
+                    tokio::time::sleep(pause).await;
+                    pause *= 2;
+                }
+                other => return Ok(other?),
+            }
+        }
+        Ok(self.writer.begin_with("BEGIN IMMEDIATE").await?)
     }
 
     /// Checks, inside a transaction, that `lease` still holds its job.
@@ -196,7 +216,7 @@ impl SqliteStore {
 
 impl JobStore for SqliteStore {
     async fn submit(&self, new: &NewJob) -> Result<Submitted, StoreError> {
-        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
+        let mut tx = self.begin().await?;
         if let Some(key) = &new.idempotency_key {
             let sql = format!("SELECT {JOB_COLUMNS} FROM jobs WHERE idempotency_key = ?");
             if let Some(row) = sqlx::query(sqlx::AssertSqlSafe(sql))
@@ -267,7 +287,7 @@ impl JobStore for SqliteStore {
         only: Option<JobId>,
     ) -> Result<Option<Lease>, StoreError> {
         let now = now_ms();
-        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
+        let mut tx = self.begin().await?;
         // Expired leases: cancelled if a cancel was asked, failed if out of attempts.
         for (state, error) in [
             ("cancelled", "NULL"),
@@ -421,16 +441,7 @@ impl JobStore for SqliteStore {
         .fetch_optional(&self.reader)
         .await?;
         Ok(row
-            .map(|r| -> Result<_, sqlx::Error> {
-                Ok((
-                    ShapeRow {
-                        name: r.try_get("name")?,
-                        job_id: r.try_get("job_id")?,
-                        sha256: r.try_get("sha256")?,
-                    },
-                    r.try_get("data")?,
-                ))
-            })
+            .map(|r| -> Result<_, sqlx::Error> { Ok((shape_from_row(&r)?, r.try_get("data")?)) })
             .transpose()?)
     }
 
@@ -442,7 +453,7 @@ impl JobStore for SqliteStore {
     ) -> Result<(), StoreError> {
         let id = lease.job.id;
         let now = now_ms();
-        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
+        let mut tx = self.begin().await?;
         Self::check_fence(&mut tx, lease).await?;
         let (state, data) = match &finish {
             Finish::Succeeded(artifacts) => {
@@ -535,7 +546,7 @@ impl JobStore for SqliteStore {
     }
 
     async fn cancel(&self, id: JobId) -> Result<Job, StoreError> {
-        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
+        let mut tx = self.begin().await?;
         let job = Self::job_in(&mut tx, id)
             .await?
             .ok_or(StoreError::NoSuchJob(id))?;
@@ -574,7 +585,7 @@ impl JobStore for SqliteStore {
     }
 
     async fn retry(&self, id: JobId) -> Result<Job, StoreError> {
-        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
+        let mut tx = self.begin().await?;
         let job = Self::job_in(&mut tx, id)
             .await?
             .ok_or(StoreError::NoSuchJob(id))?;

@@ -282,7 +282,7 @@ async fn events(
     let (tx, rx) = tokio::sync::mpsc::channel::<Result<SseEvent, Infallible>>(64);
     tokio::spawn(async move {
         let mut after = q.after;
-        loop {
+        while !tx.is_closed() {
             let Ok(batch) = store.events(id, after).await else {
                 return;
             };
