@@ -231,6 +231,28 @@ async fn runaway_recipes_are_stopped() {
             .contains("Too many operations")
     );
 
+    // Size and depth limits.
+    for (text, needle) in [
+        ("let s = \"xx\";\nloop { s += s; }", "Length of string"),
+        ("let a = [1];\nloop { a += a; }", "Size of array"),
+        (
+            "fn deeper(n) { deeper(n + 1) }\ndeeper(0);",
+            "Stack overflow",
+        ),
+    ] {
+        let job = run(
+            &runner,
+            request(&runner, recipe("big.rhai", text), json!({})),
+        )
+        .await;
+        assert_eq!(job.state, JobState::Failed, "{text}");
+        let e = job.error.unwrap();
+        assert!(
+            e["message"].as_str().unwrap().contains(needle),
+            "{text}: {e}"
+        );
+    }
+
     // The wall clock stops a loop the operation limit would allow.
     let limits = Limits {
         max_operations: 0,
