@@ -635,19 +635,33 @@ pub fn pipeline(c: PipelineCommand) -> Result<()> {
             loaded.pipeline.concurrency
         );
         let start = Instant::now();
+        let bar = indicatif::ProgressBar::new(items.len() as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} jobs {elapsed}")
+                .expect("valid template"),
+        );
+        bar.set_position(skipped as u64);
         let results = pipeline::run_items(
             runner.clone(),
             &items,
             loaded.pipeline.concurrency,
             |done, total, id, state| {
-                eprintln!(
+                let line = format!(
                     "[{done}/{total}] job {id} {} ({:.1} s)",
                     state.as_str(),
                     start.elapsed().as_secs_f64()
                 );
+                // A hidden bar (stderr is not a terminal) prints nothing; log the line instead.
+                if bar.is_hidden() {
+                    eprintln!("{line}");
+                } else {
+                    bar.println(line);
+                }
+                bar.set_position(done as u64);
             },
         )
         .await?;
+        bar.finish_and_clear();
         let failed = results
             .iter()
             .filter(|(_, s)| *s != JobState::Succeeded)
