@@ -1,5 +1,5 @@
-// The main job: bring two chairs the model has never seen in by inversion, give the first the
-// second's legs, stretch them, interpolate the two chairs, sample a new one, and export each
+// The main job: bring two chairs the model has never seen in by inversion, give the second the
+// first's legs, stretch them, interpolate the two chairs, sample a new one, and export each
 // step as GLB + PNG (+ part set).
 //
 // Parameters: resolution (256), latent_steps (150), part_steps (300), seed (1).
@@ -16,7 +16,7 @@ export_mesh(a, "inverted_a", #{ resolution: res });
 export_mesh(b, "inverted_b", #{ resolution: res });
 
 let y = -0.2;
-let mixed = a.replace(a.parts_below(y), b, b.parts_below(y));
+let mixed = b.replace(b.parts_below(y), a, a.parts_below(y));
 let tall = mixed.scale(mixed.parts_below(y), [1.0, 1.3, 1.0], #{ about: [0.0, y, 0.0] });
 save_shape(tall, "demo-mixed-tall");
 export_mesh(tall, "mixed_tall", #{ resolution: res, colors: "edited" });
