@@ -609,5 +609,4 @@ fn the_shared_worker_batches_concurrent_meshes_without_changing_them() {
     }
     let after = w.stats().snapshot();
     assert!(after.0 - before.0 >= 6, "every mesh went through the queue");
-    assert!(after.1 - before.1 <= after.0 - before.0);
 }

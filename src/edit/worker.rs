@@ -82,6 +82,23 @@ enum Answer {
     Labels(Vec<u16>),
 }
 
+impl Answer {
+    /// Concatenates the answers of one request's chunks (all of the kind `query` asked).
+    fn join(query: &Query, parts: impl Iterator<Item = Answer>) -> Self {
+        let (mut logits, mut labels) = (Vec::new(), Vec::new());
+        for part in parts {
+            match part {
+                Answer::Logits(l) => logits.extend(l),
+                Answer::Labels(l) => labels.extend(l),
+            }
+        }
+        match query {
+            Query::Logits => Answer::Logits(logits),
+            Query::Labels => Answer::Labels(labels),
+        }
+    }
+}
+
 struct Request {
     shape: Arc<PreparedShape>,
     points: Vec<[f32; 3]>,
@@ -229,7 +246,7 @@ fn serve(model: &ShapeModel, stats: &WorkerStats, requests: &mpsc::Receiver<Requ
             .enumerate()
             .flat_map(|(r, req)| (0..req.points.len().div_ceil(CHUNK)).map(move |c| (r, c)))
             .collect();
-        let mut results: Vec<Answer> = chunks
+        let mut results = chunks
             .par_iter()
             .map(|&(r, c)| {
                 let req = &batch[r];
@@ -241,30 +258,11 @@ fn serve(model: &ShapeModel, stats: &WorkerStats, requests: &mpsc::Receiver<Requ
                 }
             })
             .collect::<Vec<_>>()
-            .into_iter()
-            .rev()
-            .collect();
+            .into_iter();
         stats.batches.fetch_add(1, Ordering::Relaxed);
         for req in &batch {
-            let parts = req.points.len().div_ceil(CHUNK);
-            let answer = match req.query {
-                Query::Logits => Answer::Logits(
-                    (0..parts)
-                        .flat_map(|_| match results.pop() {
-                            Some(Answer::Logits(l)) => l,
-                            _ => unreachable!("one logits answer per chunk"),
-                        })
-                        .collect(),
-                ),
-                Query::Labels => Answer::Labels(
-                    (0..parts)
-                        .flat_map(|_| match results.pop() {
-                            Some(Answer::Labels(l)) => l,
-                            _ => unreachable!("one labels answer per chunk"),
-                        })
-                        .collect(),
-                ),
-            };
+            let chunks = req.points.len().div_ceil(CHUNK);
+            let answer = Answer::join(&req.query, results.by_ref().take(chunks));
             stats.requests.fetch_add(1, Ordering::Relaxed);
             stats
                 .points

@@ -216,7 +216,7 @@ pub struct ShapeRow {
 }
 
 /// Which jobs to list.
-#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct JobFilter {
     /// Only this state.
     pub state: Option<JobState>,

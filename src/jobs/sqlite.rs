@@ -103,6 +103,14 @@ fn shape_from_row(row: &SqliteRow) -> Result<ShapeRow, sqlx::Error> {
     })
 }
 
+/// A fenced write that changed no row was refused: another attempt holds the job.
+fn fenced(rows: u64, lease: &Lease) -> Result<(), StoreError> {
+    if rows == 0 {
+        return Err(StoreError::LeaseLost(lease.job.id));
+    }
+    Ok(())
+}
+
 /// Appends a store-written event inside an open transaction.
 async fn store_event(
     conn: &mut SqliteConnection,
@@ -394,10 +402,7 @@ impl JobStore for SqliteStore {
         .bind(data.to_string())
         .execute(&self.writer)
         .await?;
-        if done.rows_affected() == 0 {
-            return Err(StoreError::LeaseLost(lease.job.id));
-        }
-        Ok(())
+        fenced(done.rows_affected(), lease)
     }
 
     async fn save_shape(
@@ -420,10 +425,7 @@ impl JobStore for SqliteStore {
         .bind(now_ms())
         .execute(&self.writer)
         .await?;
-        if done.rows_affected() == 0 {
-            return Err(StoreError::LeaseLost(lease.job.id));
-        }
-        Ok(())
+        fenced(done.rows_affected(), lease)
     }
 
     async fn load_shape(
@@ -455,7 +457,7 @@ impl JobStore for SqliteStore {
         let now = now_ms();
         let mut tx = self.begin().await?;
         Self::check_fence(&mut tx, lease).await?;
-        let (state, data) = match &finish {
+        let data = match &finish {
             Finish::Succeeded(artifacts) => {
                 publish()?;
                 for a in artifacts {
@@ -485,10 +487,7 @@ impl JobStore for SqliteStore {
                 .bind(id)
                 .execute(&mut *tx)
                 .await?;
-                (
-                    "succeeded",
-                    json!({ "state": "succeeded", "artifacts": artifacts.len() }),
-                )
+                json!({ "state": "succeeded", "artifacts": artifacts.len() })
             }
             Finish::Failed { error, retry } => {
                 let again = *retry && lease.job.attempts < lease.job.max_attempts;
@@ -507,12 +506,11 @@ impl JobStore for SqliteStore {
                 .bind(id)
                 .execute(&mut *tx)
                 .await?;
-                let data = if again {
+                if again {
                     json!({ "state": "queued", "retry_in_ms": delay, "error": error })
                 } else {
                     json!({ "state": "failed", "error": error })
-                };
-                (state, data)
+                }
             }
             Finish::Cancelled => {
                 sqlx::query(
@@ -523,7 +521,7 @@ impl JobStore for SqliteStore {
                 .bind(id)
                 .execute(&mut *tx)
                 .await?;
-                ("cancelled", json!({ "state": "cancelled" }))
+                json!({ "state": "cancelled" })
             }
             Finish::Released => {
                 sqlx::query(
@@ -533,13 +531,9 @@ impl JobStore for SqliteStore {
                 .bind(id)
                 .execute(&mut *tx)
                 .await?;
-                (
-                    "queued",
-                    json!({ "state": "queued", "reason": "handed back at shutdown" }),
-                )
+                json!({ "state": "queued", "reason": "handed back at shutdown" })
             }
         };
-        debug_assert!(JobState::parse(state).is_some());
         store_event(&mut tx, id, lease.fence, "state", &data).await?;
         tx.commit().await?;
         Ok(())

@@ -6,7 +6,7 @@
 
 use super::host::{Artifact, Operation, RecipeHost, StoredShape};
 use super::sandbox::Sandbox;
-use super::{RecipeContext, RecipeOutcome, STOP_CANCELLED};
+use super::{RecipeContext, STOP_CANCELLED};
 use crate::data::prepare::{PrepareOptions, prepare_one};
 use crate::edit::{
     self, Affine, CancelToken, Coloring, ModelWorker, PartSet, PreparedShape, WorkerError,
@@ -20,7 +20,7 @@ use rhai::{Array, Dynamic, Engine, EvalAltResult, FnPtr, INT, Map, NativeCallCon
 use serde_json::{Value, json};
 use sha2::{Digest, Sha256};
 use std::path::Path;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::Instant;
 
 type Fail = Box<EvalAltResult>;
@@ -80,28 +80,11 @@ impl Shape {
     }
 }
 
-/// Counters shared by all functions of one run.
-#[derive(Default)]
-pub(super) struct RunState {
-    operations: Mutex<usize>,
-    artifacts: Mutex<Vec<String>>,
-}
-
-impl RunState {
-    pub(super) fn outcome(&self) -> RecipeOutcome {
-        RecipeOutcome {
-            operations: *self.operations.lock().expect("not poisoned"),
-            artifacts: self.artifacts.lock().expect("not poisoned").clone(),
-        }
-    }
-}
-
 struct Api {
     worker: ModelWorker,
     sandbox: Sandbox,
     host: Arc<dyn RecipeHost>,
     cancel: CancelToken,
-    state: Arc<RunState>,
 }
 
 fn host<T>(r: Result<T, String>) -> Res<T> {
@@ -221,7 +204,6 @@ impl Api {
         outputs: Vec<String>,
         start: Instant,
     ) -> Res<()> {
-        *self.state.operations.lock().expect("not poisoned") += 1;
         host(self.host.operation(&Operation {
             name: name.into(),
             args,
@@ -550,11 +532,6 @@ impl Api {
             media_type: media_type.into(),
         };
         host(self.host.artifact(&artifact))?;
-        self.state
-            .artifacts
-            .lock()
-            .expect("not poisoned")
-            .push(name.into());
         Ok(artifact)
     }
 
@@ -728,14 +705,12 @@ fn strings(a: &Array, what: &str) -> Res<Vec<String>> {
 }
 
 /// Registers every recipe function on `engine`, bound to `ctx`.
-pub(super) fn register(engine: &mut Engine, ctx: &RecipeContext) -> Arc<RunState> {
-    let state = Arc::new(RunState::default());
+pub(super) fn register(engine: &mut Engine, ctx: &RecipeContext) {
     let api = Arc::new(Api {
         worker: ctx.worker.clone(),
         sandbox: ctx.sandbox.clone(),
         host: ctx.host.clone(),
         cancel: ctx.cancel.clone(),
-        state: state.clone(),
     });
     let params = ctx.params.clone();
 
@@ -1002,5 +977,4 @@ pub(super) fn register(engine: &mut Engine, ctx: &RecipeContext) -> Arc<RunState
             host(a.host.progress(f, message))
         },
     );
-    state
 }

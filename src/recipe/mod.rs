@@ -128,15 +128,6 @@ fn location(line: Option<usize>, column: Option<usize>) -> String {
     }
 }
 
-/// How a run ended well.
-#[derive(Clone, Debug, Default, PartialEq, Eq)]
-pub struct RecipeOutcome {
-    /// Operations recorded.
-    pub operations: usize,
-    /// Artifact names, in the order they were written.
-    pub artifacts: Vec<String>,
-}
-
 /// Why the engine was told to stop (the value of `ErrorTerminated`).
 const STOP_CANCELLED: &str = "cancelled";
 const STOP_TIMED_OUT: &str = "timed out";
@@ -175,7 +166,7 @@ pub fn validate(recipe: &Recipe) -> Result<(), RecipeError> {
 }
 
 /// Runs a recipe to the end, or until an error, its cancel token or its wall-clock limit.
-pub fn run(recipe: &Recipe, ctx: RecipeContext) -> Result<RecipeOutcome, RecipeError> {
+pub fn run(recipe: &Recipe, ctx: RecipeContext) -> Result<(), RecipeError> {
     let mut engine = engine(&ctx.limits);
     let cancel = ctx.cancel.clone();
     let timed_out = Arc::new(AtomicBool::new(false));
@@ -201,7 +192,7 @@ pub fn run(recipe: &Recipe, ctx: RecipeContext) -> Result<RecipeOutcome, RecipeE
             None
         }
     });
-    let state = api::register(&mut engine, &ctx);
+    api::register(&mut engine, &ctx);
     let ast = engine
         .compile(&recipe.text)
         .map_err(|e| syntax_error(recipe, &e))?;
@@ -222,7 +213,7 @@ pub fn run(recipe: &Recipe, ctx: RecipeContext) -> Result<RecipeOutcome, RecipeE
     let _ = done.send(());
     let _ = watchdog.join();
     match result {
-        Ok(()) => Ok(state.outcome()),
+        Ok(()) => Ok(()),
         Err(e) => Err(runtime_error(recipe, &e, timed_out.load(Ordering::SeqCst))),
     }
 }
