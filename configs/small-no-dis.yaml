@@ -28,7 +28,7 @@ loss:
   augment_scale: 0.2
   augment_translate: 0.3
   augment_rotate: 0.0
-steps: 4000
+steps: 8000
 batch_shapes: 16
 occupancy_points: 1000
 interior_points: 500

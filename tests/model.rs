@@ -67,11 +67,11 @@ fn tiny_model_learns_and_follows_its_gaussians() {
     for (i, d) in data.iter().enumerate() {
         let z = trainer.latents.select(&[i], &device);
         let parts = model.decompose(z);
-        let kv = model.keys_values(model.mix(parts.codes.clone(), &parts.gaussians, None));
+        let contextual = model.mix(parts.codes.clone(), &parts.gaussians, None);
         let n = d.points.len();
         let flat: Vec<f32> = d.points.iter().flatten().copied().collect();
         let pts = Tensor::<3>::from_data(TensorData::new(flat, [1, n, 3]), &device);
-        let logits = to_vec(model.occupancy(pts, &kv, None));
+        let logits = to_vec(model.occupancy(pts, contextual, None));
         for (l, &y) in logits.iter().zip(&d.labels) {
             let (p, y) = (*l > 0.0, y == 1);
             inter += usize::from(p && y);
@@ -104,18 +104,18 @@ fn tiny_model_learns_and_follows_its_gaussians() {
     // Equivariance: moving every Gaussian by t moves the decoded occupancy by t.
     let z = trainer.latents.select(&[0], &device);
     let parts = model.decompose(z);
-    let kv = model.keys_values(model.mix(parts.codes.clone(), &parts.gaussians, None));
+    let contextual = model.mix(parts.codes.clone(), &parts.gaussians, None);
     let shift = [0.15f32, 0.0, 0.1];
     let sim = spaghetti::model::gaussians::Similarity::from_parts(&[(0.0, 1.0, shift)], &device);
     let moved = parts.gaussians.transformed(&sim);
-    let kv_moved = model.keys_values(model.mix(parts.codes, &moved, None));
+    let moved_contextual = model.mix(parts.codes, &moved, None);
     let d = &data[0];
     let n = d.points.len();
     let flat: Vec<f32> = d.points.iter().flatten().copied().collect();
     let pts = Tensor::<3>::from_data(TensorData::new(flat, [1, n, 3]), &device);
-    let before = to_vec(model.occupancy(pts.clone(), &kv, None));
-    let after_same = to_vec(model.occupancy(pts.clone(), &kv_moved, None));
-    let after_moved = to_vec(model.occupancy(sim.apply(pts), &kv_moved, None));
+    let before = to_vec(model.occupancy(pts.clone(), contextual.clone(), None));
+    let after_same = to_vec(model.occupancy(pts.clone(), moved_contextual.clone(), None));
+    let after_moved = to_vec(model.occupancy(sim.apply(pts), moved_contextual, None));
     let agree = |a: &[f32], b: &[f32]| {
         let (mut i, mut u) = (0usize, 0usize);
         for (x, y) in a.iter().zip(b) {
@@ -135,11 +135,9 @@ fn tiny_model_learns_and_follows_its_gaussians() {
     assert_eq!(loaded.shapes, names);
     assert_eq!(loaded.manifest.step, steps);
     let parts = loaded.model.decompose(loaded.latents.select(&[0], &device));
-    let kv = loaded.model.keys_values(loaded.model.mix(
-        parts.codes.clone(),
-        &parts.gaussians,
-        None,
-    ));
+    let loaded_contextual = loaded
+        .model
+        .mix(parts.codes.clone(), &parts.gaussians, None);
     let pts = Tensor::<3>::from_data(
         TensorData::new(
             d.points.iter().flatten().copied().collect::<Vec<f32>>(),
@@ -148,7 +146,7 @@ fn tiny_model_learns_and_follows_its_gaussians() {
         &device,
     );
     assert_eq!(
-        to_vec(loaded.model.occupancy(pts, &kv, None)),
+        to_vec(loaded.model.occupancy(pts, loaded_contextual, None)),
         before,
         "reloaded model decodes differently"
     );

@@ -145,3 +145,15 @@ impl SpaghettiConfig {
         }
     }
 }
+
+/// The `tiny` preset's network with the given head skip, for unit tests of the decoder paths.
+#[cfg(test)]
+pub(crate) fn tiny_for_tests(head_skip: Option<usize>) -> SpaghettiConfig {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml");
+    let text = std::fs::read_to_string(path).expect("configs/tiny.yaml");
+    let mut c = serde_saphyr::from_str::<super::train::TrainConfig>(&text)
+        .expect("the tiny preset parses")
+        .model;
+    c.head_skip = head_skip;
+    c
+}

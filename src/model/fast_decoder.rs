@@ -9,12 +9,11 @@
 //! the feed-forward block per query instead of `4 d^2`. No autodiff, no tensor bookkeeping;
 //! layer norms, the sine encoding and the per-head softmax run fused over each row.
 
+use super::kernels::{LAYER_NORM_EPSILON, fast_sin, lane_sum, matmul, softmax_in_place};
 use super::layers::OccupancyDecoder;
 use burn::module::Param;
 use burn::nn::{LayerNorm, Linear};
 use burn::tensor::Tensor;
-
-const LAYER_NORM_EPSILON: f32 = 1e-5;
 
 fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data()
@@ -22,6 +21,10 @@ fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
         .try_into_vec::<f32>()
         .expect("f32 weights")
 }
+
+/// Rows evaluated together through all layers (measured: 256 keeps a block's activations in
+/// the L2 cache on the development machine; 4096 was 1.4x slower at the paper's sizes).
+const BLOCK_ROWS: usize = 256;
 
 /// A linear layer `y = x W + b` with `W` row-major `[input, output]`.
 #[derive(Clone, Debug)]
@@ -55,72 +58,6 @@ impl Dense {
             matmul(out, x, &self.weight, rows, self.input, self.output, false);
         }
     }
-}
-
-/// `dst (+)= a b` for row-major `a` `[m, k]`, `b` `[k, n]`, `dst` `[m, n]`, single-threaded
-/// (callers parallelise over chunks of rows).
-fn matmul(dst: &mut [f32], a: &[f32], b: &[f32], m: usize, k: usize, n: usize, accumulate: bool) {
-    assert!(dst.len() >= m * n && a.len() >= m * k && b.len() >= k * n);
-    if m == 0 || n == 0 {
-        return;
-    }
-    // SAFETY: the asserts above keep every access inside the three buffers, which are
-    // row-major with the given strides, and `dst` does not alias `a` or `b` (borrow rules).
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            n as isize,
-            accumulate,
-            a.as_ptr(),
-            1,
-            k as isize,
-            b.as_ptr(),
-            1,
-            n as isize,
-            if accumulate { 1.0 } else { 0.0 },
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
-}
-
-/// `sum f(v)` over `row` in 16 independent lanes, so the compiler can vectorise it.
-fn lane_sum(row: &[f32], f: impl Fn(f32) -> f32) -> f32 {
-    let mut lanes = [0.0f32; 16];
-    let chunks = row.chunks_exact(16);
-    let rest: f32 = chunks.remainder().iter().map(|&v| f(v)).sum();
-    for c in chunks {
-        for (l, &v) in lanes.iter_mut().zip(c) {
-            *l += f(v);
-        }
-    }
-    lanes.iter().sum::<f32>() + rest
-}
-
-/// `sin x` for the encoding's arguments: reduction by pi in two parts (Cody-Waite), then an
-/// odd polynomial on `[-pi/2, pi/2]`; absolute error below 1e-6 for `|x| < 2500` (tested),
-/// branch-free so loops over it vectorise.
-fn fast_sin(x: f32) -> f32 {
-    const PI_HI: f32 = 3.140625;
-    const PI_LO: f32 = 9.676_536e-4;
-    let k = (x * std::f32::consts::FRAC_1_PI).round();
-    let r = (x - k * PI_HI) - k * PI_LO;
-    let r2 = r * r;
-    let p = r
-        * (1.0
-            + r2 * (-1.666_666_6e-1
-                + r2 * (8.333_331e-3
-                    + r2 * (-1.984_083e-4 + r2 * (2.752_397e-6 + r2 * -2.386_834e-8)))));
-    // (-1)^k without a branch: flip the sign bit when k is odd.
-    let odd = (k as i32 & 1) as u32;
-    f32::from_bits(p.to_bits() ^ (odd << 31))
 }
 
 #[derive(Clone, Debug)]
@@ -293,8 +230,24 @@ impl FastDecoder {
         }
     }
 
-    /// Logits (and, with `attention`, per-part attention totals) for `points`.
+    /// Logits (and, with `attention`, per-part attention totals) for `points`, in blocks of
+    /// [`BLOCK_ROWS`] rows so each block's activations stay in cache through all layers.
     pub fn forward(&self, shape: &FoldedShape, points: &[[f32; 3]], attention: bool) -> FastOutput {
+        let mut out = FastOutput::default();
+        for block in points.chunks(BLOCK_ROWS) {
+            let part = self.forward_block(shape, block, attention);
+            out.logits.extend(part.logits);
+            out.attention.extend(part.attention);
+        }
+        out
+    }
+
+    fn forward_block(
+        &self,
+        shape: &FoldedShape,
+        points: &[[f32; 3]],
+        attention: bool,
+    ) -> FastOutput {
         let n = points.len();
         let d = self.d;
         let m = shape.parts;
@@ -325,16 +278,7 @@ impl FastDecoder {
             matmul(&mut s, &t, &folded.scores, n, d, gm, false);
             for (r, row) in s.chunks_exact_mut(gm).enumerate() {
                 for (g, group) in row.chunks_exact_mut(m).enumerate() {
-                    let max = group.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-                    let mut sum = 0.0;
-                    for v in group.iter_mut() {
-                        *v = (*v - max).exp();
-                        sum += *v;
-                    }
-                    let inv = 1.0 / sum;
-                    for v in group.iter_mut() {
-                        *v *= inv;
-                    }
+                    softmax_in_place(group);
                     if attention {
                         let w = shape.group_weight[g];
                         for (a, &v) in totals[r * m..(r + 1) * m].iter_mut().zip(group.iter()) {
@@ -409,28 +353,9 @@ impl FastDecoder {
 
 #[cfg(test)]
 mod tests {
-    use super::fast_sin;
-    use crate::model::config::SpaghettiConfig;
+    use crate::model::config::tiny_for_tests as config;
     use crate::model::layers::{BlendSource, OccupancyDecoder};
-    use crate::model::train::TrainConfig;
     use burn::tensor::{Device, Distribution, Tensor};
-
-    fn config(head_skip: Option<usize>) -> SpaghettiConfig {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml");
-        let text = std::fs::read_to_string(path).unwrap();
-        let mut c = serde_saphyr::from_str::<TrainConfig>(&text).unwrap().model;
-        c.head_skip = head_skip;
-        c
-    }
-
-    #[test]
-    fn fast_sine_is_within_a_millionth() {
-        let worst = (-2_000_000..2_000_000)
-            .map(|i| i as f32 * 1.3e-3)
-            .map(|x| (fast_sin(x) as f64 - (x as f64).sin()).abs())
-            .fold(0.0, f64::max);
-        assert!(worst < 1e-6, "{worst:e}");
-    }
 
     #[test]
     fn matches_the_burn_decoder_with_blends_and_attention() {

@@ -225,8 +225,8 @@ pub fn invert(
             if !c.latent_occupancy {
                 return loss;
             }
-            let kv = model.keys_values(model.mix(parts.codes, &parts.gaussians, None));
-            let logits = model.occupancy(batch.points, &kv, None);
+            let contextual = model.mix(parts.codes, &parts.gaussians, None);
+            let logits = model.occupancy(batch.points, contextual, None);
             loss * c.gmm_weight + bce_with_logits(logits, batch.labels)
         },
     );
@@ -252,8 +252,11 @@ pub fn invert(
             );
             let parts = model.parts_from_tokens(tokens.value.val());
             let gmm = parts.gaussians.negative_log_likelihood(batch.interior) * c.gmm_weight;
-            let kv = model.keys_values(model.mix(parts.codes, &parts.gaussians, None));
-            bce_with_logits(model.occupancy(batch.points, &kv, None), batch.labels) + gmm
+            let contextual = model.mix(parts.codes, &parts.gaussians, None);
+            bce_with_logits(
+                model.occupancy(batch.points, contextual, None),
+                batch.labels,
+            ) + gmm
         },
     );
     let parts = model.parts_from_tokens(tokens.value.val().detach());

@@ -122,8 +122,7 @@ pub fn losses(
     let moved = parts.gaussians.transformed(&sim);
     let points = sim.apply(batch.points.clone());
     let contextual = model.mix(parts.codes.clone(), &moved, None);
-    let kv = model.keys_values(contextual);
-    let logits = model.occupancy(points.clone(), &kv, None);
+    let logits = model.occupancy(points.clone(), contextual, None);
     let occupancy = bce_with_logits(logits, batch.labels.clone());
 
     let disentangle = if c.disentangle {
@@ -156,8 +155,7 @@ pub fn losses(
             .reshape([b, n]);
         let labels = labels * owner_kept;
         let contextual = model.mix(parts.codes, &moved, Some(keep.clone()));
-        let kv = model.keys_values(contextual);
-        bce_with_logits(model.occupancy(points, &kv, Some(keep)), labels)
+        bce_with_logits(model.occupancy(points, contextual, Some(keep)), labels)
     } else {
         Tensor::zeros([1], &device)
     };

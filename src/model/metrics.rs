@@ -110,9 +110,8 @@ pub fn part_scores(
     let decode = |keep: Option<Vec<f32>>| -> Vec<bool> {
         let keep = keep.map(|k| Tensor::<2>::from_data(TensorData::new(k, [1, m]), device));
         let contextual = model.mix(parts.codes.clone(), &parts.gaussians, keep.clone());
-        let kv = model.keys_values(contextual);
         let logits: Vec<f32> = model
-            .occupancy(query.clone(), &kv, keep)
+            .occupancy(query.clone(), contextual, keep)
             .into_data()
             .try_into_vec::<f32>()
             .expect("f32 logits");

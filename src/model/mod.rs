@@ -3,9 +3,12 @@
 //! Architecture invariant: no IO and no SQL here; tensors and configs in, tensors out.
 
 pub mod config;
+pub mod decoder_op;
 pub mod fast_decoder;
+pub mod fused_decoder;
 pub mod gaussians;
 pub mod invert;
+pub mod kernels;
 pub mod layers;
 pub mod losses;
 pub mod metrics;

@@ -2,7 +2,7 @@
 
 use super::config::SpaghettiConfig;
 use super::gaussians::GaussianSet;
-use super::layers::{Decomposition, KeysValues, OccupancyDecoder, set_transformer};
+use super::layers::{Decomposition, OccupancyDecoder, set_transformer};
 use burn::module::Module;
 use burn::nn::transformer::{TransformerEncoder, TransformerEncoderInput};
 use burn::nn::{Linear, LinearConfig};
@@ -114,19 +114,22 @@ impl Spaghetti {
         Tensor::cat(feats, 2)
     }
 
-    /// Keys and values of every occupancy layer for contextual codes.
-    pub fn keys_values(&self, contextual: Tensor<3>) -> Vec<KeysValues> {
-        self.occupancy.keys_values(contextual)
-    }
-
-    /// f_c: occupancy logits `[B, N]` at points `[B, N, 3]`.
+    /// f_c: occupancy logits `[B, N]` at points `[B, N, 3]` for contextual codes
+    /// `[B, m, dim_h]`; `keep` `[B, m]` masks parts out of the attention. On the CPU backend
+    /// this is one fused operation with a hand-written backward pass (`decoder_op`).
     pub fn occupancy(
         &self,
         points: Tensor<3>,
-        kv: &[KeysValues],
+        contextual: Tensor<3>,
         keep: Option<Tensor<2>>,
     ) -> Tensor<2> {
-        self.occupancy.forward(points, kv, keep.map(mask_bias))
+        if super::decoder_op::supported(&points.device()) {
+            let bias = keep.map(|k| (k - 1.0) * 1e9);
+            self.occupancy.forward_fused(points, contextual, bias)
+        } else {
+            let kv = self.occupancy.keys_values(contextual);
+            self.occupancy.forward(points, &kv, keep.map(mask_bias))
+        }
     }
 
     /// The occupancy decoder (for attention read-outs).

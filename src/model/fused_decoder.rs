@@ -1,0 +1,988 @@
+//! The occupancy decoder f_c for training: one fused forward pass that keeps what the backward
+//! pass needs, and the hand-written backward pass, on row-major `f32` buffers.
+//!
+//! Same function as [`OccupancyDecoder::forward`](super::layers::OccupancyDecoder::forward)
+//! with the keys and values computed inside. As in the inference path, the query projection is
+//! folded into the keys (`A_h = W_q,h K_h^T / sqrt(d_h)`, `d x m`) and the output projection into
+//! the values (`C_h = V_h W_o,h`, `m x d`) once per shape, so a layer costs `2 d H m` per query
+//! instead of `4 d^2`; the backward pass accumulates the gradients of `A` and `C` per shape and
+//! unfolds them into `W_q`, `W_o`, the keys and the values at the end. Rows are processed in
+//! chunks on the rayon pool, each chunk single-threaded; parameter gradients are summed per
+//! worker and then summed in a fixed order.
+//!
+//! All weights travel as one flat vector in the order of [`DecoderLayout`]; the burn side
+//! (`decoder_op`) concatenates the module's parameters in that order.
+
+use super::kernels::{
+    LAYER_NORM_EPSILON, MatMut, MatRef, add_column_sums, fast_sin, gemm, lane_sum, softmax_in_place,
+};
+use rayon::prelude::*;
+
+/// Rows per task.
+const CHUNK: usize = 256;
+
+/// Sizes of f_c; they fix the order and length of the flat parameter vector.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DecoderLayout {
+    /// Width of the positional encoding and of every block (`d_pe`).
+    pub d: usize,
+    /// Width of the contextual part codes (`dim_h`).
+    pub dim_h: usize,
+    /// Attention heads.
+    pub heads: usize,
+    /// Hidden width of the feed-forward blocks.
+    pub ffn: usize,
+    /// Cross-attention blocks.
+    pub layers: usize,
+    /// Output width of every head layer (the last is 1).
+    pub head: Vec<usize>,
+    /// Head layer that also receives the head's input (DeepSDF skip), if any.
+    pub head_skip: Option<usize>,
+    /// Frequency of the sine encoding.
+    pub frequency: f32,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct BlockOffsets {
+    norm_attn_gamma: usize,
+    norm_attn_beta: usize,
+    query: usize,
+    key: usize,
+    value: usize,
+    out: usize,
+    out_bias: usize,
+    norm_ffn_gamma: usize,
+    norm_ffn_beta: usize,
+    ffn_in: usize,
+    ffn_in_bias: usize,
+    ffn_out: usize,
+    ffn_out_bias: usize,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct HeadOffsets {
+    weight: usize,
+    bias: usize,
+    input: usize,
+    output: usize,
+}
+
+#[derive(Clone, Debug)]
+struct Offsets {
+    encoding: usize,
+    encoding_bias: usize,
+    blocks: Vec<BlockOffsets>,
+    head: Vec<HeadOffsets>,
+    total: usize,
+}
+
+impl DecoderLayout {
+    /// Lengths of the parameter tensors in flat order: the encoding's weight `[3, d - 3]` and
+    /// bias; per block the attention norm's gamma and beta, `W_q` `[d, d]`, `W_k` and `W_v`
+    /// `[dim_h, d]`, `W_o` `[d, d]` and its bias, the feed-forward norm's gamma and beta,
+    /// `W_1` `[d, ffn]`, its bias, `W_2` `[ffn, d]`, its bias; then each head layer's weight
+    /// `[input, output]` and bias.
+    pub fn segments(&self) -> Vec<usize> {
+        let (d, f) = (self.d, self.ffn);
+        let mut out = vec![3 * (d - 3), d - 3];
+        for _ in 0..self.layers {
+            out.extend([
+                d,
+                d,
+                d * d,
+                self.dim_h * d,
+                self.dim_h * d,
+                d * d,
+                d,
+                d,
+                d,
+                d * f,
+                f,
+                f * d,
+                d,
+            ]);
+        }
+        for (input, output) in self.head_shapes() {
+            out.extend([input * output, output]);
+        }
+        out
+    }
+
+    /// Length of the flat parameter vector.
+    pub fn parameters(&self) -> usize {
+        self.segments().iter().sum()
+    }
+
+    /// `(input, output)` widths of the head layers.
+    fn head_shapes(&self) -> Vec<(usize, usize)> {
+        let input = 2 * self.d;
+        let mut width = input;
+        self.head
+            .iter()
+            .enumerate()
+            .map(|(i, &out)| {
+                let extra = if self.head_skip == Some(i) { input } else { 0 };
+                let shape = (width + extra, out);
+                width = out;
+                shape
+            })
+            .collect()
+    }
+
+    fn offsets(&self) -> Offsets {
+        let mut starts = Vec::new();
+        let mut at = 0;
+        for len in self.segments() {
+            starts.push(at);
+            at += len;
+        }
+        let mut next = starts.into_iter();
+        let mut take = || next.next().expect("segment");
+        let encoding = take();
+        let encoding_bias = take();
+        let blocks = (0..self.layers)
+            .map(|_| BlockOffsets {
+                norm_attn_gamma: take(),
+                norm_attn_beta: take(),
+                query: take(),
+                key: take(),
+                value: take(),
+                out: take(),
+                out_bias: take(),
+                norm_ffn_gamma: take(),
+                norm_ffn_beta: take(),
+                ffn_in: take(),
+                ffn_in_bias: take(),
+                ffn_out: take(),
+                ffn_out_bias: take(),
+            })
+            .collect();
+        let head = self
+            .head_shapes()
+            .into_iter()
+            .map(|(input, output)| HeadOffsets {
+                weight: take(),
+                bias: take(),
+                input,
+                output,
+            })
+            .collect();
+        Offsets {
+            encoding,
+            encoding_bias,
+            blocks,
+            head,
+            total: at,
+        }
+    }
+}
+
+/// The decoder's inputs for a batch of shapes, all row-major.
+#[derive(Clone, Debug)]
+pub struct DecoderInputs {
+    /// Query points `[shapes, points, 3]`.
+    pub points: Vec<f32>,
+    /// Contextual part codes `[shapes, parts, dim_h]`.
+    pub contextual: Vec<f32>,
+    /// Attention bias per part `[shapes, parts]`: 0 kept, very negative masked.
+    pub bias: Vec<f32>,
+    /// Flat parameters in [`DecoderLayout`] order.
+    pub params: Vec<f32>,
+    /// Shapes in the batch.
+    pub shapes: usize,
+    /// Query points per shape.
+    pub points_per_shape: usize,
+    /// Parts per shape.
+    pub parts: usize,
+}
+
+/// One shape's keys and values and their folded forms, per layer.
+#[derive(Clone, Debug)]
+struct ShapeFold {
+    keys: Vec<Vec<f32>>,
+    values: Vec<Vec<f32>>,
+    /// `A` `[d, H m]`.
+    scores: Vec<Vec<f32>>,
+    /// `C` `[H m, d]`.
+    mix: Vec<Vec<f32>>,
+}
+
+/// What one block's backward pass needs for a chunk of rows.
+#[derive(Clone, Debug)]
+struct BlockSaved {
+    norm_attn: Vec<f32>,
+    rstd_attn: Vec<f32>,
+    attention: Vec<f32>,
+    norm_ffn: Vec<f32>,
+    rstd_ffn: Vec<f32>,
+    hidden: Vec<f32>,
+}
+
+/// What the backward pass needs for a chunk of rows.
+#[derive(Clone, Debug)]
+struct ChunkSaved {
+    blocks: Vec<BlockSaved>,
+    /// Input of every head layer.
+    head_inputs: Vec<Vec<f32>>,
+}
+
+/// A chunk of rows of one shape.
+#[derive(Clone, Copy, Debug)]
+struct Task {
+    shape: usize,
+    start: usize,
+    rows: usize,
+}
+
+/// The forward pass's saved state.
+#[derive(Clone, Debug)]
+pub struct SavedForward {
+    folds: Vec<ShapeFold>,
+    tasks: Vec<Task>,
+    chunks: Vec<ChunkSaved>,
+}
+
+/// Gradients of the decoder's differentiable inputs.
+#[derive(Clone, Debug)]
+pub struct DecoderGradients {
+    /// Of the flat parameters.
+    pub params: Vec<f32>,
+    /// Of the contextual part codes `[shapes, parts, dim_h]`.
+    pub contextual: Vec<f32>,
+}
+
+fn tasks(inputs: &DecoderInputs) -> Vec<Task> {
+    (0..inputs.shapes)
+        .flat_map(|shape| {
+            (0..inputs.points_per_shape)
+                .step_by(CHUNK)
+                .map(move |start| Task {
+                    shape,
+                    start,
+                    rows: CHUNK.min(inputs.points_per_shape - start),
+                })
+        })
+        .collect()
+}
+
+/// Layer norm without the affine part: `xh = (x - mean) rstd` per row.
+fn normalize(x: &[f32], d: usize, xh: &mut [f32], rstd: &mut [f32]) {
+    for ((row, o), r) in x.chunks_exact(d).zip(xh.chunks_exact_mut(d)).zip(rstd) {
+        let mean = lane_sum(row, |v| v) / d as f32;
+        let var = lane_sum(row, |v| (v - mean) * (v - mean)) / d as f32;
+        *r = 1.0 / (var + LAYER_NORM_EPSILON).sqrt();
+        for (o, &v) in o.iter_mut().zip(row) {
+            *o = (v - mean) * *r;
+        }
+    }
+}
+
+/// `out = xh gamma + beta` per row.
+fn affine(xh: &[f32], gamma: &[f32], beta: &[f32], out: &mut [f32]) {
+    let d = gamma.len();
+    for (o, x) in out.chunks_exact_mut(d).zip(xh.chunks_exact(d)) {
+        for (((o, &x), &g), &b) in o.iter_mut().zip(x).zip(gamma).zip(beta) {
+            *o = x * g + b;
+        }
+    }
+}
+
+/// Backward of `u = LN(x)`: accumulates the gamma and beta gradients and adds the input
+/// gradient `rstd (g - mean(g) - xh mean(g xh))`, `g = du gamma`, to `dx`.
+fn layer_norm_backward(
+    du: &[f32],
+    xh: &[f32],
+    rstd: &[f32],
+    gamma: &[f32],
+    grad_gamma_beta: (&mut [f32], &mut [f32]),
+    dx: &mut [f32],
+) {
+    let d = gamma.len();
+    let (dgamma, dbeta) = grad_gamma_beta;
+    let mut g = vec![0.0f32; d];
+    for (((du, xh), &r), dx) in du
+        .chunks_exact(d)
+        .zip(xh.chunks_exact(d))
+        .zip(rstd)
+        .zip(dx.chunks_exact_mut(d))
+    {
+        for ((((dg, db), g), &du), (&xh, &gamma)) in dgamma
+            .iter_mut()
+            .zip(dbeta.iter_mut())
+            .zip(g.iter_mut())
+            .zip(du)
+            .zip(xh.iter().zip(gamma))
+        {
+            *dg += du * xh;
+            *db += du;
+            *g = du * gamma;
+        }
+        let mean_g = lane_sum(&g, |v| v) / d as f32;
+        let mean_gx = g.iter().zip(xh).fold(0.0f32, |acc, (a, b)| acc + a * b) / d as f32;
+        for ((dx, &g), &xh) in dx.iter_mut().zip(&g).zip(xh) {
+            *dx += r * (g - mean_g - xh * mean_gx);
+        }
+    }
+}
+
+fn relu_in_place(x: &mut [f32]) {
+    for v in x.iter_mut() {
+        *v = if *v > 0.0 { *v } else { 0.0 };
+    }
+}
+
+/// `grad` where `activation > 0` (a ReLU's output), else 0.
+fn relu_gradient(grad: &mut [f32], activation: &[f32]) {
+    for (g, &a) in grad.iter_mut().zip(activation) {
+        *g = if a > 0.0 { *g } else { 0.0 };
+    }
+}
+
+fn add_rows(x: &mut [f32], bias: &[f32]) {
+    for row in x.chunks_exact_mut(bias.len()) {
+        for (v, b) in row.iter_mut().zip(bias) {
+            *v += b;
+        }
+    }
+}
+
+/// Forward pass over a batch: logits `[shapes, points]` and, with `save`, what
+/// [`backward`] needs.
+pub fn forward(
+    layout: &DecoderLayout,
+    inputs: &DecoderInputs,
+    save: bool,
+) -> (Vec<f32>, Option<SavedForward>) {
+    let off = layout.offsets();
+    assert_eq!(inputs.params.len(), off.total, "flat decoder parameters");
+    let folds: Vec<ShapeFold> = (0..inputs.shapes)
+        .into_par_iter()
+        .map(|s| fold_shape(layout, &off, inputs, s))
+        .collect();
+    let tasks = tasks(inputs);
+    let results: Vec<(Vec<f32>, Option<ChunkSaved>)> = tasks
+        .par_iter()
+        .map(|t| forward_chunk(layout, &off, inputs, &folds[t.shape], *t, save))
+        .collect();
+    let mut logits = Vec::with_capacity(inputs.shapes * inputs.points_per_shape);
+    let mut chunks = Vec::with_capacity(if save { tasks.len() } else { 0 });
+    for (l, saved) in results {
+        logits.extend(l);
+        chunks.extend(saved);
+    }
+    let saved = save.then_some(SavedForward {
+        folds,
+        tasks,
+        chunks,
+    });
+    (logits, saved)
+}
+
+fn fold_shape(
+    layout: &DecoderLayout,
+    off: &Offsets,
+    inputs: &DecoderInputs,
+    s: usize,
+) -> ShapeFold {
+    let (d, m, dh_all) = (layout.d, inputs.parts, layout.dim_h);
+    let heads = layout.heads;
+    let dh = d / heads;
+    let scale = 1.0 / (dh as f32).sqrt();
+    let p = &inputs.params;
+    let ctx = MatRef::new(
+        &inputs.contextual[s * m * dh_all..(s + 1) * m * dh_all],
+        m,
+        dh_all,
+    );
+    let mut fold = ShapeFold {
+        keys: Vec::new(),
+        values: Vec::new(),
+        scores: Vec::new(),
+        mix: Vec::new(),
+    };
+    for b in &off.blocks {
+        let mut keys = vec![0.0f32; m * d];
+        let mut values = vec![0.0f32; m * d];
+        gemm(
+            MatMut::new(&mut keys, m, d),
+            ctx,
+            MatRef::new(&p[b.key..], dh_all, d),
+            false,
+            1.0,
+        );
+        gemm(
+            MatMut::new(&mut values, m, d),
+            ctx,
+            MatRef::new(&p[b.value..], dh_all, d),
+            false,
+            1.0,
+        );
+        let mut scores = vec![0.0f32; d * heads * m];
+        let mut mix = vec![0.0f32; heads * m * d];
+        let wq = MatRef::new(&p[b.query..], d, d);
+        let wo = MatRef::new(&p[b.out..], d, d);
+        for h in 0..heads {
+            gemm(
+                MatMut::columns(&mut scores, d, heads * m, h * m, m),
+                wq.columns(h * dh, dh),
+                MatRef::new(&keys, m, d).columns(h * dh, dh).t(),
+                false,
+                scale,
+            );
+            gemm(
+                MatMut::new(&mut mix[h * m * d..(h + 1) * m * d], m, d),
+                MatRef::new(&values, m, d).columns(h * dh, dh),
+                wo.rows(h * dh, dh),
+                false,
+                1.0,
+            );
+        }
+        fold.keys.push(keys);
+        fold.values.push(values);
+        fold.scores.push(scores);
+        fold.mix.push(mix);
+    }
+    fold
+}
+
+/// `z = p W_e + b_e` for a chunk's points (`[rows, d - 3]`).
+fn encoding_arguments(
+    layout: &DecoderLayout,
+    off: &Offsets,
+    params: &[f32],
+    pts: &[f32],
+) -> Vec<f32> {
+    let rows = pts.len() / 3;
+    let w = layout.d - 3;
+    let mut z = vec![0.0f32; rows * w];
+    for row in z.chunks_exact_mut(w) {
+        row.copy_from_slice(&params[off.encoding_bias..off.encoding_bias + w]);
+    }
+    gemm(
+        MatMut::new(&mut z, rows, w),
+        MatRef::new(pts, rows, 3),
+        MatRef::new(&params[off.encoding..], 3, w),
+        true,
+        1.0,
+    );
+    z
+}
+
+fn forward_chunk(
+    layout: &DecoderLayout,
+    off: &Offsets,
+    inputs: &DecoderInputs,
+    fold: &ShapeFold,
+    task: Task,
+    save: bool,
+) -> (Vec<f32>, Option<ChunkSaved>) {
+    let (d, m, heads, f) = (layout.d, inputs.parts, layout.heads, layout.ffn);
+    let hm = heads * m;
+    let n = task.rows;
+    let p = &inputs.params;
+    let first = task.shape * inputs.points_per_shape + task.start;
+    let pts = &inputs.points[3 * first..3 * (first + n)];
+    let bias = &inputs.bias[task.shape * m..(task.shape + 1) * m];
+
+    let z = encoding_arguments(layout, off, p, pts);
+    let mut pe = vec![0.0f32; n * d];
+    for r in 0..n {
+        let row = &mut pe[r * d..(r + 1) * d];
+        row[..3].copy_from_slice(&pts[3 * r..3 * r + 3]);
+        for (o, &v) in row[3..].iter_mut().zip(&z[r * (d - 3)..(r + 1) * (d - 3)]) {
+            *o = fast_sin(layout.frequency * v);
+        }
+    }
+    let mut x = pe.clone();
+    let mut u = vec![0.0f32; n * d];
+    let mut blocks = Vec::with_capacity(if save { off.blocks.len() } else { 0 });
+    for (l, b) in off.blocks.iter().enumerate() {
+        let mut xh1 = vec![0.0f32; n * d];
+        let mut rstd1 = vec![0.0f32; n];
+        normalize(&x, d, &mut xh1, &mut rstd1);
+        affine(
+            &xh1,
+            &p[b.norm_attn_gamma..b.norm_attn_gamma + d],
+            &p[b.norm_attn_beta..b.norm_attn_beta + d],
+            &mut u,
+        );
+        let mut attn = vec![0.0f32; n * hm];
+        gemm(
+            MatMut::new(&mut attn, n, hm),
+            MatRef::new(&u, n, d),
+            MatRef::new(&fold.scores[l], d, hm),
+            false,
+            1.0,
+        );
+        for group in attn.chunks_exact_mut(m) {
+            for (v, b) in group.iter_mut().zip(bias) {
+                *v += b;
+            }
+            softmax_in_place(group);
+        }
+        add_rows(&mut x, &p[b.out_bias..b.out_bias + d]);
+        gemm(
+            MatMut::new(&mut x, n, d),
+            MatRef::new(&attn, n, hm),
+            MatRef::new(&fold.mix[l], hm, d),
+            true,
+            1.0,
+        );
+        let mut xh2 = vec![0.0f32; n * d];
+        let mut rstd2 = vec![0.0f32; n];
+        normalize(&x, d, &mut xh2, &mut rstd2);
+        affine(
+            &xh2,
+            &p[b.norm_ffn_gamma..b.norm_ffn_gamma + d],
+            &p[b.norm_ffn_beta..b.norm_ffn_beta + d],
+            &mut u,
+        );
+        let mut hidden = vec![0.0f32; n * f];
+        for row in hidden.chunks_exact_mut(f) {
+            row.copy_from_slice(&p[b.ffn_in_bias..b.ffn_in_bias + f]);
+        }
+        gemm(
+            MatMut::new(&mut hidden, n, f),
+            MatRef::new(&u, n, d),
+            MatRef::new(&p[b.ffn_in..], d, f),
+            true,
+            1.0,
+        );
+        relu_in_place(&mut hidden);
+        add_rows(&mut x, &p[b.ffn_out_bias..b.ffn_out_bias + d]);
+        gemm(
+            MatMut::new(&mut x, n, d),
+            MatRef::new(&hidden, n, f),
+            MatRef::new(&p[b.ffn_out..], f, d),
+            true,
+            1.0,
+        );
+        if save {
+            blocks.push(BlockSaved {
+                norm_attn: xh1,
+                rstd_attn: rstd1,
+                attention: attn,
+                norm_ffn: xh2,
+                rstd_ffn: rstd2,
+                hidden,
+            });
+        }
+    }
+    let mut input = vec![0.0f32; n * 2 * d];
+    for r in 0..n {
+        input[r * 2 * d..r * 2 * d + d].copy_from_slice(&pe[r * d..(r + 1) * d]);
+        input[r * 2 * d + d..(r + 1) * 2 * d].copy_from_slice(&x[r * d..(r + 1) * d]);
+    }
+    let mut head_inputs = Vec::with_capacity(off.head.len());
+    let mut current = input.clone();
+    let last = off.head.len() - 1;
+    for (i, h) in off.head.iter().enumerate() {
+        if layout.head_skip == Some(i) {
+            current = join_columns(&current, &input, n);
+        }
+        let mut next = vec![0.0f32; n * h.output];
+        for row in next.chunks_exact_mut(h.output) {
+            row.copy_from_slice(&p[h.bias..h.bias + h.output]);
+        }
+        gemm(
+            MatMut::new(&mut next, n, h.output),
+            MatRef::new(&current, n, h.input),
+            MatRef::new(&p[h.weight..], h.input, h.output),
+            true,
+            1.0,
+        );
+        if i < last {
+            relu_in_place(&mut next);
+        }
+        let consumed = std::mem::replace(&mut current, next);
+        if save {
+            head_inputs.push(consumed);
+        }
+    }
+    let saved = save.then_some(ChunkSaved {
+        blocks,
+        head_inputs,
+    });
+    (current, saved)
+}
+
+/// `[a | b]` row by row.
+fn join_columns(a: &[f32], b: &[f32], rows: usize) -> Vec<f32> {
+    let (wa, wb) = (a.len() / rows, b.len() / rows);
+    let mut out = Vec::with_capacity(a.len() + b.len());
+    for r in 0..rows {
+        out.extend_from_slice(&a[r * wa..(r + 1) * wa]);
+        out.extend_from_slice(&b[r * wb..(r + 1) * wb]);
+    }
+    out
+}
+
+/// Gradient sums of one worker: the flat parameters and, per shape and layer, `dA` then `dC`.
+struct Accumulator {
+    params: Vec<f32>,
+    folded: Vec<f32>,
+}
+
+impl Accumulator {
+    fn add(mut self, other: Self) -> Self {
+        for (a, b) in self.params.iter_mut().zip(&other.params) {
+            *a += b;
+        }
+        for (a, b) in self.folded.iter_mut().zip(&other.folded) {
+            *a += b;
+        }
+        self
+    }
+}
+
+/// Backward pass: gradients of the parameters and of the contextual codes for `dlogits`
+/// `[shapes, points]`.
+pub fn backward(
+    layout: &DecoderLayout,
+    inputs: &DecoderInputs,
+    saved: &SavedForward,
+    dlogits: &[f32],
+) -> DecoderGradients {
+    let off = layout.offsets();
+    let hm = layout.heads * inputs.parts;
+    let per_layer = 2 * layout.d * hm;
+    let folded_len = inputs.shapes * layout.layers * per_layer;
+    let zero = || Accumulator {
+        params: vec![0.0; off.total],
+        folded: vec![0.0; folded_len],
+    };
+    let workers = rayon::current_num_threads().max(1);
+    let per_worker = saved.tasks.len().div_ceil(workers).max(1);
+    let work: Vec<(&Task, &ChunkSaved)> = saved.tasks.iter().zip(&saved.chunks).collect();
+    // One accumulator per worker, summed in a fixed order: the result does not depend on
+    // which thread ran what, so training stays reproducible.
+    let partial: Vec<Accumulator> = work
+        .par_chunks(per_worker)
+        .map(|group| {
+            let mut acc = zero();
+            for (task, chunk) in group {
+                backward_chunk(
+                    layout, &off, inputs, saved, **task, chunk, dlogits, &mut acc,
+                );
+            }
+            acc
+        })
+        .collect();
+    let acc = partial
+        .into_iter()
+        .reduce(Accumulator::add)
+        .unwrap_or_else(zero);
+    unfold(layout, &off, inputs, saved, acc)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn backward_chunk(
+    layout: &DecoderLayout,
+    off: &Offsets,
+    inputs: &DecoderInputs,
+    saved: &SavedForward,
+    task: Task,
+    chunk: &ChunkSaved,
+    dlogits: &[f32],
+    acc: &mut Accumulator,
+) {
+    let (d, m, heads, f) = (layout.d, inputs.parts, layout.heads, layout.ffn);
+    let hm = heads * m;
+    let n = task.rows;
+    let p = &inputs.params;
+    let fold = &saved.folds[task.shape];
+    let first = task.shape * inputs.points_per_shape + task.start;
+    let pts = &inputs.points[3 * first..3 * (first + n)];
+
+    // Head, last layer first.
+    let mut grad = dlogits[first..first + n].to_vec();
+    let mut dinput = vec![0.0f32; n * 2 * d];
+    for (i, h) in off.head.iter().enumerate().rev() {
+        let input = &chunk.head_inputs[i];
+        gemm(
+            MatMut::new(&mut acc.params[h.weight..], h.input, h.output),
+            MatRef::new(input, n, h.input).t(),
+            MatRef::new(&grad, n, h.output),
+            true,
+            1.0,
+        );
+        add_column_sums(&mut acc.params[h.bias..h.bias + h.output], &grad, h.output);
+        let mut din = vec![0.0f32; n * h.input];
+        gemm(
+            MatMut::new(&mut din, n, h.input),
+            MatRef::new(&grad, n, h.output),
+            MatRef::new(&p[h.weight..], h.input, h.output).t(),
+            false,
+            1.0,
+        );
+        let own = if layout.head_skip == Some(i) {
+            h.input - 2 * d
+        } else {
+            h.input
+        };
+        if own < h.input {
+            for r in 0..n {
+                for (a, &b) in dinput[r * 2 * d..(r + 1) * 2 * d]
+                    .iter_mut()
+                    .zip(&din[r * h.input + own..(r + 1) * h.input])
+                {
+                    *a += b;
+                }
+            }
+        }
+        if i == 0 {
+            for r in 0..n {
+                for (a, &b) in dinput[r * 2 * d..(r + 1) * 2 * d]
+                    .iter_mut()
+                    .zip(&din[r * h.input..r * h.input + own])
+                {
+                    *a += b;
+                }
+            }
+        } else {
+            // The own part of this input is the previous layer's ReLU output.
+            grad.clear();
+            for (din, input) in din.chunks_exact(h.input).zip(input.chunks_exact(h.input)) {
+                grad.extend_from_slice(&din[..own]);
+                let start = grad.len() - own;
+                relu_gradient(&mut grad[start..], &input[..own]);
+            }
+        }
+    }
+    let mut dpe = vec![0.0f32; n * d];
+    let mut dx = vec![0.0f32; n * d];
+    for r in 0..n {
+        dpe[r * d..(r + 1) * d].copy_from_slice(&dinput[r * 2 * d..r * 2 * d + d]);
+        dx[r * d..(r + 1) * d].copy_from_slice(&dinput[r * 2 * d + d..(r + 1) * 2 * d]);
+    }
+
+    let mut u = vec![0.0f32; n * d];
+    let mut du = vec![0.0f32; n * d];
+    let mut dh = vec![0.0f32; n * f];
+    let mut dp = vec![0.0f32; n * hm];
+    for (l, b) in off.blocks.iter().enumerate().rev() {
+        let s = &chunk.blocks[l];
+        // Feed-forward: x3 = x2 + relu(LN(x2) W1 + b1) W2 + b2.
+        add_column_sums(&mut acc.params[b.ffn_out_bias..b.ffn_out_bias + d], &dx, d);
+        gemm(
+            MatMut::new(&mut acc.params[b.ffn_out..], f, d),
+            MatRef::new(&s.hidden, n, f).t(),
+            MatRef::new(&dx, n, d),
+            true,
+            1.0,
+        );
+        gemm(
+            MatMut::new(&mut dh, n, f),
+            MatRef::new(&dx, n, d),
+            MatRef::new(&p[b.ffn_out..], f, d).t(),
+            false,
+            1.0,
+        );
+        relu_gradient(&mut dh, &s.hidden);
+        add_column_sums(&mut acc.params[b.ffn_in_bias..b.ffn_in_bias + f], &dh, f);
+        affine(
+            &s.norm_ffn,
+            &p[b.norm_ffn_gamma..b.norm_ffn_gamma + d],
+            &p[b.norm_ffn_beta..b.norm_ffn_beta + d],
+            &mut u,
+        );
+        gemm(
+            MatMut::new(&mut acc.params[b.ffn_in..], d, f),
+            MatRef::new(&u, n, d).t(),
+            MatRef::new(&dh, n, f),
+            true,
+            1.0,
+        );
+        gemm(
+            MatMut::new(&mut du, n, d),
+            MatRef::new(&dh, n, f),
+            MatRef::new(&p[b.ffn_in..], d, f).t(),
+            false,
+            1.0,
+        );
+        {
+            let (head, tail) = acc.params.split_at_mut(b.norm_ffn_beta);
+            layer_norm_backward(
+                &du,
+                &s.norm_ffn,
+                &s.rstd_ffn,
+                &p[b.norm_ffn_gamma..b.norm_ffn_gamma + d],
+                (
+                    &mut head[b.norm_ffn_gamma..b.norm_ffn_gamma + d],
+                    &mut tail[..d],
+                ),
+                &mut dx,
+            );
+        }
+
+        // Attention: x2 = x + softmax(LN(x) A + bias) C + b_o.
+        add_column_sums(&mut acc.params[b.out_bias..b.out_bias + d], &dx, d);
+        let base = (task.shape * layout.layers + l) * 2 * d * hm;
+        let (da, dc) = acc.folded[base..base + 2 * d * hm].split_at_mut(d * hm);
+        gemm(
+            MatMut::new(dc, hm, d),
+            MatRef::new(&s.attention, n, hm).t(),
+            MatRef::new(&dx, n, d),
+            true,
+            1.0,
+        );
+        gemm(
+            MatMut::new(&mut dp, n, hm),
+            MatRef::new(&dx, n, d),
+            MatRef::new(&fold.mix[l], hm, d).t(),
+            false,
+            1.0,
+        );
+        for (g, pr) in dp.chunks_exact_mut(m).zip(s.attention.chunks_exact(m)) {
+            let dot = g.iter().zip(pr).fold(0.0f32, |acc, (a, b)| acc + a * b);
+            for (g, &pv) in g.iter_mut().zip(pr) {
+                *g = pv * (*g - dot);
+            }
+        }
+        affine(
+            &s.norm_attn,
+            &p[b.norm_attn_gamma..b.norm_attn_gamma + d],
+            &p[b.norm_attn_beta..b.norm_attn_beta + d],
+            &mut u,
+        );
+        gemm(
+            MatMut::new(da, d, hm),
+            MatRef::new(&u, n, d).t(),
+            MatRef::new(&dp, n, hm),
+            true,
+            1.0,
+        );
+        gemm(
+            MatMut::new(&mut du, n, d),
+            MatRef::new(&dp, n, hm),
+            MatRef::new(&fold.scores[l], d, hm).t(),
+            false,
+            1.0,
+        );
+        let (head, tail) = acc.params.split_at_mut(b.norm_attn_beta);
+        layer_norm_backward(
+            &du,
+            &s.norm_attn,
+            &s.rstd_attn,
+            &p[b.norm_attn_gamma..b.norm_attn_gamma + d],
+            (
+                &mut head[b.norm_attn_gamma..b.norm_attn_gamma + d],
+                &mut tail[..d],
+            ),
+            &mut dx,
+        );
+    }
+
+    // Encoding: pe = [p, sin(f z)], z = p W_e + b_e.
+    for (a, b) in dpe.iter_mut().zip(&dx) {
+        *a += b;
+    }
+    let w = d - 3;
+    let z = encoding_arguments(layout, off, p, pts);
+    let freq = layout.frequency;
+    let mut dz = z;
+    for (dz, dpe) in dz.chunks_exact_mut(w).zip(dpe.chunks_exact(d)) {
+        for (dz, &g) in dz.iter_mut().zip(&dpe[3..]) {
+            *dz = g * freq * fast_sin(freq * *dz + std::f32::consts::FRAC_PI_2);
+        }
+    }
+    gemm(
+        MatMut::new(&mut acc.params[off.encoding..], 3, w),
+        MatRef::new(pts, n, 3).t(),
+        MatRef::new(&dz, n, w),
+        true,
+        1.0,
+    );
+    add_column_sums(
+        &mut acc.params[off.encoding_bias..off.encoding_bias + w],
+        &dz,
+        w,
+    );
+}
+
+/// Turns the per-shape gradients of `A` and `C` into gradients of `W_q`, `W_o`, `W_k`, `W_v`
+/// and the contextual codes.
+fn unfold(
+    layout: &DecoderLayout,
+    off: &Offsets,
+    inputs: &DecoderInputs,
+    saved: &SavedForward,
+    mut acc: Accumulator,
+) -> DecoderGradients {
+    let (d, m, heads, dim_h) = (layout.d, inputs.parts, layout.heads, layout.dim_h);
+    let (hm, dh) = (heads * m, d / heads);
+    let scale = 1.0 / (dh as f32).sqrt();
+    let p = &inputs.params;
+    let mut contextual = vec![0.0f32; inputs.shapes * m * dim_h];
+    for (s, fold) in saved.folds.iter().enumerate() {
+        let ctx = MatRef::new(
+            &inputs.contextual[s * m * dim_h..(s + 1) * m * dim_h],
+            m,
+            dim_h,
+        );
+        let dctx = &mut contextual[s * m * dim_h..(s + 1) * m * dim_h];
+        for (l, b) in off.blocks.iter().enumerate() {
+            let base = (s * layout.layers + l) * 2 * d * hm;
+            let da = &acc.folded[base..base + d * hm];
+            let dc = &acc.folded[base + d * hm..base + 2 * d * hm];
+            let mut dkeys = vec![0.0f32; m * d];
+            let mut dvalues = vec![0.0f32; m * d];
+            let keys = MatRef::new(&fold.keys[l], m, d);
+            let values = MatRef::new(&fold.values[l], m, d);
+            let wq = MatRef::new(&p[b.query..], d, d);
+            let wo = MatRef::new(&p[b.out..], d, d);
+            for h in 0..heads {
+                let da_h = MatRef::new(da, d, hm).columns(h * m, m);
+                let dc_h = MatRef::new(&dc[h * m * d..(h + 1) * m * d], m, d);
+                gemm(
+                    MatMut::columns(&mut acc.params[b.query..b.query + d * d], d, d, h * dh, dh),
+                    da_h,
+                    keys.columns(h * dh, dh),
+                    true,
+                    scale,
+                );
+                gemm(
+                    MatMut::columns(&mut dkeys, m, d, h * dh, dh),
+                    da_h.t(),
+                    wq.columns(h * dh, dh),
+                    false,
+                    scale,
+                );
+                gemm(
+                    MatMut::new(&mut acc.params[b.out + h * dh * d..], dh, d),
+                    values.columns(h * dh, dh).t(),
+                    dc_h,
+                    true,
+                    1.0,
+                );
+                gemm(
+                    MatMut::columns(&mut dvalues, m, d, h * dh, dh),
+                    dc_h,
+                    wo.rows(h * dh, dh).t(),
+                    false,
+                    1.0,
+                );
+            }
+            for (weight, grad) in [(b.key, &dkeys), (b.value, &dvalues)] {
+                gemm(
+                    MatMut::new(&mut acc.params[weight..], dim_h, d),
+                    ctx.t(),
+                    MatRef::new(grad, m, d),
+                    true,
+                    1.0,
+                );
+                gemm(
+                    MatMut::new(dctx, m, dim_h),
+                    MatRef::new(grad, m, d),
+                    MatRef::new(&p[weight..], dim_h, d).t(),
+                    true,
+                    1.0,
+                );
+            }
+        }
+    }
+    DecoderGradients {
+        params: acc.params,
+        contextual,
+    }
+}

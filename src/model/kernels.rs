@@ -1,0 +1,314 @@
+//! Row-major `f32` kernels shared by the decoder's inference and training paths: a strided
+//! matrix product on top of the `gemm` crate, lane-parallel sums and a vectorisable sine.
+
+/// Epsilon of every layer norm (burn's default).
+pub const LAYER_NORM_EPSILON: f32 = 1e-5;
+
+/// A read-only strided matrix view: element `(i, j)` is `data[i * row_stride + j * col_stride]`.
+#[derive(Clone, Copy, Debug)]
+pub struct MatRef<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    row_stride: usize,
+    col_stride: usize,
+}
+
+impl<'a> MatRef<'a> {
+    /// A row-major `rows x cols` matrix at the start of `data`.
+    pub fn new(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        Self::strided(data, rows, cols, cols, 1)
+    }
+
+    /// A view with explicit strides.
+    pub fn strided(
+        data: &'a [f32],
+        rows: usize,
+        cols: usize,
+        row_stride: usize,
+        col_stride: usize,
+    ) -> Self {
+        let view = Self {
+            data,
+            rows,
+            cols,
+            row_stride,
+            col_stride,
+        };
+        assert!(view.fits(), "matrix view outside its buffer");
+        view
+    }
+
+    /// The transpose (no copy).
+    pub fn t(self) -> Self {
+        Self {
+            rows: self.cols,
+            cols: self.rows,
+            row_stride: self.col_stride,
+            col_stride: self.row_stride,
+            ..self
+        }
+    }
+
+    /// Columns `start..start + len`.
+    pub fn columns(self, start: usize, len: usize) -> Self {
+        assert!(start + len <= self.cols);
+        let offset = if len == 0 { 0 } else { start * self.col_stride };
+        Self::strided(
+            &self.data[offset..],
+            self.rows,
+            len,
+            self.row_stride,
+            self.col_stride,
+        )
+    }
+
+    /// Rows `start..start + len`.
+    pub fn rows(self, start: usize, len: usize) -> Self {
+        assert!(start + len <= self.rows);
+        let offset = if len == 0 { 0 } else { start * self.row_stride };
+        Self::strided(
+            &self.data[offset..],
+            len,
+            self.cols,
+            self.row_stride,
+            self.col_stride,
+        )
+    }
+
+    fn fits(&self) -> bool {
+        self.rows == 0
+            || self.cols == 0
+            || (self.rows - 1) * self.row_stride + (self.cols - 1) * self.col_stride
+                < self.data.len()
+    }
+}
+
+/// A writable strided matrix view (see [`MatRef`]).
+#[derive(Debug)]
+pub struct MatMut<'a> {
+    data: &'a mut [f32],
+    rows: usize,
+    cols: usize,
+    row_stride: usize,
+    col_stride: usize,
+}
+
+impl<'a> MatMut<'a> {
+    /// A row-major `rows x cols` matrix at the start of `data`.
+    pub fn new(data: &'a mut [f32], rows: usize, cols: usize) -> Self {
+        Self::strided(data, rows, cols, cols, 1)
+    }
+
+    /// A view with explicit strides.
+    pub fn strided(
+        data: &'a mut [f32],
+        rows: usize,
+        cols: usize,
+        row_stride: usize,
+        col_stride: usize,
+    ) -> Self {
+        let fits = rows == 0
+            || cols == 0
+            || (rows - 1) * row_stride + (cols - 1) * col_stride < data.len();
+        assert!(fits, "matrix view outside its buffer");
+        Self {
+            data,
+            rows,
+            cols,
+            row_stride,
+            col_stride,
+        }
+    }
+
+    /// Columns `start..start + len` of a row-major `rows x total` buffer.
+    pub fn columns(
+        data: &'a mut [f32],
+        rows: usize,
+        total: usize,
+        start: usize,
+        len: usize,
+    ) -> Self {
+        assert!(start + len <= total);
+        let offset = if len == 0 { 0 } else { start };
+        Self::strided(&mut data[offset..], rows, len, total, 1)
+    }
+}
+
+/// `dst = scale a b`, or `dst += scale a b` with `accumulate`; single-threaded (callers
+/// parallelise over independent work).
+pub fn gemm(dst: MatMut<'_>, a: MatRef<'_>, b: MatRef<'_>, accumulate: bool, scale: f32) {
+    assert!(
+        a.rows == dst.rows && b.cols == dst.cols && a.cols == b.rows,
+        "gemm shapes: [{}, {}] x [{}, {}] into [{}, {}]",
+        a.rows,
+        a.cols,
+        b.rows,
+        b.cols,
+        dst.rows,
+        dst.cols
+    );
+    if dst.rows == 0 || dst.cols == 0 {
+        return;
+    }
+    if a.cols == 0 {
+        if !accumulate {
+            for i in 0..dst.rows {
+                for j in 0..dst.cols {
+                    dst.data[i * dst.row_stride + j * dst.col_stride] = 0.0;
+                }
+            }
+        }
+        return;
+    }
+    // SAFETY: every view was checked to lie inside its buffer at construction, `dst` is a
+    // unique borrow so it aliases neither input, and the shapes agree (asserted above).
+    unsafe {
+        gemm::gemm(
+            dst.rows,
+            dst.cols,
+            a.cols,
+            dst.data.as_mut_ptr(),
+            dst.col_stride as isize,
+            dst.row_stride as isize,
+            accumulate,
+            a.data.as_ptr(),
+            a.col_stride as isize,
+            a.row_stride as isize,
+            b.data.as_ptr(),
+            b.col_stride as isize,
+            b.row_stride as isize,
+            if accumulate { 1.0 } else { 0.0 },
+            scale,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// `dst (+)= a b` for row-major `a` `[m, k]`, `b` `[k, n]`, `dst` `[m, n]`.
+pub fn matmul(
+    dst: &mut [f32],
+    a: &[f32],
+    b: &[f32],
+    m: usize,
+    k: usize,
+    n: usize,
+    accumulate: bool,
+) {
+    gemm(
+        MatMut::new(dst, m, n),
+        MatRef::new(a, m, k),
+        MatRef::new(b, k, n),
+        accumulate,
+        1.0,
+    );
+}
+
+/// `sum f(v)` over `row` in 16 independent lanes, so the compiler can vectorise it.
+pub fn lane_sum(row: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut lanes = [0.0f32; 16];
+    let chunks = row.chunks_exact(16);
+    let rest: f32 = chunks.remainder().iter().map(|&v| f(v)).sum();
+    for c in chunks {
+        for (l, &v) in lanes.iter_mut().zip(c) {
+            *l += f(v);
+        }
+    }
+    lanes.iter().sum::<f32>() + rest
+}
+
+/// `sin x` for the encoding's arguments: reduction by pi in two parts (Cody-Waite), then an
+/// odd polynomial on `[-pi/2, pi/2]`; absolute error below 1e-6 for `|x| < 2500` (tested),
+/// branch-free so loops over it vectorise.
+pub fn fast_sin(x: f32) -> f32 {
+    const PI_HI: f32 = 3.140625;
+    const PI_LO: f32 = 9.676_536e-4;
+    let k = (x * std::f32::consts::FRAC_1_PI).round();
+    let r = (x - k * PI_HI) - k * PI_LO;
+    let r2 = r * r;
+    let p = r
+        * (1.0
+            + r2 * (-1.666_666_6e-1
+                + r2 * (8.333_331e-3
+                    + r2 * (-1.984_083e-4 + r2 * (2.752_397e-6 + r2 * -2.386_834e-8)))));
+    // (-1)^k without a branch: flip the sign bit when k is odd.
+    let odd = (k as i32 & 1) as u32;
+    f32::from_bits(p.to_bits() ^ (odd << 31))
+}
+
+/// Softmax of `group` in place.
+pub fn softmax_in_place(group: &mut [f32]) {
+    let max = group
+        .iter()
+        .fold(f32::NEG_INFINITY, |m, &v| if v > m { v } else { m });
+    let mut sum = 0.0;
+    for v in group.iter_mut() {
+        *v = (*v - max).exp();
+        sum += *v;
+    }
+    let inv = 1.0 / sum;
+    for v in group.iter_mut() {
+        *v *= inv;
+    }
+}
+
+/// Adds the column sums of row-major `x` (`cols` wide) to `dst`.
+pub fn add_column_sums(dst: &mut [f32], x: &[f32], cols: usize) {
+    for row in x.chunks_exact(cols) {
+        for (d, &v) in dst.iter_mut().zip(row) {
+            *d += v;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_sine_is_within_a_millionth() {
+        let worst = (-2_000_000..2_000_000)
+            .map(|i| i as f32 * 1.3e-3)
+            .map(|x| (fast_sin(x) as f64 - (x as f64).sin()).abs())
+            .fold(0.0, f64::max);
+        assert!(worst < 1e-6, "{worst:e}");
+    }
+
+    #[test]
+    fn softmax_sums_to_one_and_ignores_masked_entries() {
+        let mut g = [1.0f32, -1e9, 3.0, 0.5];
+        softmax_in_place(&mut g);
+        let total: f32 = g.iter().sum();
+        assert!((total - 1.0).abs() < 1e-6 && g[1] == 0.0 && g[2] > g[0] && g[0] > g[3]);
+    }
+
+    #[test]
+    fn strided_products_match_the_naive_ones() {
+        let (m, k, n) = (5, 7, 3);
+        let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.91).cos()).collect();
+        // dst[:, 2..5] of a 5 x 6 buffer += 2 (a^T)^T b, reading `a` through its transpose.
+        let at: Vec<f32> = (0..k * m).map(|i| a[(i % m) * k + i / m]).collect();
+        let mut dst = vec![1.0f32; m * 6];
+        gemm(
+            MatMut::columns(&mut dst, m, 6, 2, n),
+            MatRef::new(&at, k, m).t(),
+            MatRef::new(&b, k, n),
+            true,
+            2.0,
+        );
+        for i in 0..m {
+            for j in 0..6 {
+                let want = if (2..5).contains(&j) {
+                    1.0 + 2.0 * (0..k).map(|c| a[i * k + c] * b[c * n + j - 2]).sum::<f32>()
+                } else {
+                    1.0
+                };
+                assert!((dst[i * 6 + j] - want).abs() < 1e-5, "({i}, {j})");
+            }
+        }
+    }
+}
