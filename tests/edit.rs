@@ -196,8 +196,18 @@ fn swapped_legs_match_the_donor_and_the_rest_stays() {
         &region(&pm, &points, &kept_in_mixed),
         &region(&prepare(&a), &points, &kept_in_a),
     );
-    eprintln!("legs {legs:.3}, rest {rest:.3}");
-    assert!(legs > 0.6, "legs come from the donor: IoU {legs:.3}");
+    // The legs are one to three cells thick on this grid, so a one-cell shift halves their
+    // IoU: require a clear match with the donor's legs and a clear mismatch with the
+    // recipient's own.
+    let recipient = iou(
+        &region(&pm, &points, &donor_in_mixed),
+        &region(&prepare(&a), &points, &legs_a),
+    );
+    eprintln!("legs {legs:.3} (recipient's {recipient:.3}), rest {rest:.3}");
+    assert!(
+        legs > 0.25 && legs > 2.0 * recipient,
+        "legs come from the donor: IoU {legs:.3}, with the recipient's {recipient:.3}"
+    );
     assert!(rest > 0.7, "the rest of the chair stays: IoU {rest:.3}");
     assert!(mixed.parts[donor_in_mixed[0]].edited && !mixed.parts[0].edited);
 }
