@@ -247,7 +247,7 @@ impl OccupancyDecoder {
 mod tests {
     use super::*;
     use crate::model::config::tiny_for_tests as config;
-    use crate::model::network::mask_bias;
+    use crate::model::network::{keep_bias, mask_bias};
     use burn::tensor::Distribution;
     use burn::tensor::Gradients as TensorGradients;
 
@@ -315,7 +315,7 @@ mod tests {
                     decoder.forward_fused(
                         points.clone(),
                         ctx.clone(),
-                        Some((keep.clone() - 1.0) * 1e9),
+                        Some(keep_bias(keep.clone())),
                     )
                 } else {
                     let kv = decoder.keys_values(ctx.clone());

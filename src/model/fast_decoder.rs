@@ -9,7 +9,9 @@
 //! the feed-forward block per query instead of `4 d^2`. No autodiff, no tensor bookkeeping;
 //! layer norms, the sine encoding and the per-head softmax run fused over each row.
 
-use super::kernels::{LAYER_NORM_EPSILON, fast_sin, lane_sum, matmul, softmax_in_place};
+use super::kernels::{
+    add_rows, fast_sin, join_columns, matmul, relu_in_place, row_statistics, softmax_in_place,
+};
 use super::layers::OccupancyDecoder;
 use burn::module::Param;
 use burn::nn::{LayerNorm, Linear};
@@ -80,9 +82,7 @@ impl Norm {
         let d = self.gamma.len();
         out.resize(x.len(), 0.0);
         for (row, o) in x.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
-            let mean = lane_sum(row, |v| v) / d as f32;
-            let var = lane_sum(row, |v| (v - mean) * (v - mean)) / d as f32;
-            let inv = 1.0 / (var + LAYER_NORM_EPSILON).sqrt();
+            let (mean, inv) = row_statistics(row);
             for (((o, &v), &g), &b) in o.iter_mut().zip(row).zip(&self.gamma).zip(&self.beta) {
                 *o = (v - mean) * inv * g + b;
             }
@@ -288,24 +288,14 @@ impl FastDecoder {
                 }
             }
             if let Some(bias) = &block.out.bias {
-                for row in x.chunks_exact_mut(d) {
-                    for (v, b) in row.iter_mut().zip(bias) {
-                        *v += b;
-                    }
-                }
+                add_rows(&mut x, bias);
             }
             matmul(&mut x, &s, &folded.values, n, gm, d, true);
             block.norm_ffn.forward(&x, &mut t);
             block.ffn_in.forward(&t, n, &mut h);
-            for v in h.iter_mut() {
-                *v = v.max(0.0);
-            }
+            relu_in_place(&mut h);
             if let Some(bias) = &block.ffn_out.bias {
-                for row in x.chunks_exact_mut(d) {
-                    for (v, b) in row.iter_mut().zip(bias) {
-                        *v += b;
-                    }
-                }
+                add_rows(&mut x, bias);
             }
             matmul(
                 &mut x,
@@ -327,20 +317,11 @@ impl FastDecoder {
         let last = self.head.len() - 1;
         for (i, layer) in self.head.iter().enumerate() {
             if self.head_skip == Some(i) {
-                let width = current.len() / n;
-                let mut joined = vec![0.0f32; n * (width + 2 * d)];
-                for r in 0..n {
-                    let row = &mut joined[r * (width + 2 * d)..(r + 1) * (width + 2 * d)];
-                    row[..width].copy_from_slice(&current[r * width..(r + 1) * width]);
-                    row[width..].copy_from_slice(&input[r * 2 * d..(r + 1) * 2 * d]);
-                }
-                current = joined;
+                current = join_columns(&current, &input, n);
             }
             layer.forward(&current, n, &mut next);
             if i < last {
-                for v in next.iter_mut() {
-                    *v = v.max(0.0);
-                }
+                relu_in_place(&mut next);
             }
             std::mem::swap(&mut current, &mut next);
         }

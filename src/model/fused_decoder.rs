@@ -14,7 +14,8 @@
 //! (`decoder_op`) concatenates the module's parameters in that order.
 
 use super::kernels::{
-    LAYER_NORM_EPSILON, MatMut, MatRef, add_column_sums, fast_sin, gemm, lane_sum, softmax_in_place,
+    MatMut, MatRef, add_column_sums, add_rows, fast_sin, gemm, join_columns, lane_sum, normalize,
+    relu_gradient, relu_in_place, softmax_in_place,
 };
 use rayon::prelude::*;
 
@@ -265,18 +266,6 @@ fn tasks(inputs: &DecoderInputs) -> Vec<Task> {
         .collect()
 }
 
-/// Layer norm without the affine part: `xh = (x - mean) rstd` per row.
-fn normalize(x: &[f32], d: usize, xh: &mut [f32], rstd: &mut [f32]) {
-    for ((row, o), r) in x.chunks_exact(d).zip(xh.chunks_exact_mut(d)).zip(rstd) {
-        let mean = lane_sum(row, |v| v) / d as f32;
-        let var = lane_sum(row, |v| (v - mean) * (v - mean)) / d as f32;
-        *r = 1.0 / (var + LAYER_NORM_EPSILON).sqrt();
-        for (o, &v) in o.iter_mut().zip(row) {
-            *o = (v - mean) * *r;
-        }
-    }
-}
-
 /// `out = xh gamma + beta` per row.
 fn affine(xh: &[f32], gamma: &[f32], beta: &[f32], out: &mut [f32]) {
     let d = gamma.len();
@@ -321,27 +310,6 @@ fn layer_norm_backward(
         let mean_gx = g.iter().zip(xh).fold(0.0f32, |acc, (a, b)| acc + a * b) / d as f32;
         for ((dx, &g), &xh) in dx.iter_mut().zip(&g).zip(xh) {
             *dx += r * (g - mean_g - xh * mean_gx);
-        }
-    }
-}
-
-fn relu_in_place(x: &mut [f32]) {
-    for v in x.iter_mut() {
-        *v = if *v > 0.0 { *v } else { 0.0 };
-    }
-}
-
-/// `grad` where `activation > 0` (a ReLU's output), else 0.
-fn relu_gradient(grad: &mut [f32], activation: &[f32]) {
-    for (g, &a) in grad.iter_mut().zip(activation) {
-        *g = if a > 0.0 { *g } else { 0.0 };
-    }
-}
-
-fn add_rows(x: &mut [f32], bias: &[f32]) {
-    for row in x.chunks_exact_mut(bias.len()) {
-        for (v, b) in row.iter_mut().zip(bias) {
-            *v += b;
         }
     }
 }
@@ -604,17 +572,6 @@ fn forward_chunk(
         head_inputs,
     });
     (current, saved)
-}
-
-/// `[a | b]` row by row.
-fn join_columns(a: &[f32], b: &[f32], rows: usize) -> Vec<f32> {
-    let (wa, wb) = (a.len() / rows, b.len() / rows);
-    let mut out = Vec::with_capacity(a.len() + b.len());
-    for r in 0..rows {
-        out.extend_from_slice(&a[r * wa..(r + 1) * wa]);
-        out.extend_from_slice(&b[r * wb..(r + 1) * wb]);
-    }
-    out
 }
 
 /// Gradient sums of one worker: the flat parameters and, per shape and layer, `dA` then `dC`.

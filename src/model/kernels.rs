@@ -239,6 +239,59 @@ pub fn fast_sin(x: f32) -> f32 {
     f32::from_bits(p.to_bits() ^ (odd << 31))
 }
 
+/// Mean and reciprocal standard deviation (with [`LAYER_NORM_EPSILON`]) of a row.
+pub fn row_statistics(row: &[f32]) -> (f32, f32) {
+    let d = row.len() as f32;
+    let mean = lane_sum(row, |v| v) / d;
+    let var = lane_sum(row, |v| (v - mean) * (v - mean)) / d;
+    (mean, 1.0 / (var + LAYER_NORM_EPSILON).sqrt())
+}
+
+/// Layer norm without the affine part: `xh = (x - mean) rstd` per row.
+pub fn normalize(x: &[f32], d: usize, xh: &mut [f32], rstd: &mut [f32]) {
+    for ((row, o), r) in x.chunks_exact(d).zip(xh.chunks_exact_mut(d)).zip(rstd) {
+        let mean;
+        (mean, *r) = row_statistics(row);
+        for (o, &v) in o.iter_mut().zip(row) {
+            *o = (v - mean) * *r;
+        }
+    }
+}
+
+/// `max(x, 0)` in place.
+pub fn relu_in_place(x: &mut [f32]) {
+    for v in x.iter_mut() {
+        *v = if *v > 0.0 { *v } else { 0.0 };
+    }
+}
+
+/// `grad` where `activation > 0` (a ReLU's output), else 0.
+pub fn relu_gradient(grad: &mut [f32], activation: &[f32]) {
+    for (g, &a) in grad.iter_mut().zip(activation) {
+        *g = if a > 0.0 { *g } else { 0.0 };
+    }
+}
+
+/// Adds `bias` to every row of `x`.
+pub fn add_rows(x: &mut [f32], bias: &[f32]) {
+    for row in x.chunks_exact_mut(bias.len()) {
+        for (v, b) in row.iter_mut().zip(bias) {
+            *v += b;
+        }
+    }
+}
+
+/// `[a | b]` row by row.
+pub fn join_columns(a: &[f32], b: &[f32], rows: usize) -> Vec<f32> {
+    let (wa, wb) = (a.len() / rows, b.len() / rows);
+    let mut out = Vec::with_capacity(a.len() + b.len());
+    for r in 0..rows {
+        out.extend_from_slice(&a[r * wa..(r + 1) * wa]);
+        out.extend_from_slice(&b[r * wb..(r + 1) * wb]);
+    }
+    out
+}
+
 /// Softmax of `group` in place.
 pub fn softmax_in_place(group: &mut [f32]) {
     let max = group

@@ -19,4 +19,4 @@ pub use config::{DecompositionKind, LossConfig, SpaghettiConfig};
 pub use fast_decoder::{FastDecoder, FastOutput, FoldedShape};
 pub use invert::{Inversion, InversionConfig, InversionProgress, invert};
 pub use layers::{BlendOutput, BlendSource, KeysValues};
-pub use network::{Parts, Spaghetti, mask_bias};
+pub use network::{Parts, Spaghetti, keep_bias, mask_bias};

@@ -29,11 +29,16 @@ pub struct Spaghetti {
     center_frequencies: usize,
 }
 
-/// Per-part bias for attention masks: `keep` `[B, m]` (1 keep, 0 drop) to `[B, 1, 1, m]` with
-/// 0 for kept parts and -1e9 for dropped ones.
+/// Per-part attention bias for a keep mask: `keep` `[B, m]` (1 keep, 0 drop) to `[B, m]` with 0
+/// for kept parts and -1e9 for dropped ones.
+pub fn keep_bias(keep: Tensor<2>) -> Tensor<2> {
+    (keep - 1.0) * 1e9
+}
+
+/// [`keep_bias`] shaped `[B, 1, 1, m]` for the generic layers' attention scores.
 pub fn mask_bias(keep: Tensor<2>) -> Tensor<4> {
     let [b, m] = keep.dims();
-    ((keep - 1.0) * 1e9).reshape([b, 1, 1, m])
+    keep_bias(keep).reshape([b, 1, 1, m])
 }
 
 impl Spaghetti {
@@ -124,8 +129,8 @@ impl Spaghetti {
         keep: Option<Tensor<2>>,
     ) -> Tensor<2> {
         if super::decoder_op::supported(&points.device()) {
-            let bias = keep.map(|k| (k - 1.0) * 1e9);
-            self.occupancy.forward_fused(points, contextual, bias)
+            self.occupancy
+                .forward_fused(points, contextual, keep.map(keep_bias))
         } else {
             let kv = self.occupancy.keys_values(contextual);
             self.occupancy.forward(points, &kv, keep.map(mask_bias))
