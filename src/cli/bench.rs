@@ -19,8 +19,10 @@ pub enum BenchCommand {
         repeats: u32,
     },
     /// Edit-to-mesh at 256^3: coarse-to-fine extraction against dense evaluation, for a trained
-    /// model and the paper preset's sizes; then inversion seconds per shape.
+    /// model and the paper preset's sizes.
     Extract(super::bench_extract::ExtractArgs),
+    /// Inversion of procedural chairs: seconds per shape and IoU against exact occupancy.
+    Invert(super::bench_invert::InvertArgs),
     /// The network against its PyTorch peer: decoder inference and a training step.
     Network(super::bench_network::NetworkArgs),
     /// The job system's cost: mesh exports direct, as jobs one at a time, and concurrently.
@@ -128,6 +130,7 @@ pub fn run(command: BenchCommand) -> Result<()> {
             );
         }
         BenchCommand::Extract(a) => super::bench_extract::run(a)?,
+        BenchCommand::Invert(a) => super::bench_invert::run(a)?,
         BenchCommand::Network(a) => super::bench_network::run(a)?,
         BenchCommand::Jobs(a) => super::bench_jobs::run(a)?,
         BenchCommand::Mcubes { sizes, repeats } => {

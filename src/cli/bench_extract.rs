@@ -1,13 +1,10 @@
 //! `spaghetti bench extract`: seconds per edit-to-mesh at 256^3 (coarse-to-fine against dense
-//! evaluation in the same run), for a trained model and for the paper preset's sizes, and
-//! inversion seconds per shape.
+//! evaluation in the same run), for a trained model and for the paper preset's sizes.
 
 use anyhow::Result;
 use clap::Args;
-use spaghetti::data::prepare::PrepareOptions;
 use spaghetti::edit::{BUNDLED_MODEL, PreparedShape, ShapeModel};
 use spaghetti::geometry::{RefineOptions, extract_coarse_to_fine};
-use spaghetti::model::InversionConfig;
 use spaghetti::model::train::TrainConfig;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -32,9 +29,6 @@ pub struct ExtractArgs {
     /// Points of the dense-evaluation sample that gives the plain dense rate.
     #[arg(long, default_value_t = 262_144)]
     dense_sample: usize,
-    /// Unseen shapes inverted together (0 skips the inversion timing).
-    #[arg(long, default_value_t = 4)]
-    invert: usize,
 }
 
 /// Dense evaluation rate (queries/s) on `count` grid-ordered points of the cube.
@@ -128,21 +122,5 @@ pub fn run(a: ExtractArgs) -> Result<()> {
         queries.len() as f64 / big_s
     );
 
-    if a.invert > 0 {
-        let samples = super::bench::prepared_chairs(7, 9000, a.invert, &PrepareOptions::default())?;
-        let names: Vec<String> = (0..a.invert).map(|i| format!("unseen_{i}")).collect();
-        let t = Instant::now();
-        let (_, result) = model.invert(&samples, &names, &InversionConfig::new(), |_| {
-            std::ops::ControlFlow::Continue(())
-        })?;
-        let s = t.elapsed().as_secs_f64();
-        println!(
-            "  inversion of {} unseen chairs in one batch: {s:.1} s, {:.2} s per shape (steps {} + {})",
-            a.invert,
-            s / a.invert as f64,
-            result.steps[0],
-            result.steps[1]
-        );
-    }
     Ok(())
 }

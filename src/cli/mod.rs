@@ -3,6 +3,7 @@
 
 mod bench;
 mod bench_extract;
+mod bench_invert;
 mod bench_jobs;
 mod bench_network;
 mod data;

@@ -140,12 +140,13 @@ pub struct InvertArgs {
     /// Seed of the point subsets.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Most steps of stage 1 (shape code on the GMM loss).
-    #[arg(long, default_value_t = 150)]
-    latent_steps: usize,
-    /// Most steps of stage 2 (part codes on occupancy).
-    #[arg(long, default_value_t = 300)]
-    part_steps: usize,
+    /// Most steps of stage 1 (shape code on occupancy and the GMM loss; default as
+    /// `InversionConfig`).
+    #[arg(long)]
+    latent_steps: Option<usize>,
+    /// Most steps of stage 2 (part codes on occupancy and the GMM loss).
+    #[arg(long)]
+    part_steps: Option<usize>,
 }
 
 /// Fits part sets to unseen meshes.
@@ -170,11 +171,12 @@ pub fn invert(a: InvertArgs) -> Result<()> {
                 .into_owned()
         })
         .collect();
+    let defaults = InversionConfig::new();
     let config = InversionConfig::new()
         .with_seed(a.seed)
-        .with_latent_steps(a.latent_steps)
-        .with_part_steps(a.part_steps);
-    let bar = ProgressBar::new((a.latent_steps + a.part_steps) as u64);
+        .with_latent_steps(a.latent_steps.unwrap_or(defaults.latent_steps))
+        .with_part_steps(a.part_steps.unwrap_or(defaults.part_steps));
+    let bar = ProgressBar::new((config.latent_steps + config.part_steps) as u64);
     bar.set_style(
         ProgressStyle::with_template("{bar:30} {pos}/{len} {elapsed} {msg}")
             .expect("valid template"),
@@ -184,7 +186,7 @@ pub fn invert(a: InvertArgs) -> Result<()> {
         let done = if p.stage == 1 {
             p.step
         } else {
-            a.latent_steps + p.step
+            config.latent_steps + p.step
         };
         bar.set_position(done as u64 + 1);
         bar.set_message(format!("stage {} loss {:.4}", p.stage, p.loss));

@@ -7,23 +7,24 @@ use crate::checkpoint::{CheckpointError, LatentDistribution, load_checkpoint};
 use crate::data::samples::ShapeSamples;
 use crate::geometry::{
     ExtractionStats, Gaussian, RefineOptions, SeededRng, TriMesh, extract_coarse_to_fine,
-    part_color,
+    mixture_log_likelihood, part_color,
 };
 use crate::model::train::TrainConfig;
 use crate::model::{
-    FastDecoder, FoldedShape, Inversion, InversionConfig, InversionProgress, Parts, Spaghetti,
-    invert,
+    BLOCK_ROWS, FastDecoder, FoldedShape, Inversion, InversionConfig, InversionProgress, Parts,
+    Spaghetti, invert,
 };
 use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
 use sha2::{Digest, Sha256};
+use std::collections::HashMap;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-/// Points per decoder call: large enough to amortise per-call overhead, small enough that a
-/// chunk's activations stay in cache-friendly sizes.
-pub(crate) const CHUNK: usize = 4096;
+/// Points per request chunk in the model worker's shared batches: a multiple of
+/// [`BLOCK_ROWS`], so a worker's answers equal direct calls bit for bit.
+pub(crate) const CHUNK: usize = 16 * BLOCK_ROWS;
 
 /// The bundled model's folder (a checkpoint committed with the sources).
 pub const BUNDLED_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/chairs-small");
@@ -245,7 +246,8 @@ impl ShapeModel {
         self.from_shape_codes(&codes, &names)
     }
 
-    /// Inverts prepared samples of unseen shapes (one batch), named by `names`, starting from
+    /// Inverts prepared samples of unseen shapes (one batch), named by `names`, each starting
+    /// from the training code that explains it best ([`InversionConfig::candidates`]) or from
     /// the mean of the fitted latent distribution.
     pub fn invert(
         &self,
@@ -262,9 +264,56 @@ impl ShapeModel {
                 self.trainable.get_or_init(|| ckpt.model)
             }
         };
-        let start: Vec<f32> = self.distribution.mean.iter().map(|&x| x as f32).collect();
-        let result = invert(network, &start, samples, config, &device, progress);
+        let starts = self.inversion_starts(samples, config);
+        let result = invert(network, &starts, samples, config, &device, progress);
         Ok((self.part_sets(&result.parts, names), result))
+    }
+
+    /// One starting shape code per sample (row-major): the training code whose Gaussians give
+    /// the sample's interior points the highest likelihood, among `c.candidates` such codes the
+    /// one whose decoded occupancy has the lowest cross-entropy on the sample's labelled
+    /// points; the latent distribution's mean without training codes or candidates.
+    fn inversion_starts(&self, samples: &[ShapeSamples], c: &InversionConfig) -> Vec<f32> {
+        let d = self.dim_z();
+        let count = self.latents.len() / d;
+        if c.candidates == 0 || count == 0 {
+            let mean: Vec<f32> = self.distribution.mean.iter().map(|&x| x as f32).collect();
+            return samples.iter().flat_map(|_| mean.iter().copied()).collect();
+        }
+        let names: Vec<String> = (0..count).map(|t| format!("training-{t}")).collect();
+        let sets = self.from_shape_codes(&self.latents, &names);
+        let gaussians: Vec<Vec<Gaussian>> = sets
+            .iter()
+            .map(|s| s.parts.iter().map(|p| p.gaussian).collect())
+            .collect();
+        let mut prepared: HashMap<usize, PreparedShape> = HashMap::new();
+        let mut starts = Vec::with_capacity(samples.len() * d);
+        for s in samples {
+            let interior = evenly_spaced(&s.interior, c.interior_points);
+            let mut ranked: Vec<(f64, usize)> = gaussians
+                .par_iter()
+                .enumerate()
+                .map(|(t, g)| (-mixture_log_likelihood(g, &interior), t))
+                .collect();
+            ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let points = evenly_spaced(&s.points, c.occupancy_points);
+            let labels = evenly_spaced(&s.labels, c.occupancy_points);
+            let best = ranked
+                .iter()
+                .take(c.candidates)
+                .map(|&(_, t)| {
+                    let shape = prepared.entry(t).or_insert_with(|| {
+                        self.prepare(&sets[t])
+                            .expect("a training part set of this model")
+                    });
+                    let logits = self.occupancy(shape, &points);
+                    (mean_cross_entropy(&logits, &labels), t)
+                })
+                .min_by(|a, b| a.0.total_cmp(&b.0))
+                .map_or(ranked[0].1, |(_, t)| t);
+            starts.extend_from_slice(&self.latents[best * d..(best + 1) * d]);
+        }
+        starts
     }
 
     fn part_sets(&self, parts: &Parts, names: &[String]) -> Vec<PartSet> {
@@ -376,8 +425,8 @@ impl ShapeModel {
     /// Occupancy logits (inside where positive) at `points`.
     pub fn occupancy(&self, shape: &PreparedShape, points: &[[f32; 3]]) -> Vec<f32> {
         points
-            .par_chunks(CHUNK)
-            .map(|chunk| self.fast.forward(&shape.folded, chunk, false).logits)
+            .par_chunks(BLOCK_ROWS)
+            .map(|chunk| self.fast.forward(&shape.folded, chunk))
             .collect::<Vec<_>>()
             .concat()
     }
@@ -386,10 +435,10 @@ impl ShapeModel {
     pub fn dominant_parts(&self, shape: &PreparedShape, points: &[[f32; 3]]) -> Vec<u16> {
         let m = shape.parts;
         points
-            .par_chunks(CHUNK)
+            .par_chunks(BLOCK_ROWS)
             .map(|chunk| {
-                let out = self.fast.forward(&shape.folded, chunk, true);
-                out.attention
+                self.fast
+                    .attention(&shape.folded, chunk)
                     .chunks_exact(m)
                     .map(|row| {
                         (0..m)
@@ -455,4 +504,25 @@ impl PreparedShape {
 
 fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().try_into_vec::<f32>().expect("f32 tensor")
+}
+
+/// At most `n` items of `items`, evenly spaced (all of them when there are fewer).
+fn evenly_spaced<T: Copy>(items: &[T], n: usize) -> Vec<T> {
+    if items.len() <= n {
+        return items.to_vec();
+    }
+    (0..n).map(|i| items[i * items.len() / n]).collect()
+}
+
+/// Mean binary cross-entropy of occupancy `logits` against 0/1 `labels`.
+fn mean_cross_entropy(logits: &[f32], labels: &[u8]) -> f64 {
+    let sum: f64 = logits
+        .iter()
+        .zip(labels)
+        .map(|(&x, &y)| {
+            let x = f64::from(x);
+            x.max(0.0) - x * f64::from(y) + (-x.abs()).exp().ln_1p()
+        })
+        .sum();
+    sum / logits.len().max(1) as f64
 }

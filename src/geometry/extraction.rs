@@ -29,15 +29,18 @@ pub struct RefineOptions {
     /// also followed across cell faces at every level, so 0 already closes every surface piece
     /// that the coarser level saw).
     pub margin: u32,
-    /// Cells with a corner value within this distance of the level are split even when the
-    /// surface does not cross them, so surface that appears only at finer levels (a small
-    /// piece between coarse samples) is still found; 0 splits crossing cells only.
+    /// Cells of the coarse grid with a corner value within this distance of the level are
+    /// split even when the surface does not cross them, so surface that appears only at finer
+    /// levels (a small piece between coarse samples) is still found; 0 splits crossing cells
+    /// only. The band halves with every doubling, as the cells do: near the surface the value
+    /// changes about in proportion to the distance, so what can hide between samples shrinks
+    /// with their spacing.
     pub band: f32,
 }
 
 impl Default for RefineOptions {
-    /// 256^3 cells over `[-1, 1]^3`, refined from 32^3 without margin, splitting cells within
-    /// 1 of level 0 (occupancy logits).
+    /// 256^3 cells over `[-1, 1]^3`, refined from 32^3 without margin, splitting coarse cells
+    /// within 1 of level 0 (occupancy logits), finer ones within half of the coarser band.
     fn default() -> Self {
         Self {
             coarse: 32,
@@ -255,16 +258,18 @@ pub fn extract_coarse_to_fine(
         })
         .collect();
     let mut surface = samples.follow_surface(cells.clone(), step, n);
+    let mut band = options.band;
     for _ in 0..doublings {
         let mut split = surface.clone();
-        if options.band > 0.0 {
+        if band > 0.0 {
             split.extend(
                 cells
                     .iter()
                     .copied()
-                    .filter(|&c| samples.near(c, step, options.band)),
+                    .filter(|&c| samples.near(c, step, band)),
             );
         }
+        band /= 2.0;
         let active = dilate(&split, step, n, options.margin);
         step /= 2;
         cells = active

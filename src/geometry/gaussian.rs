@@ -136,6 +136,52 @@ impl Gaussian {
     }
 }
 
+/// Mean log-likelihood of `points` under the mixture of `gaussians` with weights
+/// `softmax(phi)`; negative infinity for an empty mixture.
+pub fn mixture_log_likelihood(gaussians: &[Gaussian], points: &[[f32; 3]]) -> f64 {
+    if gaussians.is_empty() {
+        return f64::NEG_INFINITY;
+    }
+    let max_phi = gaussians
+        .iter()
+        .map(|g| g.phi)
+        .fold(f32::NEG_INFINITY, f32::max);
+    let log_total = max_phi
+        + gaussians
+            .iter()
+            .map(|g| (g.phi - max_phi).exp())
+            .sum::<f32>()
+            .ln();
+    // Per component: centre, axes, inverse variances and every constant of its log term.
+    let terms: Vec<(Vec3, [Vec3; 3], Vec3, f32)> = gaussians
+        .iter()
+        .map(|g| {
+            let log_det: f32 = g.lambda.iter().map(|l| l.ln()).sum();
+            let constant = g.phi - log_total - 0.5 * (log_det + 3.0 * std::f32::consts::TAU.ln());
+            (
+                Vec3::from(g.mu),
+                g.axes.map(Vec3::from),
+                Vec3::from(g.lambda).recip(),
+                constant,
+            )
+        })
+        .collect();
+    let mut logs = vec![0.0f32; terms.len()];
+    let sum: f64 = points
+        .iter()
+        .map(|&x| {
+            for (log, (mu, axes, inverse, constant)) in logs.iter_mut().zip(&terms) {
+                let d = Vec3::from(x) - *mu;
+                let local = Vec3::new(axes[0].dot(d), axes[1].dot(d), axes[2].dot(d));
+                *log = constant - 0.5 * (local * local).dot(*inverse);
+            }
+            let max = logs.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            f64::from(max + logs.iter().map(|l| (l - max).exp()).sum::<f32>().ln())
+        })
+        .sum();
+    sum / points.len().max(1) as f64
+}
+
 /// Eigen-decomposition of a symmetric 3x3 matrix by cyclic Jacobi rotations: eigenvalues and
 /// unit eigenvectors (`vectors[k]` belongs to `values[k]`).
 pub fn symmetric_eigen(m: [[f32; 3]; 3]) -> ([f32; 3], [[f32; 3]; 3]) {
@@ -232,6 +278,37 @@ mod tests {
             }
         }
         assert!((total - 1.0).abs() < 0.01, "integral {total}");
+    }
+
+    #[test]
+    fn mixture_log_likelihood_weighs_components_by_softmax_phi() {
+        let a = sample();
+        let b = Gaussian {
+            mu: [0.5, 0.5, 0.5],
+            ..sample()
+        };
+        let points = [[0.1, -0.2, 0.3], [0.4, 0.6, 0.5], [0.0, 0.0, 0.0]];
+        let alone: f64 = points
+            .iter()
+            .map(|&x| f64::from(a.log_density(x)))
+            .sum::<f64>()
+            / 3.0;
+        // Two copies of one Gaussian are that Gaussian; a far-down-weighted twin changes nothing.
+        assert!((mixture_log_likelihood(&[a, a], &points) - alone).abs() < 1e-5);
+        let faint = Gaussian { phi: -40.0, ..b };
+        assert!((mixture_log_likelihood(&[a, faint], &points) - alone).abs() < 1e-5);
+        // Equal weights: log(0.5 p_a + 0.5 p_b), point by point.
+        let mixed: f64 = points
+            .iter()
+            .map(|&x| {
+                let p = 0.5 * f64::from(a.log_density(x)).exp()
+                    + 0.5 * f64::from(b.log_density(x)).exp();
+                p.ln()
+            })
+            .sum::<f64>()
+            / 3.0;
+        assert!((mixture_log_likelihood(&[a, b], &points) - mixed).abs() < 1e-4);
+        assert_eq!(mixture_log_likelihood(&[], &points), f64::NEG_INFINITY);
     }
 
     #[test]

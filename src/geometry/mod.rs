@@ -12,7 +12,7 @@ pub mod sampling;
 pub mod winding;
 
 pub use extraction::{ExtractionStats, RefineOptions, extract_coarse_to_fine};
-pub use gaussian::Gaussian;
+pub use gaussian::{Gaussian, mixture_log_likelihood};
 pub use marching_cubes::{GridSpec, extract_cells, marching_cubes};
 pub use mesh::{MeshError, Normalization, TriMesh, part_color};
 pub use rng::SeededRng;

@@ -111,15 +111,21 @@ impl Backward<Flex, 2> for FusedDecoderBackward {
         let [node_contextual, node_params] = ops.parents;
         let dlogits = floats(grads.consume::<Flex>(&ops.node));
         let state = ops.state;
-        let g = fused_decoder::backward(&state.call.layout, &state.inputs, &state.saved, &dlogits);
+        let g = fused_decoder::backward(
+            &state.call.layout,
+            &state.inputs,
+            &state.saved,
+            &dlogits,
+            node_params.is_some(),
+        );
         let call = &state.call;
         if let Some(node) = node_contextual {
             let shape = [call.shapes, call.parts, call.layout.dim_h];
             grads.register::<Flex>(node.id, tensor(g.contextual, &shape));
         }
-        if let Some(node) = node_params {
-            let len = g.params.len();
-            grads.register::<Flex>(node.id, tensor(g.params, &[len]));
+        if let (Some(node), Some(params)) = (node_params, g.params) {
+            let len = params.len();
+            grads.register::<Flex>(node.id, tensor(params, &[len]));
         }
     }
 }
@@ -248,6 +254,7 @@ mod tests {
     use super::*;
     use crate::model::config::tiny_for_tests as config;
     use crate::model::network::{keep_bias, mask_bias};
+    use burn::module::Module;
     use burn::tensor::Distribution;
     use burn::tensor::Gradients as TensorGradients;
 
@@ -342,5 +349,31 @@ mod tests {
                 assert!(error < 1e-3, "parameter {i}: {error:e}, skip {skip:?}");
             }
         }
+    }
+
+    #[test]
+    fn frozen_decoder_gives_the_same_code_gradients_without_parameter_gradients() {
+        let c = config(None);
+        let device = Device::flex().autodiff();
+        device.seed(9);
+        let decoder = OccupancyDecoder::new(&c, &device);
+        let (b, n, m) = (2, 200, c.parts);
+        let contextual =
+            Tensor::<3>::random([b, m, c.dim_h], Distribution::Normal(0.0, 1.0), &device);
+        let points = Tensor::<3>::random([b, n, 3], Distribution::Uniform(-1.0, 1.0), &device);
+        let run = |decoder: &OccupancyDecoder| {
+            let ctx = contextual.clone().detach().require_grad();
+            let grads = decoder
+                .forward_fused(points.clone(), ctx.clone(), None)
+                .sum()
+                .backward();
+            let dctx = values(ctx.grad(&grads).expect("contextual gradient"));
+            let has_weight_gradient = decoder.head[0].weight.val().grad(&grads).is_some();
+            (dctx, has_weight_gradient)
+        };
+        let (full, trained) = run(&decoder);
+        let (frozen, tracked) = run(&decoder.clone().no_grad());
+        assert!(trained && !tracked);
+        assert_eq!(full, frozen);
     }
 }

@@ -10,7 +10,7 @@
 //! layer norms, the sine encoding and the per-head softmax run fused over each row.
 
 use super::kernels::{
-    add_rows, fast_sin, join_columns, matmul, relu_in_place, row_statistics, softmax_in_place,
+    add_rows, fast_sin, fast_softmax_in_place, join_columns, matmul, relu_in_place, row_statistics,
 };
 use super::layers::OccupancyDecoder;
 use burn::module::Param;
@@ -26,7 +26,9 @@ fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
 
 /// Rows evaluated together through all layers (measured: 256 keeps a block's activations in
 /// the L2 cache on the development machine; 4096 was 1.4x slower at the paper's sizes).
-const BLOCK_ROWS: usize = 256;
+/// Callers that spread points over threads split them at multiples of it, so a point's value
+/// never depends on how a batch was split.
+pub const BLOCK_ROWS: usize = 256;
 
 /// A linear layer `y = x W + b` with `W` row-major `[input, output]`.
 #[derive(Clone, Debug)]
@@ -130,14 +132,14 @@ pub struct FoldedShape {
     group_weight: Vec<f32>,
 }
 
-/// Per-row results of [`FastDecoder::forward`].
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct FastOutput {
-    /// Occupancy logits, one per point.
-    pub logits: Vec<f32>,
-    /// Attention per part summed over layers and heads, row-major `[points, m]` (empty unless
-    /// asked for).
-    pub attention: Vec<f32>,
+/// What a pass of [`FastDecoder`] computes per point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Output {
+    /// The occupancy logit.
+    Logit,
+    /// The attention each part receives, summed over layers and heads; the pass stops after
+    /// the last layer's attention.
+    Attention,
 }
 
 impl OccupancyDecoder {
@@ -230,24 +232,26 @@ impl FastDecoder {
         }
     }
 
-    /// Logits (and, with `attention`, per-part attention totals) for `points`, in blocks of
-    /// [`BLOCK_ROWS`] rows so each block's activations stay in cache through all layers.
-    pub fn forward(&self, shape: &FoldedShape, points: &[[f32; 3]], attention: bool) -> FastOutput {
-        let mut out = FastOutput::default();
-        for block in points.chunks(BLOCK_ROWS) {
-            let part = self.forward_block(shape, block, attention);
-            out.logits.extend(part.logits);
-            out.attention.extend(part.attention);
-        }
-        out
+    /// Occupancy logits for `points`, in blocks of [`BLOCK_ROWS`] rows so each block's
+    /// activations stay in cache through all layers.
+    pub fn forward(&self, shape: &FoldedShape, points: &[[f32; 3]]) -> Vec<f32> {
+        self.blocks(shape, points, Output::Logit)
     }
 
-    fn forward_block(
-        &self,
-        shape: &FoldedShape,
-        points: &[[f32; 3]],
-        attention: bool,
-    ) -> FastOutput {
+    /// The attention each part receives at `points`, summed over layers and heads, row-major
+    /// `[points, parts]`; skips the last feed-forward layer and the head.
+    pub fn attention(&self, shape: &FoldedShape, points: &[[f32; 3]]) -> Vec<f32> {
+        self.blocks(shape, points, Output::Attention)
+    }
+
+    fn blocks(&self, shape: &FoldedShape, points: &[[f32; 3]], output: Output) -> Vec<f32> {
+        points
+            .chunks(BLOCK_ROWS)
+            .flat_map(|block| self.forward_block(shape, block, output))
+            .collect()
+    }
+
+    fn forward_block(&self, shape: &FoldedShape, points: &[[f32; 3]], output: Output) -> Vec<f32> {
         let n = points.len();
         let d = self.d;
         let m = shape.parts;
@@ -268,17 +272,19 @@ impl FastDecoder {
         }
         let mut x = pe.clone();
         let (mut t, mut s, mut h) = (Vec::new(), vec![0.0f32; n * gm], Vec::new());
+        let attention = output == Output::Attention;
         let mut totals = if attention {
             vec![0.0f32; n * m]
         } else {
             Vec::new()
         };
-        for (block, folded) in self.blocks.iter().zip(&shape.layers) {
+        let last_layer = self.blocks.len() - 1;
+        for (l, (block, folded)) in self.blocks.iter().zip(&shape.layers).enumerate() {
             block.norm_attn.forward(&x, &mut t);
             matmul(&mut s, &t, &folded.scores, n, d, gm, false);
             for (r, row) in s.chunks_exact_mut(gm).enumerate() {
                 for (g, group) in row.chunks_exact_mut(m).enumerate() {
-                    softmax_in_place(group);
+                    fast_softmax_in_place(group);
                     if attention {
                         let w = shape.group_weight[g];
                         for (a, &v) in totals[r * m..(r + 1) * m].iter_mut().zip(group.iter()) {
@@ -286,6 +292,9 @@ impl FastDecoder {
                         }
                     }
                 }
+            }
+            if attention && l == last_layer {
+                return totals;
             }
             if let Some(bias) = &block.out.bias {
                 add_rows(&mut x, bias);
@@ -325,10 +334,7 @@ impl FastDecoder {
             }
             std::mem::swap(&mut current, &mut next);
         }
-        FastOutput {
-            logits: current,
-            attention: totals,
-        }
+        current
     }
 }
 
@@ -375,7 +381,8 @@ mod tests {
                 .collect();
             let reference = decoder.forward_blend(points, &sources);
             let folded = fast.fold(&[(&flat[0], 0.3), (&flat[1], 0.7)]);
-            let out = fast.forward(&folded, &p, true);
+            let out_logits = fast.forward(&folded, &p);
+            let out_attention = fast.attention(&folded, &p);
             let close = |a: Vec<f32>, b: &[f32]| {
                 a.iter()
                     .zip(b)
@@ -388,9 +395,9 @@ mod tests {
                 .into_data()
                 .try_into_vec::<f32>()
                 .unwrap();
-            assert!(close(logits, &out.logits) < 1e-4, "logits, skip {skip:?}");
+            assert!(close(logits, &out_logits) < 1e-4, "logits, skip {skip:?}");
             assert!(
-                close(attention, &out.attention) < 1e-4,
+                close(attention, &out_attention) < 1e-4,
                 "attention, skip {skip:?}"
             );
         }

@@ -246,8 +246,8 @@ pub struct SavedForward {
 /// Gradients of the decoder's differentiable inputs.
 #[derive(Clone, Debug)]
 pub struct DecoderGradients {
-    /// Of the flat parameters.
-    pub params: Vec<f32>,
+    /// Of the flat parameters, when asked for.
+    pub params: Option<Vec<f32>>,
     /// Of the contextual part codes `[shapes, parts, dim_h]`.
     pub contextual: Vec<f32>,
 }
@@ -283,11 +283,10 @@ fn layer_norm_backward(
     xh: &[f32],
     rstd: &[f32],
     gamma: &[f32],
-    grad_gamma_beta: (&mut [f32], &mut [f32]),
+    mut grad_gamma_beta: Option<(&mut [f32], &mut [f32])>,
     dx: &mut [f32],
 ) {
     let d = gamma.len();
-    let (dgamma, dbeta) = grad_gamma_beta;
     let mut g = vec![0.0f32; d];
     for (((du, xh), &r), dx) in du
         .chunks_exact(d)
@@ -295,15 +294,17 @@ fn layer_norm_backward(
         .zip(rstd)
         .zip(dx.chunks_exact_mut(d))
     {
-        for ((((dg, db), g), &du), (&xh, &gamma)) in dgamma
-            .iter_mut()
-            .zip(dbeta.iter_mut())
-            .zip(g.iter_mut())
-            .zip(du)
-            .zip(xh.iter().zip(gamma))
-        {
-            *dg += du * xh;
-            *db += du;
+        if let Some((dgamma, dbeta)) = grad_gamma_beta.as_mut() {
+            for ((dg, db), (&du, &xh)) in dgamma
+                .iter_mut()
+                .zip(dbeta.iter_mut())
+                .zip(du.iter().zip(xh))
+            {
+                *dg += du * xh;
+                *db += du;
+            }
+        }
+        for ((g, &du), &gamma) in g.iter_mut().zip(du).zip(gamma) {
             *g = du * gamma;
         }
         let mean_g = lane_sum(&g, |v| v) / d as f32;
@@ -574,16 +575,19 @@ fn forward_chunk(
     (current, saved)
 }
 
-/// Gradient sums of one worker: the flat parameters and, per shape and layer, `dA` then `dC`.
+/// Gradient sums of one worker: the flat parameters (when asked for) and, per shape and layer,
+/// `dA` then `dC`.
 struct Accumulator {
-    params: Vec<f32>,
+    params: Option<Vec<f32>>,
     folded: Vec<f32>,
 }
 
 impl Accumulator {
     fn add(mut self, other: Self) -> Self {
-        for (a, b) in self.params.iter_mut().zip(&other.params) {
-            *a += b;
+        if let (Some(mine), Some(theirs)) = (self.params.as_mut(), &other.params) {
+            for (a, b) in mine.iter_mut().zip(theirs) {
+                *a += b;
+            }
         }
         for (a, b) in self.folded.iter_mut().zip(&other.folded) {
             *a += b;
@@ -592,20 +596,22 @@ impl Accumulator {
     }
 }
 
-/// Backward pass: gradients of the parameters and of the contextual codes for `dlogits`
-/// `[shapes, points]`.
+/// Backward pass: gradients of the contextual codes and, with `parameters`, of the parameters
+/// for `dlogits` `[shapes, points]`. Without `parameters` (a frozen network, as in inversion)
+/// the weight-gradient products are skipped, about a third of the work.
 pub fn backward(
     layout: &DecoderLayout,
     inputs: &DecoderInputs,
     saved: &SavedForward,
     dlogits: &[f32],
+    parameters: bool,
 ) -> DecoderGradients {
     let off = layout.offsets();
     let hm = layout.heads * inputs.parts;
     let per_layer = 2 * layout.d * hm;
     let folded_len = inputs.shapes * layout.layers * per_layer;
     let zero = || Accumulator {
-        params: vec![0.0; off.total],
+        params: parameters.then(|| vec![0.0; off.total]),
         folded: vec![0.0; folded_len],
     };
     let workers = rayon::current_num_threads().max(1);
@@ -656,14 +662,16 @@ fn backward_chunk(
     let mut dinput = vec![0.0f32; n * 2 * d];
     for (i, h) in off.head.iter().enumerate().rev() {
         let input = &chunk.head_inputs[i];
-        gemm(
-            MatMut::new(&mut acc.params[h.weight..], h.input, h.output),
-            MatRef::new(input, n, h.input).t(),
-            MatRef::new(&grad, n, h.output),
-            true,
-            1.0,
-        );
-        add_column_sums(&mut acc.params[h.bias..h.bias + h.output], &grad, h.output);
+        if let Some(params) = acc.params.as_mut() {
+            gemm(
+                MatMut::new(&mut params[h.weight..], h.input, h.output),
+                MatRef::new(input, n, h.input).t(),
+                MatRef::new(&grad, n, h.output),
+                true,
+                1.0,
+            );
+            add_column_sums(&mut params[h.bias..h.bias + h.output], &grad, h.output);
+        }
         let mut din = vec![0.0f32; n * h.input];
         gemm(
             MatMut::new(&mut din, n, h.input),
@@ -720,14 +728,16 @@ fn backward_chunk(
     for (l, b) in off.blocks.iter().enumerate().rev() {
         let s = &chunk.blocks[l];
         // Feed-forward: x3 = x2 + relu(LN(x2) W1 + b1) W2 + b2.
-        add_column_sums(&mut acc.params[b.ffn_out_bias..b.ffn_out_bias + d], &dx, d);
-        gemm(
-            MatMut::new(&mut acc.params[b.ffn_out..], f, d),
-            MatRef::new(&s.hidden, n, f).t(),
-            MatRef::new(&dx, n, d),
-            true,
-            1.0,
-        );
+        if let Some(params) = acc.params.as_mut() {
+            add_column_sums(&mut params[b.ffn_out_bias..b.ffn_out_bias + d], &dx, d);
+            gemm(
+                MatMut::new(&mut params[b.ffn_out..], f, d),
+                MatRef::new(&s.hidden, n, f).t(),
+                MatRef::new(&dx, n, d),
+                true,
+                1.0,
+            );
+        }
         gemm(
             MatMut::new(&mut dh, n, f),
             MatRef::new(&dx, n, d),
@@ -736,20 +746,22 @@ fn backward_chunk(
             1.0,
         );
         relu_gradient(&mut dh, &s.hidden);
-        add_column_sums(&mut acc.params[b.ffn_in_bias..b.ffn_in_bias + f], &dh, f);
-        affine(
-            &s.norm_ffn,
-            &p[b.norm_ffn_gamma..b.norm_ffn_gamma + d],
-            &p[b.norm_ffn_beta..b.norm_ffn_beta + d],
-            &mut u,
-        );
-        gemm(
-            MatMut::new(&mut acc.params[b.ffn_in..], d, f),
-            MatRef::new(&u, n, d).t(),
-            MatRef::new(&dh, n, f),
-            true,
-            1.0,
-        );
+        if let Some(params) = acc.params.as_mut() {
+            add_column_sums(&mut params[b.ffn_in_bias..b.ffn_in_bias + f], &dh, f);
+            affine(
+                &s.norm_ffn,
+                &p[b.norm_ffn_gamma..b.norm_ffn_gamma + d],
+                &p[b.norm_ffn_beta..b.norm_ffn_beta + d],
+                &mut u,
+            );
+            gemm(
+                MatMut::new(&mut params[b.ffn_in..], d, f),
+                MatRef::new(&u, n, d).t(),
+                MatRef::new(&dh, n, f),
+                true,
+                1.0,
+            );
+        }
         gemm(
             MatMut::new(&mut du, n, d),
             MatRef::new(&dh, n, f),
@@ -757,23 +769,25 @@ fn backward_chunk(
             false,
             1.0,
         );
-        {
-            let (head, tail) = acc.params.split_at_mut(b.norm_ffn_beta);
-            layer_norm_backward(
-                &du,
-                &s.norm_ffn,
-                &s.rstd_ffn,
-                &p[b.norm_ffn_gamma..b.norm_ffn_gamma + d],
+        layer_norm_backward(
+            &du,
+            &s.norm_ffn,
+            &s.rstd_ffn,
+            &p[b.norm_ffn_gamma..b.norm_ffn_gamma + d],
+            acc.params.as_mut().map(|params| {
+                let (head, tail) = params.split_at_mut(b.norm_ffn_beta);
                 (
                     &mut head[b.norm_ffn_gamma..b.norm_ffn_gamma + d],
                     &mut tail[..d],
-                ),
-                &mut dx,
-            );
-        }
+                )
+            }),
+            &mut dx,
+        );
 
         // Attention: x2 = x + softmax(LN(x) A + bias) C + b_o.
-        add_column_sums(&mut acc.params[b.out_bias..b.out_bias + d], &dx, d);
+        if let Some(params) = acc.params.as_mut() {
+            add_column_sums(&mut params[b.out_bias..b.out_bias + d], &dx, d);
+        }
         let base = (task.shape * layout.layers + l) * 2 * d * hm;
         let (da, dc) = acc.folded[base..base + 2 * d * hm].split_at_mut(d * hm);
         gemm(
@@ -816,21 +830,26 @@ fn backward_chunk(
             false,
             1.0,
         );
-        let (head, tail) = acc.params.split_at_mut(b.norm_attn_beta);
         layer_norm_backward(
             &du,
             &s.norm_attn,
             &s.rstd_attn,
             &p[b.norm_attn_gamma..b.norm_attn_gamma + d],
-            (
-                &mut head[b.norm_attn_gamma..b.norm_attn_gamma + d],
-                &mut tail[..d],
-            ),
+            acc.params.as_mut().map(|params| {
+                let (head, tail) = params.split_at_mut(b.norm_attn_beta);
+                (
+                    &mut head[b.norm_attn_gamma..b.norm_attn_gamma + d],
+                    &mut tail[..d],
+                )
+            }),
             &mut dx,
         );
     }
 
-    // Encoding: pe = [p, sin(f z)], z = p W_e + b_e.
+    // Encoding: pe = [p, sin(f z)], z = p W_e + b_e; only its weights need this.
+    let Some(params) = acc.params.as_mut() else {
+        return;
+    };
     for (a, b) in dpe.iter_mut().zip(&dx) {
         *a += b;
     }
@@ -844,14 +863,14 @@ fn backward_chunk(
         }
     }
     gemm(
-        MatMut::new(&mut acc.params[off.encoding..], 3, w),
+        MatMut::new(&mut params[off.encoding..], 3, w),
         MatRef::new(pts, n, 3).t(),
         MatRef::new(&dz, n, w),
         true,
         1.0,
     );
     add_column_sums(
-        &mut acc.params[off.encoding_bias..off.encoding_bias + w],
+        &mut params[off.encoding_bias..off.encoding_bias + w],
         &dz,
         w,
     );
@@ -891,26 +910,28 @@ fn unfold(
             for h in 0..heads {
                 let da_h = MatRef::new(da, d, hm).columns(h * m, m);
                 let dc_h = MatRef::new(&dc[h * m * d..(h + 1) * m * d], m, d);
-                gemm(
-                    MatMut::columns(&mut acc.params[b.query..b.query + d * d], d, d, h * dh, dh),
-                    da_h,
-                    keys.columns(h * dh, dh),
-                    true,
-                    scale,
-                );
+                if let Some(params) = acc.params.as_mut() {
+                    gemm(
+                        MatMut::columns(&mut params[b.query..b.query + d * d], d, d, h * dh, dh),
+                        da_h,
+                        keys.columns(h * dh, dh),
+                        true,
+                        scale,
+                    );
+                    gemm(
+                        MatMut::new(&mut params[b.out + h * dh * d..], dh, d),
+                        values.columns(h * dh, dh).t(),
+                        dc_h,
+                        true,
+                        1.0,
+                    );
+                }
                 gemm(
                     MatMut::columns(&mut dkeys, m, d, h * dh, dh),
                     da_h.t(),
                     wq.columns(h * dh, dh),
                     false,
                     scale,
-                );
-                gemm(
-                    MatMut::new(&mut acc.params[b.out + h * dh * d..], dh, d),
-                    values.columns(h * dh, dh).t(),
-                    dc_h,
-                    true,
-                    1.0,
                 );
                 gemm(
                     MatMut::columns(&mut dvalues, m, d, h * dh, dh),
@@ -921,13 +942,15 @@ fn unfold(
                 );
             }
             for (weight, grad) in [(b.key, &dkeys), (b.value, &dvalues)] {
-                gemm(
-                    MatMut::new(&mut acc.params[weight..], dim_h, d),
-                    ctx.t(),
-                    MatRef::new(grad, m, d),
-                    true,
-                    1.0,
-                );
+                if let Some(params) = acc.params.as_mut() {
+                    gemm(
+                        MatMut::new(&mut params[weight..], dim_h, d),
+                        ctx.t(),
+                        MatRef::new(grad, m, d),
+                        true,
+                        1.0,
+                    );
+                }
                 gemm(
                     MatMut::new(dctx, m, dim_h),
                     MatRef::new(grad, m, d),

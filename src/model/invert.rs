@@ -21,13 +21,13 @@ use std::ops::ControlFlow;
 #[derive(Config, Debug)]
 pub struct InversionConfig {
     /// Most steps of stage 1 (shape codes on the GMM loss).
-    #[config(default = 150)]
+    #[config(default = 100)]
     pub latent_steps: usize,
     /// Most steps of stage 2 (part tokens on occupancy and GMM).
-    #[config(default = 300)]
+    #[config(default = 200)]
     pub part_steps: usize,
     /// Peak learning rate of stage 1.
-    #[config(default = 1e-2)]
+    #[config(default = 3e-3)]
     pub latent_lr: f64,
     /// Peak learning rate of stage 2.
     #[config(default = 1e-2)]
@@ -35,8 +35,12 @@ pub struct InversionConfig {
     /// Linear warm-up steps of each stage.
     #[config(default = 10)]
     pub warmup: usize,
+    /// After the warm-up the learning rate follows a cosine from its peak down to this
+    /// fraction of it at the stage's last step.
+    #[config(default = 0.05)]
+    pub final_lr_fraction: f64,
     /// Occupancy points per shape and step.
-    #[config(default = 2000)]
+    #[config(default = 1000)]
     pub occupancy_points: usize,
     /// Interior points per shape and step.
     #[config(default = 1000)]
@@ -64,6 +68,12 @@ pub struct InversionConfig {
     /// Seed of the point subsets drawn each step.
     #[config(default = 0)]
     pub seed: u64,
+    /// Training shape codes considered as each shape's starting point (those whose Gaussians
+    /// explain its interior points best; the one whose occupancy fits best is taken); 0 starts
+    /// every shape from the mean of the latent distribution. Used by the caller that holds the
+    /// latent table (`edit::ShapeModel::invert`).
+    #[config(default = 4)]
+    pub candidates: usize,
 }
 
 /// Progress of a running inversion.
@@ -134,11 +144,16 @@ impl Plateau {
     }
 }
 
-fn warmup(step: usize, warmup: usize) -> f64 {
-    ((step + 1) as f64 / warmup.max(1) as f64).min(1.0)
+/// The learning-rate factor of `step` of a stage of `steps`: a linear warm-up, then a cosine
+/// down to `c.final_lr_fraction`.
+fn schedule(step: usize, steps: usize, c: &InversionConfig) -> f64 {
+    let warm = ((step + 1) as f64 / c.warmup.max(1) as f64).min(1.0);
+    let t = step as f64 / steps.max(1) as f64;
+    let f = c.final_lr_fraction;
+    warm * (f + (1.0 - f) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos()))
 }
 
-/// One stage: Adam on `vars` with a linear warm-up, reporting every step, until `steps` or a
+/// One stage: Adam on `vars` with a warm-up and cosine decay ([`schedule`]), reporting every step, until `steps` or a
 /// plateau after `min_steps`. Returns the variables, the steps taken and the smoothed loss.
 fn optimise<M: Module>(
     mut vars: M,
@@ -156,7 +171,7 @@ fn optimise<M: Module>(
         let l = loss(&vars);
         let value = l.clone().into_scalar::<f32>();
         let grads = GradientsParams::from_grads(l.backward(), &vars);
-        vars = optimizer.step(lr * warmup(step, c.warmup), vars, grads);
+        vars = optimizer.step(lr * schedule(step, steps, c), vars, grads);
         taken = step + 1;
         let flow = progress(InversionProgress {
             stage,
@@ -174,13 +189,14 @@ fn optimise<M: Module>(
     (vars, taken, plateau.smoothed.unwrap_or(f64::NAN) as f32)
 }
 
-/// Inverts `shapes` (their prepared samples) starting from the shape code `start` (`[dim_z]`,
-/// e.g. the mean of the fitted latent distribution). `device` must have autodiff; `model` is
+/// Inverts `shapes` (their prepared samples) starting from the shape codes `starts` (one row of
+/// `dim_z` per shape, row-major: e.g. the mean of the fitted latent distribution, or a nearby
+/// training code). `device` must have autodiff; `model` is
 /// frozen. `progress` is called after every step; when it breaks, the current stage ends and
 /// the next stops after its first step (callers that cancel discard the result).
 pub fn invert(
     model: &Spaghetti,
-    start: &[f32],
+    starts: &[f32],
     shapes: &[ShapeSamples],
     c: &InversionConfig,
     device: &Device,
@@ -190,10 +206,10 @@ pub fn invert(
     let b = shapes.len();
     let all: Vec<usize> = (0..b).collect();
     let mut rng = SeededRng::new(c.seed ^ 0x1a7e);
-    let z0: Vec<f32> = (0..b).flat_map(|_| start.iter().copied()).collect();
+    assert_eq!(starts.len() % b.max(1), 0, "one start code per shape");
     let codes = ShapeCodes {
         value: Param::from_tensor(Tensor::from_data(
-            TensorData::new(z0, [b, start.len()]),
+            TensorData::new(starts.to_vec(), [b, starts.len() / b.max(1)]),
             device,
         )),
     };

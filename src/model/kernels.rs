@@ -226,7 +226,7 @@ pub fn lane_sum(row: &[f32], f: impl Fn(f32) -> f32) -> f32 {
 pub fn fast_sin(x: f32) -> f32 {
     const PI_HI: f32 = 3.140625;
     const PI_LO: f32 = 9.676_536e-4;
-    let k = (x * std::f32::consts::FRAC_1_PI).round();
+    let k = round_half_away(x * std::f32::consts::FRAC_1_PI);
     let r = (x - k * PI_HI) - k * PI_LO;
     let r2 = r * r;
     let p = r
@@ -237,6 +237,37 @@ pub fn fast_sin(x: f32) -> f32 {
     // (-1)^k without a branch: flip the sign bit when k is odd.
     let odd = (k as i32 & 1) as u32;
     f32::from_bits(p.to_bits() ^ (odd << 31))
+}
+
+/// `f32::round` (ties away from zero) for `|x| < 2^22` in plain arithmetic, so loops over it
+/// vectorise (`f32::round` is a library call on x86-64): adding and removing `1.5 * 2^23`
+/// rounds to the nearest integer with ties to even, and ties rounded down are moved up.
+/// Exactly `f32::round` there (tested), so training arithmetic is unchanged.
+fn round_half_away(x: f32) -> f32 {
+    const SHIFT: f32 = 12_582_912.0;
+    let a = x.abs();
+    let t = (a + SHIFT) - SHIFT;
+    let t = if a - t == 0.5 { t + 1.0 } else { t };
+    t.copysign(x)
+}
+
+/// `e^x` for `x <= 0` (softmax arguments once the maximum is subtracted): `2^k e^r` with `k`
+/// the nearest integer to `x log2(e)`, `r` reduced in two parts (Cody-Waite) and Cephes'
+/// polynomial for `e^r`; relative error below 1e-6 (tested), exactly 0 below -87, and
+/// branch-free so loops over it vectorise.
+pub fn fast_exp(x: f32) -> f32 {
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    let clamped = x.max(-87.0);
+    let k = round_half_away(clamped * std::f32::consts::LOG2_E);
+    let r = (clamped - k * LN2_HI) - k * LN2_LO;
+    let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
+        + 1.666_666_5e-1)
+        * r
+        + 0.5;
+    let e = p * r * r + r + 1.0;
+    let scale = f32::from_bits(((k as i32 + 127) as u32) << 23);
+    if x < -87.0 { 0.0 } else { e * scale }
 }
 
 /// Mean and reciprocal standard deviation (with [`LAYER_NORM_EPSILON`]) of a row.
@@ -294,12 +325,23 @@ pub fn join_columns(a: &[f32], b: &[f32], rows: usize) -> Vec<f32> {
 
 /// Softmax of `group` in place.
 pub fn softmax_in_place(group: &mut [f32]) {
+    softmax_with(group, f32::exp);
+}
+
+/// Softmax of `group` in place with [`fast_exp`]: the inference path's. Training keeps
+/// [`softmax_in_place`]'s exact exponential, so a committed model still reproduces bit for bit.
+pub fn fast_softmax_in_place(group: &mut [f32]) {
+    softmax_with(group, fast_exp);
+}
+
+#[inline(always)]
+fn softmax_with(group: &mut [f32], exp: impl Fn(f32) -> f32) {
     let max = group
         .iter()
         .fold(f32::NEG_INFINITY, |m, &v| if v > m { v } else { m });
     let mut sum = 0.0;
     for v in group.iter_mut() {
-        *v = (*v - max).exp();
+        *v = exp(*v - max);
         sum += *v;
     }
     let inv = 1.0 / sum;
@@ -331,11 +373,39 @@ mod tests {
     }
 
     #[test]
+    fn rounding_equals_the_standard_library_including_ties() {
+        let ties = (-2000..2000).map(|k| k as f32 + 0.5);
+        let near = (-3_000_000..3_000_000).map(|i| i as f32 * 3.3e-4);
+        let below = [
+            0.5f32 - f32::EPSILON / 4.0,
+            -0.5 + f32::EPSILON / 4.0,
+            -0.0,
+            4_194_303.5,
+        ];
+        for x in ties.chain(near).chain(below) {
+            assert_eq!(round_half_away(x).to_bits(), x.round().to_bits(), "{x}");
+        }
+    }
+
+    #[test]
+    fn fast_exponential_is_within_a_millionth_relative() {
+        let worst = (0..2_000_000)
+            .map(|i| -(i as f32) * 4.3e-5)
+            .map(|x| (f64::from(fast_exp(x)) / f64::from(x).exp() - 1.0).abs())
+            .fold(0.0, f64::max);
+        assert!(worst < 1e-6, "{worst:e}");
+        assert_eq!(fast_exp(0.0), 1.0);
+        assert_eq!(fast_exp(-1e9), 0.0);
+    }
+
+    #[test]
     fn softmax_sums_to_one_and_ignores_masked_entries() {
-        let mut g = [1.0f32, -1e9, 3.0, 0.5];
-        softmax_in_place(&mut g);
-        let total: f32 = g.iter().sum();
-        assert!((total - 1.0).abs() < 1e-6 && g[1] == 0.0 && g[2] > g[0] && g[0] > g[3]);
+        for softmax in [softmax_in_place, fast_softmax_in_place] {
+            let mut g = [1.0f32, -1e9, 3.0, 0.5];
+            softmax(&mut g);
+            let total: f32 = g.iter().sum();
+            assert!((total - 1.0).abs() < 1e-6 && g[1] == 0.0 && g[2] > g[0] && g[0] > g[3]);
+        }
     }
 
     #[test]

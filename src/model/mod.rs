@@ -16,7 +16,7 @@ pub mod network;
 pub mod train;
 
 pub use config::{DecompositionKind, LossConfig, SpaghettiConfig};
-pub use fast_decoder::{FastDecoder, FastOutput, FoldedShape};
+pub use fast_decoder::{BLOCK_ROWS, FastDecoder, FoldedShape};
 pub use invert::{Inversion, InversionConfig, InversionProgress, invert};
 pub use layers::{BlendOutput, BlendSource, KeysValues};
 pub use network::{Parts, Spaghetti, keep_bias, mask_bias};

@@ -1,0 +1,151 @@
+//! `spaghetti bench invert`: seconds per shape and IoU against the exact occupancy for the
+//! inversion of procedural chairs, in one batch.
+
+use anyhow::Result;
+use clap::Args;
+use spaghetti::data::prepare::PrepareOptions;
+use spaghetti::data::synth::{Category, ProceduralShape};
+use spaghetti::edit::{BUNDLED_MODEL, ShapeModel};
+use spaghetti::geometry::SeededRng;
+use spaghetti::model::InversionConfig;
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Args)]
+pub struct InvertArgs {
+    /// Trained checkpoint folder.
+    #[arg(long, default_value = BUNDLED_MODEL)]
+    model: PathBuf,
+    /// Seed of the procedural data set the chairs come from (the bundled model's is 7).
+    #[arg(long, default_value_t = 7)]
+    data_seed: u64,
+    /// Index of the first chair; the bundled model was trained on 0..256.
+    #[arg(long, default_value_t = 9000)]
+    first: u64,
+    /// Chairs inverted together.
+    #[arg(long, default_value_t = 4)]
+    count: usize,
+    /// Most steps of stage 1.
+    #[arg(long)]
+    latent_steps: Option<usize>,
+    /// Most steps of stage 2.
+    #[arg(long)]
+    part_steps: Option<usize>,
+    /// Occupancy points per shape and step.
+    #[arg(long)]
+    occupancy_points: Option<usize>,
+    /// Peak learning rate of stage 1.
+    #[arg(long)]
+    latent_lr: Option<f64>,
+    /// Peak learning rate of stage 2.
+    #[arg(long)]
+    part_lr: Option<f64>,
+    /// Training codes considered as starting points (0: the distribution's mean).
+    #[arg(long)]
+    candidates: Option<usize>,
+    /// Writes a contact sheet here: the chairs (top row) and their inversions (bottom row).
+    #[arg(long)]
+    sheet: Option<PathBuf>,
+    /// Uniform points of the cube at which IoU is measured.
+    #[arg(long, default_value_t = 30_000)]
+    iou_points: usize,
+}
+
+pub fn run(a: InvertArgs) -> Result<()> {
+    let model = ShapeModel::load(&a.model)?;
+    let mut config = InversionConfig::new();
+    if let Some(n) = a.latent_steps {
+        config.latent_steps = n;
+    }
+    if let Some(n) = a.part_steps {
+        config.part_steps = n;
+    }
+    if let Some(n) = a.occupancy_points {
+        config.occupancy_points = n;
+    }
+    if let Some(x) = a.latent_lr {
+        config.latent_lr = x;
+    }
+    if let Some(x) = a.part_lr {
+        config.part_lr = x;
+    }
+    if let Some(n) = a.candidates {
+        config.candidates = n;
+    }
+    let samples =
+        super::bench::prepared_chairs(a.data_seed, a.first, a.count, &PrepareOptions::default())?;
+    let names: Vec<String> = (0..a.count).map(|i| format!("chair_{i}")).collect();
+    println!(
+        "inversion of chairs {}..{} of data set {} in one batch, {}",
+        a.first,
+        a.first + a.count as u64,
+        a.data_seed,
+        a.model.display()
+    );
+    let t = Instant::now();
+    let (sets, result) = model.invert(&samples, &names, &config, |_| {
+        std::ops::ControlFlow::Continue(())
+    })?;
+    let s = t.elapsed().as_secs_f64();
+    println!(
+        "  seconds          {s:.1} in all, {:.2} per shape (steps {} + {})",
+        s / a.count as f64,
+        result.steps[0],
+        result.steps[1]
+    );
+    let mut rng = SeededRng::new(11);
+    let points: Vec<[f32; 3]> = (0..a.iou_points)
+        .map(|_| {
+            [
+                rng.range(-1.0, 1.0),
+                rng.range(-1.0, 1.0),
+                rng.range(-1.0, 1.0),
+            ]
+        })
+        .collect();
+    let mut scores = Vec::with_capacity(sets.len());
+    for (i, (set, s)) in sets.iter().zip(&samples).enumerate() {
+        let record =
+            ProceduralShape::generate(Category::Chair, a.data_seed, a.first + i as u64).record();
+        let logits = model.occupancy(&model.prepare(set)?, &points);
+        let (mut both, mut either) = (0usize, 0usize);
+        for (p, l) in points.iter().zip(logits) {
+            let truth = record.contains(s.header.normalization.invert(*p));
+            both += usize::from(truth && l > 0.0);
+            either += usize::from(truth || l > 0.0);
+        }
+        scores.push(both as f64 / either.max(1) as f64);
+    }
+    if let Some(path) = &a.sheet {
+        let options = spaghetti::geometry::RefineOptions {
+            resolution: 128,
+            ..Default::default()
+        };
+        let mut meshes = Vec::with_capacity(2 * sets.len());
+        for (i, s) in samples.iter().enumerate() {
+            let shape = ProceduralShape::generate(Category::Chair, a.data_seed, a.first + i as u64);
+            let mut mesh = shape.mesh();
+            for p in &mut mesh.positions {
+                *p = s.header.normalization.apply(*p);
+            }
+            meshes.push(mesh);
+        }
+        for set in &sets {
+            let shape = model.prepare(set)?;
+            meshes.push(
+                model
+                    .mesh(&shape, &options, spaghetti::edit::Coloring::Parts)?
+                    .0,
+            );
+        }
+        spaghetti::render::contact_sheet(&meshes, sets.len() as u32, 256).save_png(path)?;
+    }
+    let listed: Vec<String> = scores.iter().map(|x| format!("{x:.3}")).collect();
+    println!(
+        "  IoU              {} (mean {:.3}; exact occupancy, {} uniform points)",
+        listed.join(" "),
+        scores.iter().sum::<f64>() / scores.len() as f64,
+        a.iou_points
+    );
+    Ok(())
+}
