@@ -94,19 +94,13 @@ pub fn run(a: InvertArgs) -> Result<()> {
         result.steps[1]
     );
     let mut rng = SeededRng::new(11);
-    let points: Vec<[f32; 3]> = (0..a.iou_points)
-        .map(|_| {
-            [
-                rng.range(-1.0, 1.0),
-                rng.range(-1.0, 1.0),
-                rng.range(-1.0, 1.0),
-            ]
-        })
+    let points = spaghetti::geometry::sampling::uniform_cube(a.iou_points, 1.0, &mut rng);
+    let chairs: Vec<ProceduralShape> = (a.first..a.first + a.count as u64)
+        .map(|i| ProceduralShape::generate(Category::Chair, a.data_seed, i))
         .collect();
     let mut scores = Vec::with_capacity(sets.len());
-    for (i, (set, s)) in sets.iter().zip(&samples).enumerate() {
-        let record =
-            ProceduralShape::generate(Category::Chair, a.data_seed, a.first + i as u64).record();
+    for ((set, s), chair) in sets.iter().zip(&samples).zip(&chairs) {
+        let record = chair.record();
         let logits = model.occupancy(&model.prepare(set)?, &points);
         let (mut both, mut either) = (0usize, 0usize);
         for (p, l) in points.iter().zip(logits) {
@@ -122,9 +116,8 @@ pub fn run(a: InvertArgs) -> Result<()> {
             ..Default::default()
         };
         let mut meshes = Vec::with_capacity(2 * sets.len());
-        for (i, s) in samples.iter().enumerate() {
-            let shape = ProceduralShape::generate(Category::Chair, a.data_seed, a.first + i as u64);
-            let mut mesh = shape.mesh();
+        for (s, chair) in samples.iter().zip(&chairs) {
+            let mut mesh = chair.mesh();
             for p in &mut mesh.positions {
                 *p = s.header.normalization.apply(*p);
             }

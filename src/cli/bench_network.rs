@@ -62,15 +62,7 @@ pub fn run(a: NetworkArgs) -> Result<()> {
         let model = ShapeModel::untrained(config.clone(), 0);
         let shape = model.prepare(&model.generate(1, 0).remove(0))?;
         let mut rng = SeededRng::new(1);
-        let points: Vec<[f32; 3]> = (0..a.queries)
-            .map(|_| {
-                [
-                    rng.range(-1.0, 1.0),
-                    rng.range(-1.0, 1.0),
-                    rng.range(-1.0, 1.0),
-                ]
-            })
-            .collect();
+        let points = spaghetti::geometry::sampling::uniform_cube(a.queries, 1.0, &mut rng);
         model.occupancy(&shape, &points[..a.queries.min(8192)]);
         let t = Instant::now();
         model.occupancy(&shape, &points);
