@@ -3,8 +3,8 @@
 
 use anyhow::Result;
 use clap::Args;
-use spaghetti::edit::{BUNDLED_MODEL, PreparedShape, ShapeModel};
-use spaghetti::geometry::{RefineOptions, extract_coarse_to_fine};
+use spaghetti::edit::{BUNDLED_MODEL, Coloring, PreparedShape, ShapeModel};
+use spaghetti::geometry::{RefineOptions, extract_labelled_coarse_to_fine};
 use spaghetti::model::train::TrainConfig;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -18,14 +18,18 @@ pub struct ExtractArgs {
     #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/paper.yaml"))]
     paper: PathBuf,
     /// Final cells per axis.
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = RefineOptions::default().resolution)]
     resolution: u32,
     /// Cells per axis of the dense first grid.
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = RefineOptions::default().coarse)]
     coarse: u32,
-    /// Cells with an occupancy logit within this distance of 0 are refined too.
-    #[arg(long, default_value_t = 1.0)]
+    /// Cells of the first grid with an occupancy logit within this distance of 0 are refined
+    /// too (half that at each finer level).
+    #[arg(long, default_value_t = RefineOptions::default().band)]
     band: f32,
+    /// Training shape whose mesh is extracted.
+    #[arg(long, default_value_t = 0)]
+    shape: usize,
     /// Points of the dense-evaluation sample that gives the plain dense rate.
     #[arg(long, default_value_t = 262_144)]
     dense_sample: usize,
@@ -52,7 +56,7 @@ pub fn run(a: ExtractArgs) -> Result<()> {
         ..RefineOptions::default()
     };
     let model = ShapeModel::load(&a.model)?;
-    let set = model.training_shape(0)?;
+    let set = model.training_shape(a.shape)?;
     let res = a.resolution;
     println!(
         "edit-to-mesh at {res}^3 (coarse {}^3), {}",
@@ -65,17 +69,36 @@ pub fn run(a: ExtractArgs) -> Result<()> {
     let prepare_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
     let mut queries: Vec<[f32; 3]> = Vec::new();
-    let (mesh, stats) = extract_coarse_to_fine(&options, |p| {
+    let mut eval_s = 0.0;
+    let mut batches = 0usize;
+    let (mesh, labels, stats) = extract_labelled_coarse_to_fine(&options, |p| {
         queries.extend_from_slice(p);
-        model.occupancy(&shape, p)
+        batches += 1;
+        let t = Instant::now();
+        let answer = model.occupancy_and_parts(&shape, p);
+        eval_s += t.elapsed().as_secs_f64();
+        answer
     })?;
     let extract_s = t.elapsed().as_secs_f64();
+    let faces = mesh.faces.len();
     let t = Instant::now();
-    let labels = model.dominant_parts(&shape, &mesh.positions);
-    let label_s = t.elapsed().as_secs_f64();
-    assert_eq!(labels.len(), mesh.positions.len());
-    let full_s = extract_s + label_s;
+    let vertex_labels = model.dominant_parts(&shape, &mesh.positions);
+    let vertex_label_s = t.elapsed().as_secs_f64();
+    let agree = labels
+        .iter()
+        .zip(&vertex_labels)
+        .filter(|(a, b)| a == b)
+        .count();
+    let t = Instant::now();
+    let coloured = shape.label_mesh(mesh, &labels, Coloring::Parts);
+    let colour_s = t.elapsed().as_secs_f64();
+    assert_eq!(coloured.faces.len(), faces);
+    let full_s = extract_s + colour_s;
     let rate = dense_rate(&model, &shape, a.dense_sample);
+    let t = Instant::now();
+    let again = model.occupancy(&shape, &queries);
+    let one_batch_s = t.elapsed().as_secs_f64();
+    assert_eq!(again.len(), queries.len());
     let c2f_rate = stats.queries as f64 / extract_s;
     let dense_s = stats.dense_queries as f64 / rate;
     println!(
@@ -83,19 +106,25 @@ pub fn run(a: ExtractArgs) -> Result<()> {
         burn::module::Module::num_params(model.network())
     );
     println!(
-        "    queries          {:>10} of {:>10} dense ({:.2}%), {} surface cells, {} faces",
+        "    queries          {:>10} of {:>10} dense ({:.2}%), {} surface cells, {faces} faces",
         stats.queries,
         stats.dense_queries,
         100.0 * stats.queries as f64 / stats.dense_queries as f64,
         stats.surface_cells,
-        mesh.faces.len()
     );
     println!(
-        "    seconds          prepare {prepare_s:.3}, extract {extract_s:.2}, part labels {label_s:.2}, total {:.2} per mesh",
+        "    seconds          prepare {prepare_s:.3}, extract with part labels {extract_s:.2} (network {eval_s:.2} in {batches} batches, bookkeeping and marching cubes {:.2}), colours {colour_s:.3}, total {:.2} per mesh",
+        extract_s - eval_s,
         prepare_s + full_s
     );
     println!(
-        "    queries/s        coarse-to-fine {c2f_rate:.0}, plain dense {rate:.0} (ratio {:.2})",
+        "    part labels      from the samples; a separate pass at the {} vertices would take {vertex_label_s:.2} s and agrees on {:.1}% of them",
+        labels.len(),
+        100.0 * agree as f64 / labels.len().max(1) as f64
+    );
+    println!(
+        "    queries/s        coarse-to-fine with labels {c2f_rate:.0}, the same queries in one batch without labels {:.0}, plain dense {rate:.0} (ratio {:.2})",
+        queries.len() as f64 / one_batch_s,
         c2f_rate / rate
     );
     println!(
@@ -108,9 +137,9 @@ pub fn run(a: ExtractArgs) -> Result<()> {
     let big_set = big.generate(1, 0).remove(0);
     let t = Instant::now();
     let big_shape = big.prepare(&big_set)?;
-    let values = big.occupancy(&big_shape, &queries);
+    let (values, parts) = big.occupancy_and_parts(&big_shape, &queries);
     let big_s = t.elapsed().as_secs_f64();
-    assert_eq!(values.len(), queries.len());
+    assert_eq!((values.len(), parts.len()), (queries.len(), queries.len()));
     let big_rate = dense_rate(&big, &big_shape, a.dense_sample / 4);
     println!(
         "  paper preset, untrained ({} parameters), on the same {} queries",
@@ -118,7 +147,7 @@ pub fn run(a: ExtractArgs) -> Result<()> {
         queries.len()
     );
     println!(
-        "    seconds          {big_s:.2} per mesh (without labels); {:.0} queries/s, plain dense {big_rate:.0}",
+        "    seconds          {big_s:.2} per mesh (network with part labels); {:.0} queries/s, plain dense {big_rate:.0}",
         queries.len() as f64 / big_s
     );
 

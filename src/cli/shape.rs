@@ -29,13 +29,14 @@ pub struct OutputArgs {
     #[arg(long, default_value = "glb")]
     pub format: String,
     /// Cells per axis of the exported mesh (a power-of-two multiple of --coarse).
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = RefineOptions::default().resolution)]
     pub resolution: u32,
     /// Cells per axis of the first, dense grid.
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = RefineOptions::default().coarse)]
     pub coarse: u32,
-    /// Cells with an occupancy logit within this distance of 0 are refined too.
-    #[arg(long, default_value_t = 1.0)]
+    /// Cells of the first grid with an occupancy logit within this distance of 0 are refined
+    /// too (half that at each finer level).
+    #[arg(long, default_value_t = RefineOptions::default().band)]
     pub band: f32,
     /// Pixels of the PNG previews.
     #[arg(long, default_value_t = 512)]

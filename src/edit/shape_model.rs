@@ -6,7 +6,7 @@ use super::part_set::{Part, PartOrigin, PartSet};
 use crate::checkpoint::{CheckpointError, LatentDistribution, load_checkpoint};
 use crate::data::samples::ShapeSamples;
 use crate::geometry::{
-    ExtractionStats, Gaussian, RefineOptions, SeededRng, TriMesh, extract_coarse_to_fine,
+    ExtractionStats, Gaussian, RefineOptions, SeededRng, TriMesh, extract_labelled_coarse_to_fine,
     mixture_log_likelihood, part_color,
 };
 use crate::model::train::TrainConfig;
@@ -433,34 +433,47 @@ impl ShapeModel {
 
     /// For each point, the part that receives the most attention summed over layers and heads.
     pub fn dominant_parts(&self, shape: &PreparedShape, points: &[[f32; 3]]) -> Vec<u16> {
-        let m = shape.parts;
         points
             .par_chunks(BLOCK_ROWS)
-            .map(|chunk| {
-                self.fast
-                    .attention(&shape.folded, chunk)
-                    .chunks_exact(m)
-                    .map(|row| {
-                        (0..m)
-                            .max_by(|&a, &b| row[a].total_cmp(&row[b]))
-                            .expect("at least one part") as u16
-                    })
-                    .collect::<Vec<_>>()
-            })
+            .map(|chunk| dominant(&self.fast.attention(&shape.folded, chunk), shape.parts))
             .collect::<Vec<_>>()
             .concat()
     }
 
-    /// Extracts the surface coarse-to-fine, labels every vertex with its dominant part (faces
-    /// take the label most of their vertices carry) and colours it.
+    /// [`ShapeModel::occupancy`] and [`ShapeModel::dominant_parts`] in one pass (the same
+    /// values, at about the cost of the logits alone).
+    pub fn occupancy_and_parts(
+        &self,
+        shape: &PreparedShape,
+        points: &[[f32; 3]],
+    ) -> (Vec<f32>, Vec<u16>) {
+        let blocks: Vec<(Vec<f32>, Vec<u16>)> = points
+            .par_chunks(BLOCK_ROWS)
+            .map(|chunk| {
+                let (logits, attention) = self.fast.forward_with_attention(&shape.folded, chunk);
+                (logits, dominant(&attention, shape.parts))
+            })
+            .collect();
+        let (mut logits, mut parts) = (Vec::new(), Vec::new());
+        for (l, p) in blocks {
+            logits.extend(l);
+            parts.extend(p);
+        }
+        (logits, parts)
+    }
+
+    /// Extracts the surface coarse-to-fine and colours it: every vertex takes the dominant
+    /// part of the inside end of its grid edge (at most one final cell away; evaluated with
+    /// the occupancy, so labelling costs no extra pass), faces the label most of their
+    /// vertices carry.
     pub fn mesh(
         &self,
         shape: &PreparedShape,
         options: &RefineOptions,
         coloring: Coloring,
     ) -> Result<(TriMesh, ExtractionStats), EditError> {
-        let (mesh, stats) = extract_coarse_to_fine(options, |p| self.occupancy(shape, p))?;
-        let labels = self.dominant_parts(shape, &mesh.positions);
+        let (mesh, labels, stats) =
+            extract_labelled_coarse_to_fine(options, |p| self.occupancy_and_parts(shape, p))?;
         Ok((shape.label_mesh(mesh, &labels, coloring), stats))
     }
 }
@@ -512,6 +525,18 @@ fn evenly_spaced<T: Copy>(items: &[T], n: usize) -> Vec<T> {
         return items.to_vec();
     }
     (0..n).map(|i| items[i * items.len() / n]).collect()
+}
+
+/// The part with the most attention in each row of `attention` (`[points, parts]` row-major).
+fn dominant(attention: &[f32], parts: usize) -> Vec<u16> {
+    attention
+        .chunks_exact(parts)
+        .map(|row| {
+            (0..parts)
+                .max_by(|&a, &b| row[a].total_cmp(&row[b]))
+                .expect("at least one part") as u16
+        })
+        .collect()
 }
 
 /// Mean binary cross-entropy of occupancy `logits` against 0/1 `labels`.

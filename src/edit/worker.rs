@@ -3,7 +3,7 @@
 //! Decoder queries (occupancy logits and part labels, the bulk of mesh extraction) from all
 //! callers go through one queue; the worker thread takes everything waiting and evaluates it as
 //! one parallel batch, so many small requests from concurrent jobs keep all cores busy. Results
-//! are the same bits as [`ShapeModel::occupancy`] and [`ShapeModel::dominant_parts`]: each
+//! are the same bits as [`ShapeModel::occupancy`] and [`ShapeModel::occupancy_and_parts`]: each
 //! chunk of points is decoded on its own, whatever else is in the batch. Inversions run one at
 //! a time (each is batched over its own shapes and uses every core); batching inversions of
 //! different jobs together would make one job's result depend on what else was running.
@@ -11,7 +11,7 @@
 use super::part_set::PartSet;
 use super::shape_model::{CHUNK, Coloring, EditError, PreparedShape, ShapeModel};
 use crate::data::samples::ShapeSamples;
-use crate::geometry::{ExtractionStats, RefineOptions, TriMesh, extract_coarse_to_fine};
+use crate::geometry::{ExtractionStats, RefineOptions, TriMesh, extract_labelled_coarse_to_fine};
 use crate::model::{Inversion, InversionConfig, InversionProgress};
 use rayon::prelude::*;
 use std::ops::ControlFlow;
@@ -72,30 +72,29 @@ impl WorkerStats {
     }
 }
 
+/// What a request asks for per point.
+#[derive(Clone, Copy)]
 enum Query {
     Logits,
-    Labels,
+    LogitsAndParts,
 }
 
-enum Answer {
-    Logits(Vec<f32>),
-    Labels(Vec<u16>),
+/// Per-point answers; `parts` is empty unless asked for.
+#[derive(Default)]
+struct Answer {
+    logits: Vec<f32>,
+    parts: Vec<u16>,
 }
 
 impl Answer {
-    /// Concatenates the answers of one request's chunks (all of the kind `query` asked).
-    fn join(query: &Query, parts: impl Iterator<Item = Answer>) -> Self {
-        let (mut logits, mut labels) = (Vec::new(), Vec::new());
-        for part in parts {
-            match part {
-                Answer::Logits(l) => logits.extend(l),
-                Answer::Labels(l) => labels.extend(l),
-            }
+    /// Concatenates the answers of one request's chunks.
+    fn join(chunks: impl Iterator<Item = Answer>) -> Self {
+        let mut all = Answer::default();
+        for chunk in chunks {
+            all.logits.extend(chunk.logits);
+            all.parts.extend(chunk.parts);
         }
-        match query {
-            Query::Logits => Answer::Logits(logits),
-            Query::Labels => Answer::Labels(labels),
-        }
+        all
     }
 }
 
@@ -171,18 +170,17 @@ impl ModelWorker {
 
     /// Occupancy logits at `points`, through the shared queue.
     pub fn occupancy(&self, shape: &Arc<PreparedShape>, points: &[[f32; 3]]) -> Vec<f32> {
-        match self.ask(shape, points, Query::Logits) {
-            Answer::Logits(l) => l,
-            Answer::Labels(_) => unreachable!("logits asked"),
-        }
+        self.ask(shape, points, Query::Logits).logits
     }
 
-    /// Dominant part per point, through the shared queue.
-    pub fn dominant_parts(&self, shape: &Arc<PreparedShape>, points: &[[f32; 3]]) -> Vec<u16> {
-        match self.ask(shape, points, Query::Labels) {
-            Answer::Labels(l) => l,
-            Answer::Logits(_) => unreachable!("labels asked"),
-        }
+    /// Occupancy logits and dominant parts at `points`, through the shared queue.
+    pub fn occupancy_and_parts(
+        &self,
+        shape: &Arc<PreparedShape>,
+        points: &[[f32; 3]],
+    ) -> (Vec<f32>, Vec<u16>) {
+        let answer = self.ask(shape, points, Query::LogitsAndParts);
+        (answer.logits, answer.parts)
     }
 
     /// [`ShapeModel::mesh`] through the shared queue; stops early when `cancel` is set.
@@ -195,18 +193,17 @@ impl ModelWorker {
     ) -> Result<(TriMesh, ExtractionStats), WorkerError> {
         // Once cancelled, every query reads "outside": no cell crosses the surface, so the
         // refinement ends at once and the result is discarded below.
-        let (mesh, stats) = extract_coarse_to_fine(options, |p| {
+        let (mesh, labels, stats) = extract_labelled_coarse_to_fine(options, |p| {
             if cancel.is_cancelled() {
-                vec![-1.0; p.len()]
+                (vec![-1.0; p.len()], Vec::new())
             } else {
-                self.occupancy(shape, p)
+                self.occupancy_and_parts(shape, p)
             }
         })
         .map_err(EditError::from)?;
         if cancel.is_cancelled() {
             return Err(WorkerError::Cancelled);
         }
-        let labels = self.dominant_parts(shape, &mesh.positions);
         Ok((shape.label_mesh(mesh, &labels, coloring), stats))
     }
 
@@ -253,8 +250,14 @@ fn serve(model: &ShapeModel, stats: &WorkerStats, requests: &mpsc::Receiver<Requ
                 let end = ((c + 1) * CHUNK).min(req.points.len());
                 let points = &req.points[c * CHUNK..end];
                 match req.query {
-                    Query::Logits => Answer::Logits(model.occupancy(&req.shape, points)),
-                    Query::Labels => Answer::Labels(model.dominant_parts(&req.shape, points)),
+                    Query::Logits => Answer {
+                        logits: model.occupancy(&req.shape, points),
+                        parts: Vec::new(),
+                    },
+                    Query::LogitsAndParts => {
+                        let (logits, parts) = model.occupancy_and_parts(&req.shape, points);
+                        Answer { logits, parts }
+                    }
                 }
             })
             .collect::<Vec<_>>()
@@ -262,7 +265,7 @@ fn serve(model: &ShapeModel, stats: &WorkerStats, requests: &mpsc::Receiver<Requ
         stats.batches.fetch_add(1, Ordering::Relaxed);
         for req in &batch {
             let chunks = req.points.len().div_ceil(CHUNK);
-            let answer = Answer::join(&req.query, results.by_ref().take(chunks));
+            let answer = Answer::join(results.by_ref().take(chunks));
             stats.requests.fetch_add(1, Ordering::Relaxed);
             stats
                 .points

@@ -4,15 +4,14 @@
 //! (corner values straddle the level) are found and the surface is *followed*: a crossing
 //! cell face leads to the neighbour behind it, which is evaluated and added, until every piece
 //! of surface seen is closed. Those cells, and cells with a corner value within a band of the
-//! level (where surface may appear only at finer levels), optionally dilated by a margin, are
-//! split in eight for the next level. At the target resolution the crossing cells go to the
-//! sparse marching cubes, so the mesh is identical to dense marching cubes at the same
-//! resolution whenever every piece of surface is seen by a split or crossing cell; a piece far
-//! from any sample within the band can be missed.
+//! level (where surface may appear only at finer levels; every doubling but the last),
+//! optionally dilated by a margin, are split in eight for the next level. At the target
+//! resolution the crossing cells go to the sparse marching cubes, so the mesh is identical to
+//! dense marching cubes at the same resolution whenever every piece of surface is seen by a
+//! split or crossing cell; a piece far from any sample within the band can be missed.
 
-use super::marching_cubes::{GridSpec, extract_cells};
+use super::marching_cubes::{GridSpec, extract_anchored_cells, extract_cells};
 use super::mesh::TriMesh;
-use rustc_hash::{FxHashMap, FxHashSet};
 
 /// Grid sizes of a coarse-to-fine extraction.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -34,21 +33,25 @@ pub struct RefineOptions {
     /// levels (a small piece between coarse samples) is still found; 0 splits crossing cells
     /// only. The band halves with every doubling, as the cells do: near the surface the value
     /// changes about in proportion to the distance, so what can hide between samples shrinks
-    /// with their spacing.
+    /// with their spacing. It is not applied at the last doubling (only crossing cells are
+    /// split into final cells).
     pub band: f32,
 }
 
 impl Default for RefineOptions {
-    /// 256^3 cells over `[-1, 1]^3`, refined from 32^3 without margin, splitting coarse cells
-    /// within 1 of level 0 (occupancy logits), finer ones within half of the coarser band.
+    /// 256^3 cells over `[-1, 1]^3`, refined from 16^3 without margin, splitting coarse cells
+    /// within 2 of level 0 (occupancy logits), finer ones within half of the coarser band.
+    /// On the bundled model's training shapes this gives the same meshes, byte for byte, as
+    /// starting from 32^3 with band 1 (the same band from 32^3 on) and as applying the band
+    /// at the last doubling too, with about a quarter fewer queries than both together.
     fn default() -> Self {
         Self {
-            coarse: 32,
+            coarse: 16,
             resolution: 256,
             half: 1.0,
             level: 0.0,
             margin: 0,
-            band: 1.0,
+            band: 2.0,
         }
     }
 }
@@ -99,28 +102,137 @@ impl RefineOptions {
     }
 }
 
-/// Sample values of one extraction, keyed by final-grid sample coordinates.
+/// Samples per brick edge of [`SampleStore`].
+const BRICK: u32 = 8;
+/// Samples per brick.
+const BRICK_LEN: usize = (BRICK * BRICK * BRICK) as usize;
+
+/// Sample values of one extraction, keyed by final-grid sample coordinates: bricks of 8^3
+/// samples, allocated only where the extraction goes (a 256^3 refinement touches a few
+/// percent of them), found through a dense directory, so a look-up is two array reads.
+struct SampleStore {
+    /// Bricks per axis.
+    bricks: u32,
+    /// Brick number plus one per directory slot (x fastest); 0: not allocated.
+    directory: Vec<u32>,
+    /// `BRICK_LEN` values per allocated brick.
+    values: Vec<f32>,
+    /// A label per value (0 where the function gives none).
+    labels: Vec<u16>,
+    /// One bit per value: evaluated (or queued for evaluation).
+    known: Vec<u64>,
+}
+
+impl SampleStore {
+    /// An empty store for `side` samples per axis.
+    fn new(side: u32) -> Self {
+        let bricks = side.div_ceil(BRICK);
+        Self {
+            bricks,
+            directory: vec![0; (bricks as usize).pow(3)],
+            values: Vec::new(),
+            labels: Vec::new(),
+            known: Vec::new(),
+        }
+    }
+
+    fn slot_of(&self, [i, j, k]: [u32; 3]) -> (usize, usize) {
+        let b = BRICK;
+        let brick = (i / b) + self.bricks * ((j / b) + self.bricks * (k / b));
+        let within = (i % b) + b * ((j % b) + b * (k % b));
+        (brick as usize, within as usize)
+    }
+
+    /// Where the value of `p` is stored; panics when `p` was never evaluated.
+    fn at(&self, p: [u32; 3]) -> usize {
+        let (brick, within) = self.slot_of(p);
+        let n = self.directory[brick];
+        assert!(n > 0, "sample {p:?} read before it was evaluated");
+        (n as usize - 1) * BRICK_LEN + within
+    }
+
+    /// The value at `p`.
+    fn value(&self, p: [u32; 3]) -> f32 {
+        self.values[self.at(p)]
+    }
+
+    /// The label at `p`.
+    fn label(&self, p: [u32; 3]) -> u16 {
+        self.labels[self.at(p)]
+    }
+
+    /// Marks `p` as known; true when it was not before (so the caller evaluates it).
+    fn claim(&mut self, p: [u32; 3]) -> bool {
+        let (brick, within) = self.slot_of(p);
+        if self.directory[brick] == 0 {
+            self.values.resize(self.values.len() + BRICK_LEN, 0.0);
+            self.labels.resize(self.labels.len() + BRICK_LEN, 0);
+            self.known.resize(self.known.len() + BRICK_LEN / 64, 0);
+            self.directory[brick] = (self.values.len() / BRICK_LEN) as u32;
+        }
+        let at = (self.directory[brick] as usize - 1) * BRICK_LEN + within;
+        let (word, bit) = (at / 64, 1u64 << (at % 64));
+        let new = self.known[word] & bit == 0;
+        self.known[word] |= bit;
+        new
+    }
+
+    /// Stores the value and label of a claimed sample.
+    fn set(&mut self, p: [u32; 3], value: f32, label: u16) {
+        let at = self.at(p);
+        self.values[at] = value;
+        self.labels[at] = label;
+    }
+}
+
+/// A set of cells of one level (lowest corners `step` apart), one bit per cell.
+struct CellSet {
+    /// Cells per axis at this level.
+    side: usize,
+    step: u32,
+    bits: Vec<u64>,
+}
+
+impl CellSet {
+    fn new(n: u32, step: u32) -> Self {
+        let side = (n / step) as usize;
+        Self {
+            side,
+            step,
+            bits: vec![0; side.pow(3).div_ceil(64)],
+        }
+    }
+
+    /// Adds `cell`; true when it was not in the set.
+    fn insert(&mut self, [i, j, k]: [u32; 3]) -> bool {
+        let s = self.step;
+        let at = (i / s) as usize + self.side * ((j / s) as usize + self.side * (k / s) as usize);
+        let (word, bit) = (at / 64, 1u64 << (at % 64));
+        let new = self.bits[word] & bit == 0;
+        self.bits[word] |= bit;
+        new
+    }
+}
+
+/// The samples of one extraction and the function that evaluates them: one value per point
+/// and one label per point, or no labels at all.
 struct Samples<F> {
-    values: FxHashMap<u64, f32>,
-    side: u64,
+    store: SampleStore,
     grid: GridSpec,
     eval: F,
     queries: usize,
     level: f32,
 }
 
-impl<F: FnMut(&[[f32; 3]]) -> Vec<f32>> Samples<F> {
-    fn key(&self, [i, j, k]: [u32; 3]) -> u64 {
-        u64::from(i) + self.side * (u64::from(j) + self.side * u64::from(k))
-    }
-
+impl<F: FnMut(&[[f32; 3]]) -> (Vec<f32>, Vec<u16>)> Samples<F> {
     fn inside(&self, p: [u32; 3]) -> bool {
-        self.values[&self.key(p)] > self.level
+        self.store.value(p) > self.level
     }
 
-    /// Evaluates every corner of `cells` (size `step`) not evaluated yet, in one batch.
+    /// Evaluates every corner of `cells` (size `step`) not evaluated yet, in one batch, in the
+    /// order the cells first reach them.
     fn fill(&mut self, cells: &[[u32; 3]], step: u32) {
-        let mut missing: FxHashSet<[u32; 3]> = FxHashSet::default();
+        let mut missing: Vec<[u32; 3]> = Vec::new();
         for &[i, j, k] in cells {
             for c in 0..8u32 {
                 let p = [
@@ -128,23 +240,24 @@ impl<F: FnMut(&[[f32; 3]]) -> Vec<f32>> Samples<F> {
                     j + ((c >> 1) & 1) * step,
                     k + (c >> 2) * step,
                 ];
-                if !self.values.contains_key(&self.key(p)) {
-                    missing.insert(p);
+                if self.store.claim(p) {
+                    missing.push(p);
                 }
             }
         }
-        let mut missing: Vec<[u32; 3]> = missing.into_iter().collect();
-        missing.sort_unstable_by_key(|&[i, j, k]| (k, j, i));
         let positions: Vec<[f32; 3]> = missing
             .iter()
             .map(|&[i, j, k]| self.grid.position(i, j, k))
             .collect();
-        let out = (self.eval)(&positions);
-        assert_eq!(out.len(), missing.len(), "one value per point");
+        let (values, labels) = (self.eval)(&positions);
+        assert_eq!(values.len(), missing.len(), "one value per point");
+        assert!(
+            labels.is_empty() || labels.len() == missing.len(),
+            "one label per point or none"
+        );
         self.queries += missing.len();
-        for (p, v) in missing.into_iter().zip(out) {
-            let key = self.key(p);
-            self.values.insert(key, v);
+        for (i, (p, v)) in missing.into_iter().zip(values).enumerate() {
+            self.store.set(p, v, labels.get(i).copied().unwrap_or(0));
         }
     }
 
@@ -167,7 +280,7 @@ impl<F: FnMut(&[[f32; 3]]) -> Vec<f32>> Samples<F> {
                 j + ((c >> 1) & 1) * step,
                 k + (c >> 2) * step,
             ];
-            (self.values[&self.key(p)] - self.level).abs() < band
+            (self.store.value(p) - self.level).abs() < band
         })
     }
 
@@ -176,7 +289,10 @@ impl<F: FnMut(&[[f32; 3]]) -> Vec<f32>> Samples<F> {
     /// so neighbours are added (and evaluated) until no crossing face leads outside the set.
     fn follow_surface(&mut self, cells: Vec<[u32; 3]>, step: u32, n: u32) -> Vec<[u32; 3]> {
         self.fill(&cells, step);
-        let mut seen: FxHashSet<[u32; 3]> = cells.iter().copied().collect();
+        let mut seen = CellSet::new(n, step);
+        for &c in &cells {
+            seen.insert(c);
+        }
         let mut wave: Vec<[u32; 3]> = cells;
         let mut crossing = Vec::new();
         while !wave.is_empty() {
@@ -236,14 +352,55 @@ impl<F: FnMut(&[[f32; 3]]) -> Vec<f32>> Samples<F> {
 /// per point, in order). Faces are oriented outward, as [`extract_cells`].
 pub fn extract_coarse_to_fine(
     options: &RefineOptions,
-    eval: impl FnMut(&[[f32; 3]]) -> Vec<f32>,
+    mut eval: impl FnMut(&[[f32; 3]]) -> Vec<f32>,
 ) -> Result<(TriMesh, ExtractionStats), RefineOptionsError> {
+    let refined = refine(options, |p| (eval(p), Vec::new()))?;
+    let mesh = extract_cells(
+        &refined.grid,
+        refined.surface.iter().copied(),
+        |i, j, k| refined.store.value([i, j, k]),
+        options.level,
+    );
+    Ok((mesh, refined.stats))
+}
+
+/// [`extract_coarse_to_fine`] for a function that also gives a label per point (`eval` returns
+/// one value and one label per point); each vertex takes the label of the inside end of the
+/// grid edge it lies on, at most one final cell away. Returns the mesh, a label per vertex and
+/// the statistics.
+pub fn extract_labelled_coarse_to_fine(
+    options: &RefineOptions,
+    eval: impl FnMut(&[[f32; 3]]) -> (Vec<f32>, Vec<u16>),
+) -> Result<(TriMesh, Vec<u16>, ExtractionStats), RefineOptionsError> {
+    let refined = refine(options, eval)?;
+    let (mesh, anchors) = extract_anchored_cells(
+        &refined.grid,
+        refined.surface.iter().copied(),
+        |i, j, k| refined.store.value([i, j, k]),
+        options.level,
+    );
+    let labels = anchors.iter().map(|&a| refined.store.label(a)).collect();
+    Ok((mesh, labels, refined.stats))
+}
+
+/// The samples and final crossing cells of one refinement.
+struct Refined {
+    store: SampleStore,
+    grid: GridSpec,
+    surface: Vec<[u32; 3]>,
+    stats: ExtractionStats,
+}
+
+/// Refines from the coarse grid to the final crossing cells.
+fn refine(
+    options: &RefineOptions,
+    eval: impl FnMut(&[[f32; 3]]) -> (Vec<f32>, Vec<u16>),
+) -> Result<Refined, RefineOptionsError> {
     let doublings = options.doublings()?;
     let grid = options.grid();
     let n = options.resolution;
     let mut samples = Samples {
-        values: FxHashMap::default(),
-        side: u64::from(n) + 1,
+        store: SampleStore::new(n + 1),
         grid,
         eval,
         queries: 0,
@@ -259,9 +416,11 @@ pub fn extract_coarse_to_fine(
         .collect();
     let mut surface = samples.follow_surface(cells.clone(), step, n);
     let mut band = options.band;
-    for _ in 0..doublings {
+    for doubling in 1..=doublings {
         let mut split = surface.clone();
-        if band > 0.0 {
+        // The band stops before the last doubling: what it would still find there is surface
+        // that no sample of the level before saw, under two final cells across.
+        if band > 0.0 && doubling < doublings {
             split.extend(
                 cells
                     .iter()
@@ -291,21 +450,20 @@ pub fn extract_coarse_to_fine(
         dense_queries: grid.len(),
         surface_cells: surface.len(),
     };
-    let mesh = extract_cells(
-        &grid,
-        surface.iter().copied(),
-        |i, j, k| samples.values[&samples.key([i, j, k])],
-        options.level,
-    );
-    Ok((mesh, stats))
+    Ok(Refined {
+        store: samples.store,
+        grid,
+        surface,
+        stats,
+    })
 }
 
 /// `cells` (lowest corners, `step` apart) plus every cell within `margin` cells of one, kept
 /// inside the grid of `n` cells per axis; sorted and without repeats.
 fn dilate(cells: &[[u32; 3]], step: u32, n: u32, margin: u32) -> Vec<[u32; 3]> {
-    let mut out: FxHashSet<[u32; 3]> = FxHashSet::default();
     let m = i64::from(margin);
     let last = i64::from(n) - i64::from(step);
+    let mut out: Vec<[u32; 3]> = Vec::with_capacity(cells.len() * (2 * margin as usize + 1).pow(3));
     for &[i, j, k] in cells {
         for dk in -m..=m {
             for dj in -m..=m {
@@ -313,14 +471,14 @@ fn dilate(cells: &[[u32; 3]], step: u32, n: u32, margin: u32) -> Vec<[u32; 3]> {
                     let p = [(i, di), (j, dj), (k, dk)]
                         .map(|(c, d)| i64::from(c) + d * i64::from(step));
                     if p.iter().all(|&c| (0..=last).contains(&c)) {
-                        out.insert(p.map(|c| c as u32));
+                        out.push(p.map(|c| c as u32));
                     }
                 }
             }
         }
     }
-    let mut out: Vec<[u32; 3]> = out.into_iter().collect();
     out.sort_unstable_by_key(|&[i, j, k]| (k, j, i));
+    out.dedup();
     out
 }
 
@@ -393,6 +551,7 @@ mod tests {
         };
         let with = |band: f32| {
             let options = RefineOptions {
+                coarse: 32,
                 resolution: 128,
                 band,
                 ..RefineOptions::default()
@@ -406,6 +565,39 @@ mod tests {
         let dense = marching_cubes(&grid.sample(ball), &grid, 0.0).component_count();
         assert_eq!(with(0.05), dense);
         assert_eq!(with(0.0), dense - 1, "without a band the ball is missed");
+    }
+
+    #[test]
+    fn labels_travel_from_the_samples_to_the_vertices() {
+        // Label 1 for x > 0.1, else 0: each vertex carries the label of a sample at most one
+        // cell away, so only vertices within a cell of the plane may differ from their own.
+        let options = RefineOptions {
+            resolution: 128,
+            ..RefineOptions::default()
+        };
+        let label = |p: [f32; 3]| u16::from(p[0] > 0.1);
+        let (mesh, labels, stats) = extract_labelled_coarse_to_fine(&options, |pts| {
+            (
+                pts.iter().map(|&p| shape(p)).collect(),
+                pts.iter().map(|&p| label(p)).collect(),
+            )
+        })
+        .unwrap();
+        let (plain, plain_stats) =
+            extract_coarse_to_fine(&options, |pts| pts.iter().map(|&p| shape(p)).collect())
+                .unwrap();
+        assert_eq!((&mesh, stats), (&plain, plain_stats));
+        assert_eq!(labels.len(), mesh.positions.len());
+        let cell = options.grid().spacing;
+        let mut far = 0;
+        for (p, &l) in mesh.positions.iter().zip(&labels) {
+            if (p[0] - 0.1).abs() > cell {
+                assert_eq!(l, label(*p), "vertex {p:?}");
+                far += 1;
+            }
+        }
+        assert!(far * 10 > 9 * labels.len(), "{far} of {}", labels.len());
+        assert!(labels.contains(&0) && labels.contains(&1));
     }
 
     #[test]

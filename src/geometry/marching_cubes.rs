@@ -227,9 +227,22 @@ pub fn extract_cells(
     value: impl Fn(u32, u32, u32) -> f32,
     level: f32,
 ) -> TriMesh {
+    extract_anchored_cells(grid, cells, value, level).0
+}
+
+/// [`extract_cells`], also giving each vertex its *anchor*: the inside end of the grid edge
+/// it lies on (a centre vertex takes its ring's first anchor), so per-sample data such as a
+/// part label can be carried to the vertices.
+pub fn extract_anchored_cells(
+    grid: &GridSpec,
+    cells: impl IntoIterator<Item = [u32; 3]>,
+    value: impl Fn(u32, u32, u32) -> f32,
+    level: f32,
+) -> (TriMesh, Vec<[u32; 3]>) {
     let table = table();
     let mut vertex_of_edge: FxHashMap<u64, u32> = FxHashMap::default();
     let mut positions: Vec<[f32; 3]> = Vec::new();
+    let mut anchors: Vec<[u32; 3]> = Vec::new();
     let mut faces: Vec<[u32; 3]> = Vec::new();
     let (nx, ny) = (u64::from(grid.dims[0]), u64::from(grid.dims[1]));
     for [i, j, k] in cells {
@@ -246,7 +259,7 @@ pub fn extract_cells(
             continue;
         }
         let mut local = [u32::MAX; 12];
-        let mut vertex = |e: usize, positions: &mut Vec<[f32; 3]>| -> u32 {
+        let mut vertex = |e: usize, positions: &mut Vec<[f32; 3]>, anchors: &mut Vec<[u32; 3]>| {
             if local[e] != u32::MAX {
                 return local[e];
             }
@@ -265,6 +278,11 @@ pub fn extract_cells(
                 let mut p = grid.position(a[0], a[1], a[2]);
                 p[axis] += t * grid.spacing;
                 positions.push(p);
+                let mut anchor = a;
+                if va <= level {
+                    anchor[axis] += 1;
+                }
+                anchors.push(anchor);
                 positions.len() as u32 - 1
             });
             local[e] = id;
@@ -274,7 +292,7 @@ pub fn extract_cells(
         for ring in &table.centers[mask] {
             let ids: Vec<u32> = ring
                 .iter()
-                .map(|&e| vertex(e as usize, &mut positions))
+                .map(|&e| vertex(e as usize, &mut positions, &mut anchors))
                 .collect();
             let mut c = [0f32; 3];
             for id in &ids {
@@ -283,6 +301,7 @@ pub fn extract_cells(
                 }
             }
             positions.push(c);
+            anchors.push(anchors[ids[0] as usize]);
             center_ids.push(positions.len() as u32 - 1);
         }
         for tri in &table.triangles[mask] {
@@ -290,13 +309,13 @@ pub fn extract_cells(
                 if e >= CENTER {
                     center_ids[(e - CENTER) as usize]
                 } else {
-                    vertex(e as usize, &mut positions)
+                    vertex(e as usize, &mut positions, &mut anchors)
                 }
             });
             faces.push(ids);
         }
     }
-    TriMesh::new(positions, faces)
+    (TriMesh::new(positions, faces), anchors)
 }
 
 /// Marching cubes over a whole dense grid (`values` in [`GridSpec::index`] order). Samples on

@@ -11,7 +11,9 @@ pub mod rng;
 pub mod sampling;
 pub mod winding;
 
-pub use extraction::{ExtractionStats, RefineOptions, extract_coarse_to_fine};
+pub use extraction::{
+    ExtractionStats, RefineOptions, extract_coarse_to_fine, extract_labelled_coarse_to_fine,
+};
 pub use gaussian::{Gaussian, mixture_log_likelihood};
 pub use marching_cubes::{GridSpec, extract_cells, marching_cubes};
 pub use mesh::{MeshError, Normalization, TriMesh, part_color};

@@ -140,6 +140,14 @@ enum Output {
     /// The attention each part receives, summed over layers and heads; the pass stops after
     /// the last layer's attention.
     Attention,
+    /// Both.
+    LogitAndAttention,
+}
+
+/// Per-point results of a [`FastDecoder`] pass; a field the pass was not asked for is empty.
+struct Pass {
+    logits: Vec<f32>,
+    attention: Vec<f32>,
 }
 
 impl OccupancyDecoder {
@@ -235,23 +243,39 @@ impl FastDecoder {
     /// Occupancy logits for `points`, in blocks of [`BLOCK_ROWS`] rows so each block's
     /// activations stay in cache through all layers.
     pub fn forward(&self, shape: &FoldedShape, points: &[[f32; 3]]) -> Vec<f32> {
-        self.blocks(shape, points, Output::Logit)
+        self.blocks(shape, points, Output::Logit).logits
     }
 
     /// The attention each part receives at `points`, summed over layers and heads, row-major
     /// `[points, parts]`; skips the last feed-forward layer and the head.
     pub fn attention(&self, shape: &FoldedShape, points: &[[f32; 3]]) -> Vec<f32> {
-        self.blocks(shape, points, Output::Attention)
+        self.blocks(shape, points, Output::Attention).attention
     }
 
-    fn blocks(&self, shape: &FoldedShape, points: &[[f32; 3]], output: Output) -> Vec<f32> {
-        points
-            .chunks(BLOCK_ROWS)
-            .flat_map(|block| self.forward_block(shape, block, output))
-            .collect()
+    /// [`FastDecoder::forward`] and [`FastDecoder::attention`] in one pass.
+    pub fn forward_with_attention(
+        &self,
+        shape: &FoldedShape,
+        points: &[[f32; 3]],
+    ) -> (Vec<f32>, Vec<f32>) {
+        let pass = self.blocks(shape, points, Output::LogitAndAttention);
+        (pass.logits, pass.attention)
     }
 
-    fn forward_block(&self, shape: &FoldedShape, points: &[[f32; 3]], output: Output) -> Vec<f32> {
+    fn blocks(&self, shape: &FoldedShape, points: &[[f32; 3]], output: Output) -> Pass {
+        let mut all = Pass {
+            logits: Vec::new(),
+            attention: Vec::new(),
+        };
+        for block in points.chunks(BLOCK_ROWS) {
+            let pass = self.forward_block(shape, block, output);
+            all.logits.extend(pass.logits);
+            all.attention.extend(pass.attention);
+        }
+        all
+    }
+
+    fn forward_block(&self, shape: &FoldedShape, points: &[[f32; 3]], output: Output) -> Pass {
         let n = points.len();
         let d = self.d;
         let m = shape.parts;
@@ -272,7 +296,7 @@ impl FastDecoder {
         }
         let mut x = pe.clone();
         let (mut t, mut s, mut h) = (Vec::new(), vec![0.0f32; n * gm], Vec::new());
-        let attention = output == Output::Attention;
+        let attention = output != Output::Logit;
         let mut totals = if attention {
             vec![0.0f32; n * m]
         } else {
@@ -293,8 +317,11 @@ impl FastDecoder {
                     }
                 }
             }
-            if attention && l == last_layer {
-                return totals;
+            if output == Output::Attention && l == last_layer {
+                return Pass {
+                    logits: Vec::new(),
+                    attention: totals,
+                };
             }
             if let Some(bias) = &block.out.bias {
                 add_rows(&mut x, bias);
@@ -334,7 +361,10 @@ impl FastDecoder {
             }
             std::mem::swap(&mut current, &mut next);
         }
-        current
+        Pass {
+            logits: current,
+            attention: totals,
+        }
     }
 }
 
@@ -399,6 +429,11 @@ mod tests {
             assert!(
                 close(attention, &out_attention) < 1e-4,
                 "attention, skip {skip:?}"
+            );
+            // The combined pass gives exactly what the two passes give.
+            assert_eq!(
+                fast.forward_with_attention(&folded, &p),
+                (out_logits, out_attention)
             );
         }
     }

@@ -564,15 +564,17 @@ impl Api {
                 )));
             }
         };
+        let defaults = RefineOptions::default();
         let refine = RefineOptions {
-            resolution: count(options, "resolution", what)?.unwrap_or(256) as u32,
-            coarse: count(options, "coarse", what)?.unwrap_or(32) as u32,
+            resolution: count(options, "resolution", what)?
+                .map_or(defaults.resolution, |r| r as u32),
+            coarse: count(options, "coarse", what)?.map_or(defaults.coarse, |c| c as u32),
             band: options
                 .get("band")
                 .map(|b| number(b, "export_mesh: band"))
                 .transpose()?
-                .unwrap_or(1.0) as f32,
-            ..RefineOptions::default()
+                .map_or(defaults.band, |b| b as f32),
+            ..defaults
         };
         let colors = option::<rhai::ImmutableString>(options, "colors", what)?
             .map_or_else(|| "parts".to_string(), |s| s.to_string());
