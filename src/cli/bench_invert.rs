@@ -40,6 +40,9 @@ pub struct InvertArgs {
     /// Peak learning rate of stage 2.
     #[arg(long)]
     part_lr: Option<f64>,
+    /// Weight of the GMM loss beside occupancy (default: the model's training weight).
+    #[arg(long)]
+    gmm_weight: Option<f64>,
     /// Training codes considered as starting points (0: the distribution's mean).
     #[arg(long)]
     candidates: Option<usize>,
@@ -68,6 +71,9 @@ pub fn run(a: InvertArgs) -> Result<()> {
     }
     if let Some(x) = a.part_lr {
         config.part_lr = x;
+    }
+    if let Some(x) = a.gmm_weight {
+        config.gmm_weight = Some(x);
     }
     if let Some(n) = a.candidates {
         config.candidates = n;

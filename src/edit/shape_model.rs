@@ -248,7 +248,8 @@ impl ShapeModel {
 
     /// Inverts prepared samples of unseen shapes (one batch), named by `names`, each starting
     /// from the training code that explains it best ([`InversionConfig::candidates`]) or from
-    /// the mean of the fitted latent distribution.
+    /// the mean of the fitted latent distribution; the GMM loss weighs what it weighed in
+    /// training unless `config` says otherwise.
     pub fn invert(
         &self,
         samples: &[ShapeSamples],
@@ -264,8 +265,10 @@ impl ShapeModel {
                 self.trainable.get_or_init(|| ckpt.model)
             }
         };
-        let starts = self.inversion_starts(samples, config);
-        let result = invert(network, &starts, samples, config, &device, progress);
+        let mut config = config.clone();
+        config.gmm_weight.get_or_insert(self.config.loss.gmm_weight);
+        let starts = self.inversion_starts(samples, &config);
+        let result = invert(network, &starts, samples, &config, &device, progress);
         Ok((self.part_sets(&result.parts, names), result))
     }
 

@@ -195,7 +195,7 @@ impl ModelWorker {
         // refinement ends at once and the result is discarded below.
         let (mesh, labels, stats) = extract_labelled_coarse_to_fine(options, |p| {
             if cancel.is_cancelled() {
-                (vec![-1.0; p.len()], Vec::new())
+                (vec![-1.0; p.len()], vec![0; p.len()])
             } else {
                 self.occupancy_and_parts(shape, p)
             }

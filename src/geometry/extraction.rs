@@ -117,21 +117,24 @@ struct SampleStore {
     directory: Vec<u32>,
     /// `BRICK_LEN` values per allocated brick.
     values: Vec<f32>,
-    /// A label per value (0 where the function gives none).
+    /// A label per value; empty for a function without labels.
     labels: Vec<u16>,
+    /// Whether the function gives labels (so bricks carry a label per value).
+    labelled: bool,
     /// One bit per value: evaluated (or queued for evaluation).
     known: Vec<u64>,
 }
 
 impl SampleStore {
-    /// An empty store for `side` samples per axis.
-    fn new(side: u32) -> Self {
+    /// An empty store for `side` samples per axis, with a label per value when `labelled`.
+    fn new(side: u32, labelled: bool) -> Self {
         let bricks = side.div_ceil(BRICK);
         Self {
             bricks,
             directory: vec![0; (bricks as usize).pow(3)],
             values: Vec::new(),
             labels: Vec::new(),
+            labelled,
             known: Vec::new(),
         }
     }
@@ -166,7 +169,9 @@ impl SampleStore {
         let (brick, within) = self.slot_of(p);
         if self.directory[brick] == 0 {
             self.values.resize(self.values.len() + BRICK_LEN, 0.0);
-            self.labels.resize(self.labels.len() + BRICK_LEN, 0);
+            if self.labelled {
+                self.labels.resize(self.labels.len() + BRICK_LEN, 0);
+            }
             self.known.resize(self.known.len() + BRICK_LEN / 64, 0);
             self.directory[brick] = (self.values.len() / BRICK_LEN) as u32;
         }
@@ -177,11 +182,13 @@ impl SampleStore {
         new
     }
 
-    /// Stores the value and label of a claimed sample.
-    fn set(&mut self, p: [u32; 3], value: f32, label: u16) {
+    /// Stores the value (and label, in a labelled store) of a claimed sample.
+    fn set(&mut self, p: [u32; 3], value: f32, label: Option<u16>) {
         let at = self.at(p);
         self.values[at] = value;
-        self.labels[at] = label;
+        if let Some(label) = label {
+            self.labels[at] = label;
+        }
     }
 }
 
@@ -233,13 +240,8 @@ impl<F: FnMut(&[[f32; 3]]) -> (Vec<f32>, Vec<u16>)> Samples<F> {
     /// order the cells first reach them.
     fn fill(&mut self, cells: &[[u32; 3]], step: u32) {
         let mut missing: Vec<[u32; 3]> = Vec::new();
-        for &[i, j, k] in cells {
-            for c in 0..8u32 {
-                let p = [
-                    i + (c & 1) * step,
-                    j + ((c >> 1) & 1) * step,
-                    k + (c >> 2) * step,
-                ];
+        for &cell in cells {
+            for p in corners(cell, step) {
                 if self.store.claim(p) {
                     missing.push(p);
                 }
@@ -251,37 +253,30 @@ impl<F: FnMut(&[[f32; 3]]) -> (Vec<f32>, Vec<u16>)> Samples<F> {
             .collect();
         let (values, labels) = (self.eval)(&positions);
         assert_eq!(values.len(), missing.len(), "one value per point");
-        assert!(
-            labels.is_empty() || labels.len() == missing.len(),
-            "one label per point or none"
+        let expected = if self.store.labelled {
+            missing.len()
+        } else {
+            0
+        };
+        assert_eq!(
+            labels.len(),
+            expected,
+            "one label per point, or none when unlabelled"
         );
         self.queries += missing.len();
         for (i, (p, v)) in missing.into_iter().zip(values).enumerate() {
-            self.store.set(p, v, labels.get(i).copied().unwrap_or(0));
+            self.store.set(p, v, labels.get(i).copied());
         }
     }
 
-    fn crossing(&self, [i, j, k]: [u32; 3], step: u32) -> bool {
-        let first = self.inside([i, j, k]);
-        (1..8u32).any(|c| {
-            self.inside([
-                i + (c & 1) * step,
-                j + ((c >> 1) & 1) * step,
-                k + (c >> 2) * step,
-            ]) != first
-        })
+    fn crossing(&self, cell: [u32; 3], step: u32) -> bool {
+        let first = self.inside(cell);
+        corners(cell, step).any(|p| self.inside(p) != first)
     }
 
     /// Whether a corner of `cell` lies within `band` of the level.
-    fn near(&self, [i, j, k]: [u32; 3], step: u32, band: f32) -> bool {
-        (0..8u32).any(|c| {
-            let p = [
-                i + (c & 1) * step,
-                j + ((c >> 1) & 1) * step,
-                k + (c >> 2) * step,
-            ];
-            (self.store.value(p) - self.level).abs() < band
-        })
+    fn near(&self, cell: [u32; 3], step: u32, band: f32) -> bool {
+        corners(cell, step).any(|p| (self.store.value(p) - self.level).abs() < band)
     }
 
     /// The crossing cells among `cells`, completed by following the surface: a face whose
@@ -354,7 +349,7 @@ pub fn extract_coarse_to_fine(
     options: &RefineOptions,
     mut eval: impl FnMut(&[[f32; 3]]) -> Vec<f32>,
 ) -> Result<(TriMesh, ExtractionStats), RefineOptionsError> {
-    let refined = refine(options, |p| (eval(p), Vec::new()))?;
+    let refined = refine(options, false, |p| (eval(p), Vec::new()))?;
     let mesh = extract_cells(
         &refined.grid,
         refined.surface.iter().copied(),
@@ -372,7 +367,7 @@ pub fn extract_labelled_coarse_to_fine(
     options: &RefineOptions,
     eval: impl FnMut(&[[f32; 3]]) -> (Vec<f32>, Vec<u16>),
 ) -> Result<(TriMesh, Vec<u16>, ExtractionStats), RefineOptionsError> {
-    let refined = refine(options, eval)?;
+    let refined = refine(options, true, eval)?;
     let (mesh, anchors) = extract_anchored_cells(
         &refined.grid,
         refined.surface.iter().copied(),
@@ -391,16 +386,18 @@ struct Refined {
     stats: ExtractionStats,
 }
 
-/// Refines from the coarse grid to the final crossing cells.
+/// Refines from the coarse grid to the final crossing cells; `labelled`: `eval` gives a label
+/// per point, kept with its value.
 fn refine(
     options: &RefineOptions,
+    labelled: bool,
     eval: impl FnMut(&[[f32; 3]]) -> (Vec<f32>, Vec<u16>),
 ) -> Result<Refined, RefineOptionsError> {
     let doublings = options.doublings()?;
     let grid = options.grid();
     let n = options.resolution;
     let mut samples = Samples {
-        store: SampleStore::new(n + 1),
+        store: SampleStore::new(n + 1, labelled),
         grid,
         eval,
         queries: 0,
@@ -431,17 +428,10 @@ fn refine(
         band /= 2.0;
         let active = dilate(&split, step, n, options.margin);
         step /= 2;
+        // The eight halves of a cell are the cells at its corners one step down.
         cells = active
             .iter()
-            .flat_map(|&[i, j, k]| {
-                (0..8u32).map(move |c| {
-                    [
-                        i + (c & 1) * step,
-                        j + ((c >> 1) & 1) * step,
-                        k + (c >> 2) * step,
-                    ]
-                })
-            })
+            .flat_map(|&cell| corners(cell, step))
             .collect();
         surface = samples.follow_surface(cells.clone(), step, n);
     }
@@ -455,6 +445,17 @@ fn refine(
         grid,
         surface,
         stats,
+    })
+}
+
+/// The eight corners of the cell with lowest corner `[i, j, k]` and edge `step`, x fastest.
+fn corners([i, j, k]: [u32; 3], step: u32) -> impl Iterator<Item = [u32; 3]> {
+    (0..8u32).map(move |c| {
+        [
+            i + (c & 1) * step,
+            j + ((c >> 1) & 1) * step,
+            k + (c >> 2) * step,
+        ]
     })
 }
 

@@ -49,9 +49,11 @@ pub struct InversionConfig {
     /// GMM term then carries `gmm_weight`.
     #[config(default = true)]
     pub latent_occupancy: bool,
-    /// Weight of the GMM loss in stage 2.
-    #[config(default = 0.1)]
-    pub gmm_weight: f64,
+    /// Weight of the GMM loss beside occupancy (stage 2, and stage 1 with
+    /// `latent_occupancy`); `None`: 1, as in the design notes' total loss
+    /// (`edit::ShapeModel::invert` fills in the weight its model was trained with).
+    #[config(default = "None")]
+    pub gmm_weight: Option<f64>,
     /// Weight of the shape-code regulariser in stage 1.
     #[config(default = 1e-4)]
     pub latent_weight: f64,
@@ -203,6 +205,7 @@ pub fn invert(
     mut progress: impl FnMut(InversionProgress) -> ControlFlow<()>,
 ) -> Inversion {
     let model = model.clone().no_grad();
+    let gmm_weight = c.gmm_weight.unwrap_or(1.0);
     let b = shapes.len();
     let all: Vec<usize> = (0..b).collect();
     let mut rng = SeededRng::new(c.seed ^ 0x1a7e);
@@ -243,7 +246,7 @@ pub fn invert(
             }
             let contextual = model.mix(parts.codes, &parts.gaussians, None);
             let logits = model.occupancy(batch.points, contextual, None);
-            loss * c.gmm_weight + bce_with_logits(logits, batch.labels)
+            loss * gmm_weight + bce_with_logits(logits, batch.labels)
         },
     );
 
@@ -267,7 +270,7 @@ pub fn invert(
                 device,
             );
             let parts = model.parts_from_tokens(tokens.value.val());
-            let gmm = parts.gaussians.negative_log_likelihood(batch.interior) * c.gmm_weight;
+            let gmm = parts.gaussians.negative_log_likelihood(batch.interior) * gmm_weight;
             let contextual = model.mix(parts.codes, &parts.gaussians, None);
             bce_with_logits(
                 model.occupancy(batch.points, contextual, None),
