@@ -1,5 +1,6 @@
-//! Part operations on the bundled model: inversion of unseen chairs, generation, moving a part,
-//! swapping legs between chairs, attention interpolation, and coarse-to-fine meshing.
+//! Part operations on the bundled model: inversion of unseen chairs (and its GMM weight),
+//! generation, moving a part, swapping legs between chairs, attention interpolation, and
+//! coarse-to-fine meshing.
 
 use glam::Vec3;
 use spaghetti::data::dataset::record_path;
@@ -60,30 +61,59 @@ fn prepare(set: &PartSet) -> PreparedShape {
     model().prepare(set).unwrap()
 }
 
-#[test]
-fn unseen_chairs_invert_to_their_exact_occupancy() {
-    let dir = tempfile::tempdir().unwrap();
+/// The first `count` chairs far beyond the 256 training shapes of the bundled model's data
+/// set, written as meshes with their records and prepared as `unseen_{i}`.
+fn unseen_chairs(dir: &std::path::Path, count: u64) -> (Vec<ProceduralShape>, Vec<ShapeSamples>) {
     let options = PrepareOptions {
         interior: 4000,
         uniform: 4000,
         near: 4000,
         ..PrepareOptions::default()
     };
-    // Indices far beyond the 256 training shapes of the bundled model's data set.
-    let shapes: Vec<ProceduralShape> = (0..3)
+    let shapes: Vec<ProceduralShape> = (0..count)
         .map(|i| ProceduralShape::generate(Category::Chair, 7, 5000 + i))
         .collect();
-    let samples: Vec<ShapeSamples> = shapes
+    let samples = shapes
         .iter()
         .enumerate()
         .map(|(i, s)| {
-            let path = dir.path().join(format!("unseen_{i}.ply"));
+            let path = dir.join(format!("unseen_{i}.ply"));
             write_mesh(&path, &s.mesh()).unwrap();
             let record = serde_json::to_vec(&s.record()).unwrap();
             std::fs::write(record_path(&path), record).unwrap();
             prepare_one(&path, &options).unwrap()
         })
         .collect();
+    (shapes, samples)
+}
+
+#[test]
+fn inversion_weighs_the_gmm_term_as_training_did_unless_told() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, samples) = unseen_chairs(dir.path(), 1);
+    let names = vec!["unseen_0".to_string()];
+    let short = InversionConfig::new()
+        .with_latent_steps(3)
+        .with_part_steps(3)
+        .with_min_steps(3);
+    let tokens = |config: &InversionConfig| {
+        let (sets, _) = model()
+            .invert(&samples, &names, config, |_| {
+                std::ops::ControlFlow::Continue(())
+            })
+            .unwrap();
+        sets
+    };
+    let trained = model().config().loss.gmm_weight;
+    let unset = tokens(&short);
+    assert_eq!(unset, tokens(&short.clone().with_gmm_weight(Some(trained))));
+    assert_ne!(unset, tokens(&short.with_gmm_weight(Some(trained * 10.0))));
+}
+
+#[test]
+fn unseen_chairs_invert_to_their_exact_occupancy() {
+    let dir = tempfile::tempdir().unwrap();
+    let (shapes, samples) = unseen_chairs(dir.path(), 3);
     let names: Vec<String> = (0..3).map(|i| format!("unseen_{i}")).collect();
     let (sets, result) = model()
         .invert(

@@ -271,7 +271,7 @@ impl<F: FnMut(&[[f32; 3]]) -> (Vec<f32>, Vec<u16>)> Samples<F> {
 
     fn crossing(&self, cell: [u32; 3], step: u32) -> bool {
         let first = self.inside(cell);
-        corners(cell, step).any(|p| self.inside(p) != first)
+        corners(cell, step).skip(1).any(|p| self.inside(p) != first)
     }
 
     /// Whether a corner of `cell` lies within `band` of the level.
