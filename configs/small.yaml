@@ -19,7 +19,7 @@ model:
   head_skip: null
   pe_frequency: 30.0
 loss:
-  gmm_weight: 0.1
+  gmm_weight: 1.0
   latent_weight: 0.0001
   disentangle: true
   dis_min_parts: 4

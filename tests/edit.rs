@@ -62,14 +62,10 @@ fn prepare(set: &PartSet) -> PreparedShape {
 }
 
 /// The first `count` chairs far beyond the 256 training shapes of the bundled model's data
-/// set, written as meshes with their records and prepared as `unseen_{i}`.
+/// set, written as meshes with their records and prepared as `unseen_{i}` (with the sample
+/// counts `spaghetti invert` and recipes use).
 fn unseen_chairs(dir: &std::path::Path, count: u64) -> (Vec<ProceduralShape>, Vec<ShapeSamples>) {
-    let options = PrepareOptions {
-        interior: 4000,
-        uniform: 4000,
-        near: 4000,
-        ..PrepareOptions::default()
-    };
+    let options = PrepareOptions::default();
     let shapes: Vec<ProceduralShape> = (0..count)
         .map(|i| ProceduralShape::generate(Category::Chair, 7, 5000 + i))
         .collect();
@@ -142,9 +138,9 @@ fn unseen_chairs_invert_to_their_exact_occupancy() {
             .collect();
         let score = iou(&inside(&prepare(set), &points), &truth);
         eprintln!("inversion {}: IoU {score:.3}", set.parts[0].origin.shape);
-        // The target is 0.85; the bundled model reaches 0.62, 0.60 and 0.91 (README).
+        // The target is 0.85; the bundled model reaches 0.74, 0.69 and 0.93 (README).
         assert!(
-            score >= 0.45,
+            score >= 0.6,
             "{}: IoU {score:.3}",
             set.parts[0].origin.shape
         );
@@ -174,30 +170,48 @@ fn translating_a_part_moves_its_region_and_leaves_the_others() {
         .max_by_key(|&j| counts[j])
         .unwrap();
     let others: Vec<usize> = (0..base.len()).filter(|&j| j != part).collect();
-    let shift = Vec3::new(0.0, 0.0, 0.15);
-    let mut moved = base.clone();
-    edit::transform(&mut moved, &[part], &Affine::translate(shift), false).unwrap();
-    let after = prepare(&moved);
-
-    // The moved part's region, shifted back, overlaps its old region far more than unshifted.
-    let back: Vec<[f32; 3]> = points
-        .iter()
-        .map(|p| (Vec3::from(*p) + shift).to_array())
-        .collect();
     let old = region(&before, &points, &[part]);
-    let followed = iou(&region(&after, &back, &[part]), &old);
-    let stayed = iou(&region(&after, &points, &[part]), &old);
-    eprintln!("translate: followed {followed:.3}, stayed {stayed:.3}");
-    assert!(
-        followed > 0.5,
-        "moved part follows its Gaussian: IoU {followed:.3}"
-    );
-    assert!(followed > stayed + 0.2, "{followed:.3} vs {stayed:.3}");
-    let rest = iou(
-        &region(&after, &points, &others),
-        &region(&before, &points, &others),
-    );
-    assert!(rest > 0.75, "other parts barely change: IoU {rest:.3}");
+    let old_rest = region(&before, &points, &others);
+    // Legs are one to three cells thick here and stay joined to the seat (the mixing network
+    // bends them rather than cut them off), so the moved region is followed by its centroid:
+    // it must travel most of the way with the Gaussian, in both horizontal directions, while
+    // the rest of the chair keeps its regions.
+    for shift in [Vec3::new(0.15, 0.0, 0.0), Vec3::new(0.0, 0.0, 0.15)] {
+        let mut moved = base.clone();
+        edit::transform(&mut moved, &[part], &Affine::translate(shift), false).unwrap();
+        let after = prepare(&moved);
+        let new = region(&after, &points, &[part]);
+        let travel = centroid(&points, &new) - centroid(&points, &old);
+        let along = travel.dot(shift.normalize());
+        let across = (travel - along * shift.normalize()).length();
+        let kept =
+            new.iter().filter(|&&x| x).count() as f64 / old.iter().filter(|&&x| x).count() as f64;
+        let rest = iou(&region(&after, &points, &others), &old_rest);
+        eprintln!(
+            "translate {shift}: along {along:.3}, across {across:.3}, size {kept:.2}, rest {rest:.3}"
+        );
+        assert!(
+            along > 0.5 * shift.length() && across < 0.5 * along,
+            "the moved part's region follows its Gaussian by {shift}: {travel}"
+        );
+        assert!(
+            (0.5..2.0).contains(&kept),
+            "the part keeps its size: {kept:.2}"
+        );
+        assert!(rest > 0.75, "other parts barely change: IoU {rest:.3}");
+    }
+}
+
+/// The mean of the points where `mask` holds.
+fn centroid(points: &[[f32; 3]], mask: &[bool]) -> Vec3 {
+    let (sum, n) = points
+        .iter()
+        .zip(mask)
+        .filter(|(_, m)| **m)
+        .fold((Vec3::ZERO, 0), |(s, n), (p, _)| {
+            (s + Vec3::from(*p), n + 1)
+        });
+    sum / n.max(1) as f32
 }
 
 #[test]

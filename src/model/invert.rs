@@ -24,7 +24,7 @@ pub struct InversionConfig {
     #[config(default = 100)]
     pub latent_steps: usize,
     /// Most steps of stage 2 (part tokens on occupancy and GMM).
-    #[config(default = 200)]
+    #[config(default = 500)]
     pub part_steps: usize,
     /// Peak learning rate of stage 1.
     #[config(default = 3e-3)]
