@@ -174,8 +174,8 @@ fn translating_a_part_moves_its_region_and_leaves_the_others() {
     let old_rest = region(&before, &points, &others);
     // Legs are one to three cells thick here and stay joined to the seat (the mixing network
     // bends them rather than cut them off), so the moved region is followed by its centroid:
-    // it must travel most of the way with the Gaussian, in both horizontal directions, while
-    // the rest of the chair keeps its regions.
+    // it must travel more than half the way with the Gaussian, in both horizontal directions,
+    // while the rest of the chair keeps its regions.
     for shift in [Vec3::new(0.15, 0.0, 0.0), Vec3::new(0.0, 0.0, 0.15)] {
         let mut moved = base.clone();
         edit::transform(&mut moved, &[part], &Affine::translate(shift), false).unwrap();
