@@ -46,14 +46,21 @@ fn inside(shape: &PreparedShape, points: &[[f32; 3]]) -> Vec<bool> {
         .collect()
 }
 
-/// Points inside the shape whose dominant part is one of `parts`.
-fn region(shape: &PreparedShape, points: &[[f32; 3]], parts: &[usize]) -> Vec<bool> {
-    let occupied = inside(shape, points);
-    let owner = model().dominant_parts(shape, points);
-    occupied
+/// For each point, its dominant part where it is inside the shape (one pass of the model).
+fn owners(shape: &PreparedShape, points: &[[f32; 3]]) -> Vec<Option<usize>> {
+    let (logits, parts) = model().occupancy_and_parts(shape, points);
+    logits
         .iter()
-        .zip(owner)
-        .map(|(&o, j)| o && parts.contains(&(j as usize)))
+        .zip(parts)
+        .map(|(&l, j)| (l > 0.0).then_some(j as usize))
+        .collect()
+}
+
+/// The points (by their [`owners`]) inside the shape whose dominant part is one of `parts`.
+fn region(owners: &[Option<usize>], parts: &[usize]) -> Vec<bool> {
+    owners
+        .iter()
+        .map(|o| o.is_some_and(|j| parts.contains(&j)))
         .collect()
 }
 
@@ -155,23 +162,19 @@ fn unseen_chairs_invert_to_their_exact_occupancy() {
 fn translating_a_part_moves_its_region_and_leaves_the_others() {
     let base = model().training_shape(3).unwrap();
     let points = grid_points(56);
-    let before = prepare(&base);
-    let owner = model().dominant_parts(&before, &points);
-    let occupied = inside(&before, &points);
+    let before = owners(&prepare(&base), &points);
     // The leg part (centre below the seat) that owns the most occupied points.
     let mut counts = vec![0usize; base.len()];
-    for (&o, &j) in occupied.iter().zip(&owner) {
-        if o {
-            counts[j as usize] += 1;
-        }
+    for j in before.iter().flatten() {
+        counts[*j] += 1;
     }
     let part = select_where(&base, |g| g.mu[1] < -0.2)
         .into_iter()
         .max_by_key(|&j| counts[j])
         .unwrap();
     let others: Vec<usize> = (0..base.len()).filter(|&j| j != part).collect();
-    let old = region(&before, &points, &[part]);
-    let old_rest = region(&before, &points, &others);
+    let old = region(&before, &[part]);
+    let old_rest = region(&before, &others);
     // Legs are one to three cells thick here and stay joined to the seat (the mixing network
     // bends them rather than cut them off), so the moved region is followed by its centroid:
     // it must travel more than half the way with the Gaussian, in both horizontal directions,
@@ -179,14 +182,14 @@ fn translating_a_part_moves_its_region_and_leaves_the_others() {
     for shift in [Vec3::new(0.15, 0.0, 0.0), Vec3::new(0.0, 0.0, 0.15)] {
         let mut moved = base.clone();
         edit::transform(&mut moved, &[part], &Affine::translate(shift), false).unwrap();
-        let after = prepare(&moved);
-        let new = region(&after, &points, &[part]);
+        let after = owners(&prepare(&moved), &points);
+        let new = region(&after, &[part]);
         let travel = centroid(&points, &new) - centroid(&points, &old);
         let along = travel.dot(shift.normalize());
         let across = (travel - along * shift.normalize()).length();
         let kept =
             new.iter().filter(|&&x| x).count() as f64 / old.iter().filter(|&&x| x).count() as f64;
-        let rest = iou(&region(&after, &points, &others), &old_rest);
+        let rest = iou(&region(&after, &others), &old_rest);
         eprintln!(
             "translate {shift}: along {along:.3}, across {across:.3}, size {kept:.2}, rest {rest:.3}"
         );
@@ -231,22 +234,21 @@ fn swapped_legs_match_the_donor_and_the_rest_stays() {
     let kept_in_a: Vec<usize> = (0..a.len()).filter(|j| !legs_a.contains(j)).collect();
 
     let points = grid_points(56);
-    let pm = prepare(&mixed);
-    let legs = iou(
-        &region(&pm, &points, &donor_in_mixed),
-        &region(&prepare(&b), &points, &legs_b),
+    let (in_mixed, in_a, in_b) = (
+        owners(&prepare(&mixed), &points),
+        owners(&prepare(&a), &points),
+        owners(&prepare(&b), &points),
     );
+    let donated = region(&in_mixed, &donor_in_mixed);
+    let legs = iou(&donated, &region(&in_b, &legs_b));
     let rest = iou(
-        &region(&pm, &points, &kept_in_mixed),
-        &region(&prepare(&a), &points, &kept_in_a),
+        &region(&in_mixed, &kept_in_mixed),
+        &region(&in_a, &kept_in_a),
     );
     // The legs are one to three cells thick on this grid, so a one-cell shift halves their
     // IoU: require a clear match with the donor's legs and a clear mismatch with the
     // recipient's own.
-    let recipient = iou(
-        &region(&pm, &points, &donor_in_mixed),
-        &region(&prepare(&a), &points, &legs_a),
-    );
+    let recipient = iou(&donated, &region(&in_a, &legs_a));
     eprintln!("legs {legs:.3} (recipient's {recipient:.3}), rest {rest:.3}");
     assert!(
         legs > 0.25 && legs > 2.0 * recipient,
