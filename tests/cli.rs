@@ -337,9 +337,14 @@ fn train_checkpoints_resumes_and_evaluates() {
         &format!("{r}/model"),
         "--data",
         p,
+        "--per-part",
     ]);
-    let row = table.lines().last().unwrap();
+    let model = format!("| {r}/model |");
+    let row = table.lines().find(|l| l.starts_with(&model)).unwrap();
     assert!(row.contains("| 3 |"), "{table}");
+    // The breakdown names the synthesised chairs' parts; every chair has a seat.
+    let seat = table.lines().find(|l| l.starts_with("| seat |")).unwrap();
+    assert!(seat.starts_with("| seat | 3 |"), "{table}");
     fails(
         &[
             "train",

@@ -87,12 +87,30 @@ fn tiny_model_learns_and_follows_its_gaussians() {
         .enumerate()
         .map(|(i, d)| {
             let truth = PartGroundTruth::from_samples(d);
-            part_scores(
+            let (scores, details) = part_scores(
                 &trainer.model,
                 trainer.latents.select(&[i], &device),
                 &truth,
                 &device,
-            )
+            );
+            // The breakdown covers each labelled part once and Cor. is its mean.
+            let mut labelled: Vec<usize> = d.interior_parts.iter().map(|&l| l as usize).collect();
+            labelled.sort();
+            labelled.dedup();
+            assert_eq!(details.iter().map(|p| p.part).collect::<Vec<_>>(), labelled);
+            let mean = details.iter().map(|p| p.correspondence).sum::<f64>() / details.len() as f64;
+            assert!((mean - scores.correspondence).abs() < 1e-12, "{details:?}");
+            for p in &details {
+                for v in [
+                    p.attributed,
+                    p.inside_full,
+                    p.inside_alone,
+                    p.correspondence,
+                ] {
+                    assert!((0.0..=1.0).contains(&v), "{p:?}");
+                }
+            }
+            scores
         })
         .collect();
     let mean = mean_scores(&scores);

@@ -5,8 +5,9 @@ use burn::tensor::Device;
 use clap::{Args, Subcommand};
 use spaghetti::checkpoint::load_checkpoint;
 use spaghetti::data::samples::ShapeSamples;
-use spaghetti::model::metrics::{PartGroundTruth, mean_scores, part_scores};
-use std::path::PathBuf;
+use spaghetti::model::metrics::{PartDetail, PartGroundTruth, mean_scores, part_scores};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 
 #[derive(Subcommand)]
 pub enum EvalCommand {
@@ -25,6 +26,53 @@ pub struct PartsArgs {
     /// Evaluate at most this many shapes per model.
     #[arg(long)]
     limit: Option<usize>,
+    /// After each model's row, a table per ground-truth part of what limits Cor.: the
+    /// Gaussians mapped to the part, the share of its points they are most likely for, and how
+    /// much of it the full decode and the decode from its Gaussians alone put inside.
+    #[arg(long)]
+    per_part: bool,
+}
+
+/// Means of [`PartDetail`] fields over the shapes that have one part name.
+#[derive(Default)]
+struct PartSummary {
+    shapes: usize,
+    gaussians: f64,
+    attributed: f64,
+    inside_full: f64,
+    inside_alone: f64,
+    correspondence: f64,
+}
+
+impl PartSummary {
+    fn add(&mut self, d: &PartDetail) {
+        self.shapes += 1;
+        self.gaussians += d.gaussians as f64;
+        self.attributed += d.attributed;
+        self.inside_full += d.inside_full;
+        self.inside_alone += d.inside_alone;
+        self.correspondence += d.correspondence;
+    }
+}
+
+fn print_parts(model: &Path, parts: &BTreeMap<String, PartSummary>) {
+    println!();
+    println!("{}:", model.display());
+    println!();
+    println!("| part | shapes | Gaussians | attributed | inside (full) | inside (alone) | Cor. |");
+    println!("|---|---|---|---|---|---|---|");
+    for (name, p) in parts {
+        let n = p.shapes.max(1) as f64;
+        println!(
+            "| {name} | {} | {:.1} | {:.3} | {:.3} | {:.3} | {:.3} |",
+            p.shapes,
+            p.gaussians / n,
+            p.attributed / n,
+            p.inside_full / n,
+            p.inside_alone / n,
+            p.correspondence / n
+        );
+    }
 }
 
 pub fn run(command: EvalCommand) -> Result<()> {
@@ -32,9 +80,11 @@ pub fn run(command: EvalCommand) -> Result<()> {
     let device = Device::flex();
     println!("| model | shapes | IoU | Cor. | Cov. |");
     println!("|---|---|---|---|---|");
+    let mut breakdowns = Vec::new();
     for dir in &a.models {
         let ckpt = load_checkpoint(dir, &device)?;
         let mut scores = Vec::new();
+        let mut parts: BTreeMap<String, PartSummary> = BTreeMap::new();
         for (i, name) in ckpt
             .shapes
             .iter()
@@ -45,12 +95,18 @@ pub fn run(command: EvalCommand) -> Result<()> {
             let s =
                 ShapeSamples::read(&path).with_context(|| format!("reading training shape {i}"))?;
             let truth = PartGroundTruth::from_samples(&s);
-            scores.push(part_scores(
+            let (shape, details) = part_scores(
                 &ckpt.model,
                 ckpt.latents.select(&[i], &device),
                 &truth,
                 &device,
-            ));
+            );
+            scores.push(shape);
+            for d in &details {
+                let name = s.header.part_names.get(d.part).cloned();
+                let name = name.unwrap_or_else(|| format!("part {}", d.part));
+                parts.entry(name).or_default().add(d);
+            }
         }
         let m = mean_scores(&scores);
         println!(
@@ -61,6 +117,12 @@ pub fn run(command: EvalCommand) -> Result<()> {
             m.correspondence,
             m.coverage
         );
+        breakdowns.push((dir, parts));
+    }
+    if a.per_part {
+        for (dir, parts) in &breakdowns {
+            print_parts(dir, parts);
+        }
     }
     Ok(())
 }

@@ -64,6 +64,19 @@ pub struct SpaghettiConfig {
     pub pe_frequency: f64,
 }
 
+/// How the disentanglement pass picks the parts it keeps.
+#[derive(Config, Copy, Debug, PartialEq, Eq)]
+pub enum DisentangleSubsets {
+    /// Consecutive parts by centre order along a random direction (the paper).
+    Contiguous,
+    /// The same over mirror pairs, for symmetric models: pairs ordered by their folded centre
+    /// `(|x|, y, z)` along a random direction, and a part is kept with its twin, so the kept
+    /// set is mirror-symmetric like the selections users make (both arms, all legs).
+    MirrorPairs,
+    /// A uniformly random subset of the parts, contiguous or not.
+    Random,
+}
+
 /// Loss weights and the disentanglement pass.
 #[derive(Config, Debug, PartialEq)]
 pub struct LossConfig {
@@ -82,6 +95,10 @@ pub struct LossConfig {
     /// One more than the most parts kept.
     #[config(default = 12)]
     pub dis_max_parts: usize,
+    /// How the kept parts are chosen (`None`: [`DisentangleSubsets::Contiguous`], the paper's
+    /// rule; optional so that configs written before the choice existed still load).
+    #[config(default = "None")]
+    pub dis_subsets: Option<DisentangleSubsets>,
     /// Fraction of each batch's occupancy points that the disentanglement pass decodes (it
     /// doubles the cost of a step at 1.0).
     #[config(default = 1.0)]

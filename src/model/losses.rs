@@ -1,7 +1,7 @@
 //! Training losses: occupancy BCE, GMM likelihood, the disentanglement pass and the latent
 //! regulariser, with random similarity augmentation of Gaussians and queries together.
 
-use super::config::LossConfig;
+use super::config::{DisentangleSubsets, LossConfig};
 use super::gaussians::Similarity;
 use super::network::Spaghetti;
 use crate::geometry::SeededRng;
@@ -63,9 +63,10 @@ pub fn random_similarity(
     Similarity::from_parts(&parts, device)
 }
 
-/// Which parts the disentanglement pass keeps: sort centres along a random direction and keep
-/// the first `L` (`L` uniform in `[min, max)`). `mu` is `[B, m, 3]` row-major. Returns `[B, m]`
-/// as 1 (kept) and 0.
+/// Which parts the disentanglement pass keeps, chosen as `c.dis_subsets` says: `L` parts
+/// (`L` uniform in `[min, max)`), consecutive by centre order along a random direction (the
+/// paper), the same over mirror pairs, or at random. `mu` is `[B, m, 3]` row-major. Returns
+/// `[B, m]` as 1 (kept) and 0.
 pub fn disentangle_keep(
     mu: &[f32],
     b: usize,
@@ -74,30 +75,68 @@ pub fn disentangle_keep(
     rng: &mut SeededRng,
 ) -> Vec<f32> {
     let mut keep = vec![0.0f32; b * m];
+    let lo = c.dis_min_parts.clamp(1, m);
+    let hi = c.dis_max_parts.saturating_sub(1).clamp(lo, m);
     for s in 0..b {
-        let dir = loop {
-            let d = [rng.normal(), rng.normal(), rng.normal()];
-            let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-            if n > 1e-3 {
-                break d.map(|x| x / n);
+        let centre = |j: usize| &mu[3 * (s * m + j)..3 * (s * m + j) + 3];
+        let kept = &mut keep[s * m..(s + 1) * m];
+        match c.dis_subsets.unwrap_or(DisentangleSubsets::Contiguous) {
+            DisentangleSubsets::Contiguous => {
+                let dir = random_direction(rng);
+                let order = order_along(dir, (0..m).map(|j| (j, centre(j))));
+                let count = rng.int(lo as u32, hi as u32) as usize;
+                for &j in order.iter().take(count) {
+                    kept[j] = 1.0;
+                }
             }
-        };
-        let mut order: Vec<(f32, usize)> = (0..m)
-            .map(|j| {
-                let p = &mu[3 * (s * m + j)..3 * (s * m + j) + 3];
-                (p[0] * dir[0] + p[1] * dir[1] + p[2] * dir[2], j)
-            })
-            .collect();
-        order.sort_by(|a, b| a.0.total_cmp(&b.0));
-        // L uniform in [min, max), kept within 1..=m.
-        let lo = c.dis_min_parts.clamp(1, m);
-        let hi = c.dis_max_parts.saturating_sub(1).clamp(lo, m);
-        let kept = rng.int(lo as u32, hi as u32) as usize;
-        for &(_, j) in order.iter().take(kept) {
-            keep[s * m + j] = 1.0;
+            DisentangleSubsets::MirrorPairs => {
+                // Part j's twin is j + m/2 (see `GaussianSet::with_mirror`).
+                let half = m / 2;
+                let dir = random_direction(rng);
+                let folded: Vec<[f32; 3]> = (0..half)
+                    .map(|j| {
+                        let p = centre(j);
+                        [p[0].abs(), p[1], p[2]]
+                    })
+                    .collect();
+                let order = order_along(dir, folded.iter().enumerate().map(|(j, p)| (j, &p[..])));
+                let pairs = rng.int(lo.div_ceil(2) as u32, (hi / 2).max(lo.div_ceil(2)) as u32);
+                for &j in order.iter().take(pairs as usize) {
+                    kept[j] = 1.0;
+                    kept[j + half] = 1.0;
+                }
+            }
+            DisentangleSubsets::Random => {
+                let count = rng.int(lo as u32, hi as u32) as usize;
+                let mut parts: Vec<usize> = (0..m).collect();
+                for i in 0..count {
+                    let k = rng.int(i as u32, m as u32 - 1) as usize;
+                    parts.swap(i, k);
+                    kept[parts[i]] = 1.0;
+                }
+            }
         }
     }
     keep
+}
+
+fn random_direction(rng: &mut SeededRng) -> [f32; 3] {
+    loop {
+        let d = [rng.normal(), rng.normal(), rng.normal()];
+        let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        if n > 1e-3 {
+            return d.map(|x| x / n);
+        }
+    }
+}
+
+/// Indices sorted by their point's projection on `dir`.
+fn order_along<'a>(dir: [f32; 3], points: impl Iterator<Item = (usize, &'a [f32])>) -> Vec<usize> {
+    let mut order: Vec<(f32, usize)> = points
+        .map(|(j, p)| (p[0] * dir[0] + p[1] * dir[1] + p[2] * dir[2], j))
+        .collect();
+    order.sort_by(|a, b| a.0.total_cmp(&b.0));
+    order.into_iter().map(|(_, j)| j).collect()
 }
 
 /// All loss terms for shape codes `z_a` `[B, dim_z]` on `batch`.
@@ -202,20 +241,50 @@ mod tests {
 
     #[test]
     fn disentanglement_keeps_the_allowed_number_of_parts() {
-        let c = LossConfig::new();
         let (b, m) = (32, 16);
-        let mut rng = SeededRng::new(3);
-        let mu: Vec<f32> = (0..b * m * 3).map(|_| rng.range(-0.5, 0.5)).collect();
-        let keep = disentangle_keep(&mu, b, m, &c, &mut rng);
+        for subsets in [
+            DisentangleSubsets::Contiguous,
+            DisentangleSubsets::MirrorPairs,
+            DisentangleSubsets::Random,
+        ] {
+            let c = LossConfig::new().with_dis_subsets(Some(subsets));
+            let mut rng = SeededRng::new(3);
+            let mu: Vec<f32> = (0..b * m * 3).map(|_| rng.range(-0.5, 0.5)).collect();
+            let keep = disentangle_keep(&mu, b, m, &c, &mut rng);
+            let mut sizes = std::collections::BTreeSet::new();
+            for s in 0..b {
+                let kept = &keep[s * m..(s + 1) * m];
+                let count = kept.iter().filter(|&&k| k == 1.0).count();
+                assert!(
+                    (c.dis_min_parts..c.dis_max_parts).contains(&count),
+                    "{subsets:?}: kept {count}"
+                );
+                sizes.insert(count);
+                if subsets == DisentangleSubsets::MirrorPairs {
+                    assert!(
+                        (0..m / 2).all(|j| kept[j] == kept[j + m / 2]),
+                        "a part kept without its twin: {kept:?}"
+                    );
+                }
+            }
+            assert!(sizes.len() > 1, "{subsets:?}: always {sizes:?} parts");
+        }
+    }
+
+    #[test]
+    fn contiguous_subsets_are_a_prefix_along_some_direction() {
+        // Centres on a line: any direction orders them along it, so the kept parts are the
+        // first or the last ones, never scattered.
+        let (b, m) = (16, 16);
+        let mu: Vec<f32> = (0..b)
+            .flat_map(|_| (0..m).flat_map(|j| [j as f32 * 0.1, 0.0, 0.0]))
+            .collect();
+        let mut rng = SeededRng::new(5);
+        let keep = disentangle_keep(&mu, b, m, &LossConfig::new(), &mut rng);
         for s in 0..b {
-            let kept = keep[s * m..(s + 1) * m]
-                .iter()
-                .filter(|&&k| k == 1.0)
-                .count();
-            assert!(
-                (c.dis_min_parts..c.dis_max_parts).contains(&kept),
-                "kept {kept}"
-            );
+            let kept: Vec<bool> = keep[s * m..(s + 1) * m].iter().map(|&k| k == 1.0).collect();
+            let changes = kept.windows(2).filter(|w| w[0] != w[1]).count();
+            assert_eq!(changes, 1, "not one run of kept parts: {kept:?}");
         }
     }
 }

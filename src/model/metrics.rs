@@ -33,6 +33,24 @@ impl<'a> PartGroundTruth<'a> {
     }
 }
 
+/// What limits one ground-truth part's correspondence in one shape.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PartDetail {
+    /// The ground-truth part's index.
+    pub part: usize,
+    /// Gaussians mapped to the part.
+    pub gaussians: usize,
+    /// Fraction of the part's interior points whose most likely Gaussian is mapped to it.
+    pub attributed: f64,
+    /// Fraction of the part's interior points that the full decode puts inside.
+    pub inside_full: f64,
+    /// Fraction of the part's interior points that the decode from its Gaussians alone puts
+    /// inside.
+    pub inside_alone: f64,
+    /// IoU of the decode from its Gaussians alone against the part (its share of Cor.).
+    pub correspondence: f64,
+}
+
 /// The three scores for one shape (or averaged over shapes).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct PartScores {
@@ -59,15 +77,24 @@ fn tensor_points(points: &[[f32; 3]], device: &Device) -> Tensor<3> {
     Tensor::from_data(TensorData::new(flat, [1, points.len(), 3]), device)
 }
 
-/// Scores shape code `z_a` `[1, dim_z]` against its ground truth. Each interior point is
-/// attributed to its most likely Gaussian; each Gaussian is mapped to the ground-truth part most
-/// of its points carry; each part is then decoded from its Gaussians alone.
+fn fraction(count: usize, of: usize) -> f64 {
+    if of == 0 {
+        0.0
+    } else {
+        count as f64 / of as f64
+    }
+}
+
+/// Scores shape code `z_a` `[1, dim_z]` against its ground truth, with a [`PartDetail`] for
+/// every ground-truth part the shape has. Each interior point is attributed to its most likely
+/// Gaussian; each Gaussian is mapped to the ground-truth part most of its points carry; each
+/// part is then decoded from its Gaussians alone.
 pub fn part_scores(
     model: &Spaghetti,
     z_a: Tensor<2>,
     truth: &PartGroundTruth,
     device: &Device,
-) -> PartScores {
+) -> (PartScores, Vec<PartDetail>) {
     let parts = model.decompose(z_a);
     let m = parts.gaussians.dims()[1];
     let interior = tensor_points(truth.interior, device);
@@ -121,11 +148,27 @@ pub fn part_scores(
     let reconstruction = iou(&full, &full_truth);
 
     let mut union = vec![false; points.len()];
-    let mut correspondence = Vec::new();
+    let mut details = Vec::new();
     for k in 0..truth.parts {
-        if !truth.interior_parts.contains(&(k as u8)) {
+        let members: Vec<usize> = (0..truth.interior.len())
+            .filter(|&i| truth.interior_parts[i] as usize == k)
+            .collect();
+        if members.is_empty() {
             continue;
         }
+        let attributed = members
+            .iter()
+            .filter(|&&i| gaussian_part[owner[i] as usize] == Some(k))
+            .count();
+        let inside_full = members.iter().filter(|&&i| full[i]).count();
+        let mut detail = PartDetail {
+            part: k,
+            gaussians: gaussian_part.iter().filter(|g| **g == Some(k)).count(),
+            attributed: fraction(attributed, members.len()),
+            inside_full: fraction(inside_full, members.len()),
+            inside_alone: 0.0,
+            correspondence: 0.0,
+        };
         // Cube points inside the shape have no part label: they are left out of Cor.
         let counted: Vec<bool> = truth
             .interior
@@ -143,11 +186,12 @@ pub fn part_scores(
             .iter()
             .map(|p| if *p == Some(k) { 1.0 } else { 0.0 })
             .collect();
-        if keep.iter().all(|&x| x == 0.0) {
-            correspondence.push(0.0);
+        if detail.gaussians == 0 {
+            details.push(detail);
             continue;
         }
         let pred = decode(Some(keep));
+        detail.inside_alone = fraction(members.iter().filter(|&&i| pred[i]).count(), members.len());
         for (u, &p) in union.iter_mut().zip(&pred) {
             *u |= p;
         }
@@ -158,13 +202,17 @@ pub fn part_scores(
             .filter(|(_, c)| **c)
             .map(|((p, t), _)| (*p, *t))
             .unzip();
-        correspondence.push(iou(&p, &t));
+        detail.correspondence = iou(&p, &t);
+        details.push(detail);
     }
-    PartScores {
+    let correspondence =
+        details.iter().map(|d| d.correspondence).sum::<f64>() / details.len().max(1) as f64;
+    let scores = PartScores {
         reconstruction,
-        correspondence: correspondence.iter().sum::<f64>() / correspondence.len().max(1) as f64,
+        correspondence,
         coverage: iou(&union, &full),
-    }
+    };
+    (scores, details)
 }
 
 /// Mean of per-shape scores.

@@ -15,7 +15,7 @@ pub mod metrics;
 pub mod network;
 pub mod train;
 
-pub use config::{DecompositionKind, LossConfig, SpaghettiConfig};
+pub use config::{DecompositionKind, DisentangleSubsets, LossConfig, SpaghettiConfig};
 pub use fast_decoder::{BLOCK_ROWS, FastDecoder, FoldedShape};
 pub use invert::{Inversion, InversionConfig, InversionProgress, invert};
 pub use layers::{BlendOutput, BlendSource, KeysValues};
