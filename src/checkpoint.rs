@@ -44,11 +44,11 @@ fn fail(path: &Path, message: impl std::fmt::Display) -> CheckpointError {
 }
 
 impl TrainConfig {
-    /// Reads a preset such as `configs/small.yaml` and checks that its sizes fit together.
+    /// Reads a preset such as `configs/small.yaml` and checks it ([`TrainConfig::validate`]).
     pub fn from_yaml_file(path: &Path) -> Result<Self, CheckpointError> {
         let text = std::fs::read_to_string(path).map_err(|e| fail(path, e))?;
         let config: Self = serde_saphyr::from_str(&text).map_err(|e| fail(path, e))?;
-        config.model.validate().map_err(|e| fail(path, e))?;
+        config.validate().map_err(|e| fail(path, e))?;
         Ok(config)
     }
 }
@@ -255,7 +255,7 @@ pub fn load_checkpoint(dir: &Path, device: &Device) -> Result<Checkpoint, Checkp
     let config_path = dir.join("config.json");
     let config =
         TrainConfig::load(&config_path).map_err(|e| fail(&config_path, format!("{e:?}")))?;
-    config.model.validate().map_err(|e| fail(&config_path, e))?;
+    config.validate().map_err(|e| fail(&config_path, e))?;
     let shapes: Vec<String> = serde_json::from_slice(&read("shapes.json")?)
         .map_err(|e| fail(&dir.join("shapes.json"), e))?;
     let distribution: LatentDistribution =

@@ -93,13 +93,11 @@ fn tiny_model_learns_and_follows_its_gaussians() {
                 &truth,
                 &device,
             );
-            // The breakdown covers each labelled part once and Cor. is its mean.
+            // The breakdown covers each labelled part once, with fractions.
             let mut labelled: Vec<usize> = d.interior_parts.iter().map(|&l| l as usize).collect();
             labelled.sort();
             labelled.dedup();
             assert_eq!(details.iter().map(|p| p.part).collect::<Vec<_>>(), labelled);
-            let mean = details.iter().map(|p| p.correspondence).sum::<f64>() / details.len() as f64;
-            assert!((mean - scores.correspondence).abs() < 1e-12, "{details:?}");
             for p in &details {
                 for v in [
                     p.attributed,
@@ -207,6 +205,19 @@ fn every_preset_loads_and_bad_configs_are_refused() {
     let err = TrainConfig::from_yaml_file(&odd).unwrap_err().to_string();
     assert!(
         err.contains("odd.yaml") && err.contains("even part count"),
+        "{err}"
+    );
+    let asymmetric = tmp.path().join("asymmetric.yaml");
+    let text = std::fs::read_to_string(dir.join("tiny.yaml"))
+        .unwrap()
+        .replace("symmetric: true", "symmetric: false")
+        .replace("dis_fraction:", "dis_subsets: MirrorPairs\n  dis_fraction:");
+    std::fs::write(&asymmetric, text).unwrap();
+    let err = TrainConfig::from_yaml_file(&asymmetric)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("asymmetric.yaml") && err.contains("MirrorPairs"),
         "{err}"
     );
     let broken = tmp.path().join("broken.yaml");

@@ -26,7 +26,7 @@ pub struct PartsArgs {
     /// Evaluate at most this many shapes per model.
     #[arg(long)]
     limit: Option<usize>,
-    /// After each model's row, a table per ground-truth part of what limits Cor.: the
+    /// After the table, one per model and ground-truth part of what limits Cor.: the
     /// Gaussians mapped to the part, the share of its points they are most likely for, and how
     /// much of it the full decode and the decode from its Gaussians alone put inside.
     #[arg(long)]

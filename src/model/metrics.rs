@@ -147,6 +147,13 @@ pub fn part_scores(
     let full = decode(None);
     let reconstruction = iou(&full, &full_truth);
 
+    // Cube points inside the shape have no part label: they are left out of Cor.
+    let counted: Vec<bool> = truth
+        .interior
+        .iter()
+        .map(|_| true)
+        .chain(truth.uniform_labels.iter().map(|&l| l == 0))
+        .collect();
     let mut union = vec![false; points.len()];
     let mut details = Vec::new();
     for k in 0..truth.parts {
@@ -169,13 +176,6 @@ pub fn part_scores(
             inside_alone: 0.0,
             correspondence: 0.0,
         };
-        // Cube points inside the shape have no part label: they are left out of Cor.
-        let counted: Vec<bool> = truth
-            .interior
-            .iter()
-            .map(|_| true)
-            .chain(truth.uniform_labels.iter().map(|&l| l == 0))
-            .collect();
         let part_truth: Vec<bool> = truth
             .interior_parts
             .iter()

@@ -1,7 +1,7 @@
 //! Auto-decoder training: the network and a latent table trained jointly with Adam, linear
 //! warm-up then cosine decay, random subsets of each shape's samples per step.
 
-use super::config::{LossConfig, SpaghettiConfig};
+use super::config::{DisentangleSubsets, LossConfig, SpaghettiConfig};
 use super::losses::{Batch, losses};
 use super::network::Spaghetti;
 use crate::data::samples::ShapeSamples;
@@ -45,6 +45,18 @@ pub struct TrainConfig {
     /// Seed for initialisation, batches and augmentation.
     #[config(default = 0)]
     pub seed: u64,
+}
+
+impl TrainConfig {
+    /// Checks the network's sizes ([`SpaghettiConfig::validate`]) and that the loss fits the
+    /// network (mirror-pair subsets need a symmetric model).
+    pub fn validate(&self) -> Result<(), String> {
+        self.model.validate()?;
+        if self.loss.dis_subsets == Some(DisentangleSubsets::MirrorPairs) && !self.model.symmetric {
+            return Err("dis_subsets MirrorPairs needs a symmetric model".to_string());
+        }
+        Ok(())
+    }
 }
 
 impl TrainConfig {
