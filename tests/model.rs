@@ -8,8 +8,9 @@ use spaghetti::data::dataset::write_dataset;
 use spaghetti::data::prepare::{PrepareOptions, list_meshes, prepare_one};
 use spaghetti::data::samples::ShapeSamples;
 use spaghetti::data::synth::Category;
+use spaghetti::geometry::SeededRng;
 use spaghetti::model::metrics::{PartGroundTruth, PartScores, mean_scores, part_scores};
-use spaghetti::model::train::{StepLosses, TrainConfig, Trainer};
+use spaghetti::model::train::{BatchSizes, StepLosses, TrainConfig, Trainer, sample_batch};
 use std::path::Path;
 
 fn tiny_samples(count: u64) -> Vec<ShapeSamples> {
@@ -112,10 +113,16 @@ fn tiny_model_learns_and_follows_its_gaussians() {
         })
         .collect();
     let mean = mean_scores(&scores);
-    for v in [mean.reconstruction, mean.correspondence, mean.coverage] {
+    for v in [
+        mean.reconstruction,
+        mean.cube_reconstruction,
+        mean.correspondence,
+        mean.coverage,
+    ] {
         assert!((0.0..=1.0).contains(&v), "{mean:?}");
     }
     assert!(mean.reconstruction > 0.15, "{mean:?}");
+    assert!(mean.cube_reconstruction > 0.05, "{mean:?}");
 
     // Equivariance: moving every Gaussian by t moves the decoded occupancy by t.
     let z = trainer.latents.select(&[0], &device);
@@ -220,12 +227,57 @@ fn every_preset_loads_and_bad_configs_are_refused() {
         err.contains("asymmetric.yaml") && err.contains("MirrorPairs"),
         "{err}"
     );
+    let share = tmp.path().join("share.yaml");
+    let text =
+        std::fs::read_to_string(dir.join("tiny.yaml")).unwrap() + "occupancy_interior: 1.5\n";
+    std::fs::write(&share, text).unwrap();
+    let err = TrainConfig::from_yaml_file(&share).unwrap_err().to_string();
+    assert!(
+        err.contains("share.yaml") && err.contains("occupancy_interior"),
+        "{err}"
+    );
     let broken = tmp.path().join("broken.yaml");
     std::fs::write(&broken, "model:\n  dim_z: [unclosed\n").unwrap();
     let err = TrainConfig::from_yaml_file(&broken)
         .unwrap_err()
         .to_string();
     assert!(err.contains("broken.yaml") && err.contains("line"), "{err}");
+}
+
+#[test]
+fn occupancy_batches_hold_the_configured_interior_share_in_every_prefix() {
+    let data = tiny_samples(2);
+    let device = Device::flex();
+    let sizes = |f| BatchSizes {
+        occupancy: 400,
+        interior: 10,
+        occupancy_interior: f,
+    };
+    let draw = |f| {
+        let batch = sample_batch(&data, &[0, 1], sizes(f), &mut SeededRng::new(5), &device);
+        (to_vec(batch.points), to_vec(batch.labels))
+    };
+    for f in [0.0, 0.25, 1.0] {
+        let (points, labels) = draw(f);
+        for (s, shape) in data.iter().enumerate() {
+            let from_interior: Vec<bool> = (0..400)
+                .map(|k| {
+                    let p = &points[3 * (400 * s + k)..3 * (400 * s + k) + 3];
+                    shape.interior.iter().any(|q| q[..] == *p)
+                })
+                .collect();
+            for prefix in [40, 100, 400] {
+                let count = from_interior[..prefix].iter().filter(|&&x| x).count();
+                let expected = (prefix as f64 * f).floor() as usize;
+                assert_eq!(count, expected, "share {f}, prefix {prefix}");
+            }
+            for (k, &inner) in from_interior.iter().enumerate() {
+                if inner {
+                    assert_eq!(labels[400 * s + k], 1.0, "an interior point is inside");
+                }
+            }
+        }
+    }
 }
 
 #[test]

@@ -34,6 +34,9 @@ pub struct InvertArgs {
     /// Occupancy points per shape and step.
     #[arg(long)]
     occupancy_points: Option<usize>,
+    /// Interior points per shape and step (GMM loss).
+    #[arg(long)]
+    interior_points: Option<usize>,
     /// Peak learning rate of stage 1.
     #[arg(long)]
     latent_lr: Option<f64>,
@@ -43,6 +46,12 @@ pub struct InvertArgs {
     /// Weight of the GMM loss beside occupancy (default: the model's training weight).
     #[arg(long)]
     gmm_weight: Option<f64>,
+    /// Share of the occupancy points drawn from interior samples (default 0).
+    #[arg(long)]
+    occupancy_interior: Option<f64>,
+    /// Steps a stage may go without improving before it stops.
+    #[arg(long)]
+    patience: Option<usize>,
     /// Training codes considered as starting points (0: the distribution's mean).
     #[arg(long)]
     candidates: Option<usize>,
@@ -66,6 +75,9 @@ pub fn run(a: InvertArgs) -> Result<()> {
     if let Some(n) = a.occupancy_points {
         config.occupancy_points = n;
     }
+    if let Some(n) = a.interior_points {
+        config.interior_points = n;
+    }
     if let Some(x) = a.latent_lr {
         config.latent_lr = x;
     }
@@ -74,6 +86,12 @@ pub fn run(a: InvertArgs) -> Result<()> {
     }
     if let Some(x) = a.gmm_weight {
         config.gmm_weight = Some(x);
+    }
+    if let Some(x) = a.occupancy_interior {
+        config.occupancy_interior = x;
+    }
+    if let Some(n) = a.patience {
+        config.patience = n;
     }
     if let Some(n) = a.candidates {
         config.candidates = n;

@@ -78,8 +78,8 @@ fn print_parts(model: &Path, parts: &BTreeMap<String, PartSummary>) {
 pub fn run(command: EvalCommand) -> Result<()> {
     let EvalCommand::Parts(a) = command;
     let device = Device::flex();
-    println!("| model | shapes | IoU | Cor. | Cov. |");
-    println!("|---|---|---|---|---|");
+    println!("| model | shapes | IoU | Cor. | Cov. | IoU (cube) |");
+    println!("|---|---|---|---|---|---|");
     let mut breakdowns = Vec::new();
     for dir in &a.models {
         let ckpt = load_checkpoint(dir, &device)?;
@@ -110,12 +110,13 @@ pub fn run(command: EvalCommand) -> Result<()> {
         }
         let m = mean_scores(&scores);
         println!(
-            "| {} | {} | {:.3} | {:.3} | {:.3} |",
+            "| {} | {} | {:.3} | {:.3} | {:.3} | {:.3} |",
             dir.display(),
             scores.len(),
             m.reconstruction,
             m.correspondence,
-            m.coverage
+            m.coverage,
+            m.cube_reconstruction
         );
         breakdowns.push((dir, parts));
     }

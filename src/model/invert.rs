@@ -8,7 +8,7 @@
 use super::gaussians::GaussianSet;
 use super::losses::bce_with_logits;
 use super::network::{Parts, Spaghetti};
-use super::train::sample_batch;
+use super::train::{BatchSizes, sample_batch};
 use crate::data::samples::ShapeSamples;
 use crate::geometry::SeededRng;
 use burn::config::Config;
@@ -24,7 +24,7 @@ pub struct InversionConfig {
     #[config(default = 100)]
     pub latent_steps: usize,
     /// Most steps of stage 2 (part tokens on occupancy and GMM).
-    #[config(default = 500)]
+    #[config(default = 1000)]
     pub part_steps: usize,
     /// Peak learning rate of stage 1.
     #[config(default = 3e-3)]
@@ -39,8 +39,9 @@ pub struct InversionConfig {
     /// fraction of it at the stage's last step.
     #[config(default = 0.05)]
     pub final_lr_fraction: f64,
-    /// Occupancy points per shape and step.
-    #[config(default = 1000)]
+    /// Occupancy points per shape and step (many small steps fit better than few large ones
+    /// for the same work: README, "Editing status").
+    #[config(default = 300)]
     pub occupancy_points: usize,
     /// Interior points per shape and step.
     #[config(default = 1000)]
@@ -54,12 +55,18 @@ pub struct InversionConfig {
     /// (`edit::ShapeModel::invert` fills in the weight its model was trained with).
     #[config(default = "None")]
     pub gmm_weight: Option<f64>,
+    /// Share of the occupancy points drawn from the interior samples (see
+    /// [`TrainConfig::occupancy_interior`](super::train::TrainConfig)). 0 by default whatever
+    /// the model was trained with: inversion is judged by the exact occupancy everywhere, and
+    /// interior points make the fit fuller than the shape.
+    #[config(default = 0.0)]
+    pub occupancy_interior: f64,
     /// Weight of the shape-code regulariser in stage 1.
     #[config(default = 1e-4)]
     pub latent_weight: f64,
     /// A stage stops after this many steps without a relative improvement of
     /// `min_improvement` in its smoothed loss.
-    #[config(default = 60)]
+    #[config(default = 100)]
     pub patience: usize,
     /// Steps every stage takes before it may stop early.
     #[config(default = 100)]
@@ -209,6 +216,11 @@ pub fn invert(
     let b = shapes.len();
     let all: Vec<usize> = (0..b).collect();
     let mut rng = SeededRng::new(c.seed ^ 0x1a7e);
+    let sizes = BatchSizes {
+        occupancy: c.occupancy_points,
+        interior: c.interior_points,
+        occupancy_interior: c.occupancy_interior,
+    };
     assert_eq!(starts.len() % b.max(1), 0, "one start code per shape");
     let codes = ShapeCodes {
         value: Param::from_tensor(Tensor::from_data(
@@ -224,19 +236,15 @@ pub fn invert(
         c,
         &mut progress,
         |codes: &ShapeCodes| {
-            let occupancy_points = if c.latent_occupancy {
-                c.occupancy_points
-            } else {
-                1
+            let sizes = BatchSizes {
+                occupancy: if c.latent_occupancy {
+                    sizes.occupancy
+                } else {
+                    1
+                },
+                ..sizes
             };
-            let batch = sample_batch(
-                shapes,
-                &all,
-                occupancy_points,
-                c.interior_points,
-                &mut rng,
-                device,
-            );
+            let batch = sample_batch(shapes, &all, sizes, &mut rng, device);
             let z = codes.value.val();
             let parts = model.decompose(z.clone());
             let gmm = parts.gaussians.negative_log_likelihood(batch.interior);
@@ -261,14 +269,7 @@ pub fn invert(
         c,
         &mut progress,
         |tokens: &PartTokens| {
-            let batch = sample_batch(
-                shapes,
-                &all,
-                c.occupancy_points,
-                c.interior_points,
-                &mut rng,
-                device,
-            );
+            let batch = sample_batch(shapes, &all, sizes, &mut rng, device);
             let parts = model.parts_from_tokens(tokens.value.val());
             let gmm = parts.gaussians.negative_log_likelihood(batch.interior) * gmm_weight;
             let contextual = model.mix(parts.codes, &parts.gaussians, None);

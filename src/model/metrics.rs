@@ -54,8 +54,12 @@ pub struct PartDetail {
 /// The three scores for one shape (or averaged over shapes).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct PartScores {
-    /// IoU of the full decode against the shape.
+    /// IoU of the full decode against the shape, over the interior and the cube points (the
+    /// paper's protocol, which samples the inside far more densely than the outside).
     pub reconstruction: f64,
+    /// IoU of the full decode against the shape over the cube points alone: inside and outside
+    /// weighed by volume alike.
+    pub cube_reconstruction: f64,
     /// Mean over ground-truth parts of the IoU of the decode restricted to that part's
     /// Gaussians against the part.
     pub correspondence: f64,
@@ -146,6 +150,8 @@ pub fn part_scores(
     };
     let full = decode(None);
     let reconstruction = iou(&full, &full_truth);
+    let cube = truth.interior.len()..points.len();
+    let cube_reconstruction = iou(&full[cube.clone()], &full_truth[cube]);
 
     // Cube points inside the shape have no part label: they are left out of Cor.
     let counted: Vec<bool> = truth
@@ -209,6 +215,7 @@ pub fn part_scores(
         details.iter().map(|d| d.correspondence).sum::<f64>() / details.len().max(1) as f64;
     let scores = PartScores {
         reconstruction,
+        cube_reconstruction,
         correspondence,
         coverage: iou(&union, &full),
     };
@@ -220,6 +227,7 @@ pub fn mean_scores(scores: &[PartScores]) -> PartScores {
     let n = scores.len().max(1) as f64;
     PartScores {
         reconstruction: scores.iter().map(|s| s.reconstruction).sum::<f64>() / n,
+        cube_reconstruction: scores.iter().map(|s| s.cube_reconstruction).sum::<f64>() / n,
         correspondence: scores.iter().map(|s| s.correspondence).sum::<f64>() / n,
         coverage: scores.iter().map(|s| s.coverage).sum::<f64>() / n,
     }

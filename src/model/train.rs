@@ -30,6 +30,10 @@ pub struct TrainConfig {
     /// Interior points per shape and step (GMM loss).
     #[config(default = 500)]
     pub interior_points: usize,
+    /// Share of the occupancy points drawn from the interior samples (labelled inside) instead
+    /// of the cube and near-surface samples, spread evenly through the batch; `None` is 0 (the
+    /// paper's sampling). Thin parts get most of their inside points this way.
+    pub occupancy_interior: Option<f64>,
     /// Peak learning rate of the network.
     #[config(default = 1e-3)]
     pub lr: f64,
@@ -54,6 +58,11 @@ impl TrainConfig {
         self.model.validate()?;
         if self.loss.dis_subsets == Some(DisentangleSubsets::MirrorPairs) && !self.model.symmetric {
             return Err("dis_subsets MirrorPairs needs a symmetric model".to_string());
+        }
+        if let Some(f) = self.occupancy_interior
+            && !(0.0..=1.0).contains(&f)
+        {
+            return Err(format!("occupancy_interior {f} is not in [0, 1]"));
         }
         Ok(())
     }
@@ -112,15 +121,43 @@ pub struct StepLosses {
     pub total: f32,
 }
 
-/// Draws a batch: for each chosen shape, random subsets of its samples.
+/// How many points of each kind [`sample_batch`] draws per shape.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BatchSizes {
+    /// Occupancy points.
+    pub occupancy: usize,
+    /// Interior points for the GMM loss.
+    pub interior: usize,
+    /// Share of the occupancy points taken from the interior samples, in `[0, 1]`.
+    pub occupancy_interior: f64,
+}
+
+impl BatchSizes {
+    /// The sizes a training configuration asks for.
+    pub fn of(c: &TrainConfig) -> Self {
+        Self {
+            occupancy: c.occupancy_points,
+            interior: c.interior_points,
+            occupancy_interior: c.occupancy_interior.unwrap_or(0.0),
+        }
+    }
+}
+
+/// Draws a batch: for each chosen shape, random subsets of its samples. Occupancy point `i` is
+/// an interior sample (label 1) when `floor((i + 1) f) > floor(i f)` for the interior share `f`,
+/// so any prefix of the points holds that share.
 pub fn sample_batch(
     data: &[ShapeSamples],
     shapes: &[usize],
-    occupancy: usize,
-    interior: usize,
+    sizes: BatchSizes,
     rng: &mut SeededRng,
     device: &Device,
 ) -> Batch {
+    let BatchSizes {
+        occupancy,
+        interior,
+        occupancy_interior: f,
+    } = sizes;
     let b = shapes.len();
     let mut inner = Vec::with_capacity(b * interior * 3);
     let mut points = Vec::with_capacity(b * occupancy * 3);
@@ -130,10 +167,16 @@ pub fn sample_batch(
         for _ in 0..interior {
             inner.extend_from_slice(&d.interior[rng.int(0, d.interior.len() as u32 - 1) as usize]);
         }
-        for _ in 0..occupancy {
-            let i = rng.int(0, d.points.len() as u32 - 1) as usize;
-            points.extend_from_slice(&d.points[i]);
-            labels.push(f32::from(d.labels[i]));
+        for k in 0..occupancy {
+            if ((k + 1) as f64 * f).floor() > (k as f64 * f).floor() {
+                let i = rng.int(0, d.interior.len() as u32 - 1) as usize;
+                points.extend_from_slice(&d.interior[i]);
+                labels.push(1.0);
+            } else {
+                let i = rng.int(0, d.points.len() as u32 - 1) as usize;
+                points.extend_from_slice(&d.points[i]);
+                labels.push(f32::from(d.labels[i]));
+            }
         }
     }
     Batch {
@@ -242,8 +285,7 @@ impl Trainer {
         let batch = sample_batch(
             data,
             &shapes,
-            c.occupancy_points,
-            c.interior_points,
+            BatchSizes::of(c),
             &mut self.rng,
             &self.device,
         );
