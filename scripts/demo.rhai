@@ -2,12 +2,12 @@
 // first's legs, stretch them, interpolate the two chairs, sample a new one, and export each
 // step as GLB + PNG (+ part set).
 //
-// Parameters: resolution (256), latent_steps (100), part_steps (500), seed (1).
+// Parameters: resolution (256), latent_steps (100), part_steps (1000), seed (1).
 let res = param("resolution", 256);
 let chairs = invert_all(["chairs/chair_00000.ply", "chairs/chair_00002.ply"], #{
     seed: param("seed", 1),
     latent_steps: param("latent_steps", 100),
-    part_steps: param("part_steps", 500),
+    part_steps: param("part_steps", 1000),
 });
 let a = chairs[0];
 let b = chairs[1];
