@@ -107,7 +107,10 @@ pub fn run(a: InvertArgs) -> Result<()> {
         a.model.display()
     );
     let t = Instant::now();
-    let (sets, result) = model.invert(&samples, &names, &config, |_| {
+    // When each stage reported its first step.
+    let mut first_step: [Option<f64>; 2] = [None; 2];
+    let (sets, result) = model.invert(&samples, &names, &config, |p| {
+        first_step[usize::from(p.stage - 1)].get_or_insert_with(|| t.elapsed().as_secs_f64());
         std::ops::ControlFlow::Continue(())
     })?;
     let s = t.elapsed().as_secs_f64();
@@ -117,6 +120,13 @@ pub fn run(a: InvertArgs) -> Result<()> {
         result.steps[0],
         result.steps[1]
     );
+    if let [Some(one), Some(two)] = first_step {
+        println!(
+            "  of which         {one:.1} to stage 1's first step (starting codes), {:.1} stage 1, {:.1} stage 2",
+            two - one,
+            s - two
+        );
+    }
     let mut rng = SeededRng::new(11);
     let points = spaghetti::geometry::sampling::uniform_cube(a.iou_points, 1.0, &mut rng);
     let chairs: Vec<ProceduralShape> = (a.first..a.first + a.count as u64)

@@ -3,7 +3,7 @@
 
 use crate::geometry::gaussian::LAMBDA_FLOOR;
 use burn::tensor::activation::log_softmax;
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::{Int, Tensor, TensorData};
 
 /// `m` Gaussians for each of `B` shapes.
 #[derive(Clone, Debug)]
@@ -148,6 +148,59 @@ impl GaussianSet {
         let log_p = self.log_weighted_density(points);
         logsumexp_dim1(log_p).mean().neg()
     }
+
+    /// [`log_weighted_density`](Self::log_weighted_density) through the expanded quadratic
+    /// form: a Gaussian's log-density is linear in a point's ten monomials
+    /// `(x², y², z², xy, xz, yz, x, y, z, 1)`, so the `[B, m, N]` table is one batched matmul
+    /// of inner size 10 and its backward another, instead of `[B, m, N, 3]` intermediates
+    /// (about 10x faster on CPU with gradients). It rounds differently (absolute errors near
+    /// 1e-3 for points at distance 1 from a Gaussian at the variance floor), so training keeps
+    /// the direct form, and with it the bundled model's bit-for-bit reproduction; inversion
+    /// uses this one.
+    pub fn log_weighted_density_expanded(&self, points: Tensor<3>) -> Tensor<3> {
+        let [b, m] = self.dims();
+        let n = points.dims()[1];
+        let device = self.mu.device();
+        // Precision A = P^T diag(1 / lambda) P (rows of P are the axes).
+        let scaled_rows = self.axes.clone() * self.lambda.clone().recip().reshape([b, m, 3, 1]);
+        let precision = self.axes.clone().swap_dims(2, 3).matmul(scaled_rows);
+        let a_mu = precision
+            .clone()
+            .matmul(self.mu.clone().reshape([b, m, 3, 1]))
+            .reshape([b, m, 3]);
+        // -1/2 x^T A x: A_ii x_i^2 and 2 A_il x_i x_l (i < l), in the monomials' order.
+        let entries =
+            Tensor::<1, Int>::from_data(TensorData::new(vec![0i64, 4, 8, 1, 2, 5], [6]), &device);
+        let halves = Tensor::<1>::from_floats([-0.5, -0.5, -0.5, -1.0, -1.0, -1.0], &device);
+        let quadratic = precision.reshape([b, m, 9]).select(2, entries) * halves.reshape([1, 1, 6]);
+        let mu_a_mu = (self.mu.clone() * a_mu.clone()).sum_dim(2);
+        let log_det = self.lambda.clone().log().sum_dim(2);
+        let log_pi = log_softmax(self.phi.clone(), 1).reshape([b, m, 1]);
+        let constant = (mu_a_mu + log_det + 3.0 * std::f64::consts::TAU.ln()) * -0.5 + log_pi;
+        let coefficients = Tensor::cat(vec![quadratic, a_mu, constant], 2);
+        let coordinate = |k: usize| points.clone().narrow(2, k, 1);
+        let (x, y, z) = (coordinate(0), coordinate(1), coordinate(2));
+        let monomials = Tensor::cat(
+            vec![
+                points.clone().powi_scalar(2),
+                x.clone() * y.clone(),
+                x * z.clone(),
+                y * z,
+                points,
+                Tensor::ones([b, n, 1], &device),
+            ],
+            2,
+        );
+        coefficients.matmul(monomials.swap_dims(1, 2))
+    }
+
+    /// [`negative_log_likelihood`](Self::negative_log_likelihood) through
+    /// [`log_weighted_density_expanded`](Self::log_weighted_density_expanded).
+    pub fn negative_log_likelihood_expanded(&self, points: Tensor<3>) -> Tensor<1> {
+        logsumexp_dim1(self.log_weighted_density_expanded(points))
+            .mean()
+            .neg()
+    }
 }
 
 /// `log sum_j exp(x_j)` over dimension 1 of `[B, m, N]`, shifted by the (detached) maximum.
@@ -237,6 +290,57 @@ mod tests {
             "mirror density {} vs {reflected}",
             lp[1]
         );
+    }
+
+    #[test]
+    fn expanded_density_and_its_gradients_match_the_direct_form() {
+        use burn::module::{Module, Param};
+        #[derive(Module, Debug)]
+        struct Raw {
+            value: Param<Tensor<3>>,
+        }
+        let device = Device::flex().autodiff();
+        let mut rng = crate::geometry::SeededRng::new(3);
+        let (b, m, n) = (2, 5, 64);
+        let raw: Vec<f32> = (0..b * m * 16).map(|_| rng.range(-1.0, 1.0)).collect();
+        let points: Vec<f32> = (0..b * n * 3).map(|_| rng.range(-1.0, 1.0)).collect();
+        let points = Tensor::<3>::from_data(TensorData::new(points, [b, n, 3]), &device);
+        let raw = Raw {
+            value: Param::from_tensor(Tensor::from_data(TensorData::new(raw, [b, m, 16]), &device)),
+        };
+        let values_and_gradients = |expanded: bool| {
+            let set = GaussianSet::from_raw(raw.value.val());
+            let density = if expanded {
+                set.log_weighted_density_expanded(points.clone())
+            } else {
+                set.log_weighted_density(points.clone())
+            };
+            let nll = if expanded {
+                set.negative_log_likelihood_expanded(points.clone())
+            } else {
+                set.negative_log_likelihood(points.clone())
+            };
+            let grads = nll.backward();
+            let grad = raw.value.grad(&grads).expect("gradient of the raw outputs");
+            let flat = |t: Tensor<3>| {
+                t.into_data()
+                    .convert::<f32>()
+                    .try_into_vec::<f32>()
+                    .unwrap()
+            };
+            (flat(density.detach()), flat(grad))
+        };
+        let (direct, direct_grad) = values_and_gradients(false);
+        let (expanded, expanded_grad) = values_and_gradients(true);
+        assert_eq!(direct.len(), b * m * n);
+        for (d, e) in direct.iter().zip(&expanded) {
+            assert!((d - e).abs() <= 1e-3 * d.abs().max(1.0), "{d} vs {e}");
+        }
+        let scale = direct_grad.iter().fold(0f32, |a, g| a.max(g.abs()));
+        assert!(scale > 0.0);
+        for (d, e) in direct_grad.iter().zip(&expanded_grad) {
+            assert!((d - e).abs() <= 1e-3 * scale, "{d} vs {e}");
+        }
     }
 
     #[test]

@@ -247,7 +247,9 @@ pub fn invert(
             let batch = sample_batch(shapes, &all, sizes, &mut rng, device);
             let z = codes.value.val();
             let parts = model.decompose(z.clone());
-            let gmm = parts.gaussians.negative_log_likelihood(batch.interior);
+            let gmm = parts
+                .gaussians
+                .negative_log_likelihood_expanded(batch.interior);
             let loss = gmm + z.powi_scalar(2).sum_dim(1).sqrt().mean() * c.latent_weight;
             if !c.latent_occupancy {
                 return loss;
@@ -271,7 +273,10 @@ pub fn invert(
         |tokens: &PartTokens| {
             let batch = sample_batch(shapes, &all, sizes, &mut rng, device);
             let parts = model.parts_from_tokens(tokens.value.val());
-            let gmm = parts.gaussians.negative_log_likelihood(batch.interior) * gmm_weight;
+            let gmm = parts
+                .gaussians
+                .negative_log_likelihood_expanded(batch.interior)
+                * gmm_weight;
             let contextual = model.mix(parts.codes, &parts.gaussians, None);
             bce_with_logits(
                 model.occupancy(batch.points, contextual, None),

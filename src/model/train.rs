@@ -66,9 +66,7 @@ impl TrainConfig {
         }
         Ok(())
     }
-}
 
-impl TrainConfig {
     /// Learning-rate multiplier at `step`: linear warm-up, then cosine decay to
     /// `final_lr_fraction`.
     pub fn schedule(&self, step: usize) -> f64 {
