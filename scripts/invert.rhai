@@ -1,11 +1,11 @@
 // Bring one mesh in by inversion, save it in the store under its file name, and export it.
 //
-// Parameters: mesh (path under the input roots; required), seed (0), latent_steps (100),
+// Parameters: mesh (path under the input roots; required), seed (0), latent_steps (50),
 //             part_steps (1000), resolution (256).
 let path = param("mesh");
 let shape = invert(path, #{
     seed: param("seed", 0),
-    latent_steps: param("latent_steps", 100),
+    latent_steps: param("latent_steps", 50),
     part_steps: param("part_steps", 1000),
 });
 save_shape(shape, shape.name);

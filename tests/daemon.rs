@@ -497,7 +497,7 @@ fn the_main_job_runs_through_the_store_and_prints_lineage() {
     assert!(ok(&["history", glb.to_str().unwrap(), "--data", d]).contains("job 1 (succeeded)"));
     let replay = ok(&["replay", "1", "--data", d]);
     assert!(
-        replay.contains("all 14 artifacts are byte-identical"),
+        replay.contains("all 17 artifacts are byte-identical"),
         "{replay}"
     );
     let events = ok(&["events", "1", "--data", d, "--json"]);

@@ -80,7 +80,7 @@ async fn every_example_recipe_runs_and_replays_byte_for_byte() {
             3,
         ),
         ("generate_batch.rhai", small(), 6),
-        ("demo.rhai", small(), 14),
+        ("demo.rhai", small(), 17),
     ];
     for (name, params, artifacts) in scripts {
         let r = Recipe::read(&repo(&format!("scripts/{name}"))).unwrap();
@@ -120,7 +120,7 @@ async fn every_example_recipe_runs_and_replays_byte_for_byte() {
         .unwrap();
     let report = lineage::replay(&runner, demo.id).await.unwrap();
     assert!(report.identical(), "{report:?}");
-    assert_eq!(report.artifacts.len(), 14);
+    assert_eq!(report.artifacts.len(), 17);
     assert!(report.changed_inputs.is_empty());
 }
 

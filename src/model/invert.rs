@@ -20,8 +20,9 @@ use std::ops::ControlFlow;
 /// Step counts, rates and stopping rule of an inversion.
 #[derive(Config, Debug)]
 pub struct InversionConfig {
-    /// Most steps of stage 1 (shape codes on the GMM loss).
-    #[config(default = 100)]
+    /// Most steps of stage 1 (shape codes on the GMM loss; 20, 50 and 100 fit unseen chairs
+    /// alike after stage 2: README, "Editing status").
+    #[config(default = 50)]
     pub latent_steps: usize,
     /// Most steps of stage 2 (part tokens on occupancy and GMM).
     #[config(default = 1000)]
