@@ -39,14 +39,14 @@ pub struct RefineOptions {
 }
 
 impl Default for RefineOptions {
-    /// 256^3 cells over `[-1, 1]^3`, refined from 16^3 without margin, splitting coarse cells
+    /// 256^3 cells over `[-1, 1]^3`, refined from 32^3 without margin, splitting coarse cells
     /// within 2 of level 0 (occupancy logits), finer ones within half of the coarser band.
-    /// On the bundled model's training shapes this gives the same meshes, byte for byte, as
-    /// starting from 32^3 with band 1 (the same band from 32^3 on) and as applying the band
-    /// at the last doubling too, with about a quarter fewer queries than both together.
+    /// From 16^3 the bundled model's training shapes give the same meshes, but an inverted
+    /// chair whose parts are all thinner than the 16^3 spacing, with steep logits, was missed
+    /// whole (no sample inside, none within the band).
     fn default() -> Self {
         Self {
-            coarse: 16,
+            coarse: 32,
             resolution: 256,
             half: 1.0,
             level: 0.0,
@@ -611,6 +611,29 @@ mod tests {
             };
             assert!(extract_coarse_to_fine(&options, |p| vec![0.0; p.len()]).is_err());
         }
+    }
+
+    #[test]
+    fn a_thin_steep_plate_between_16_cubed_samples_is_found_from_the_default_grid() {
+        // Half-thickness 0.02 midway between two 16^3 sample planes (y = 0 and 0.125), with a
+        // logit slope of 50: every 16^3 sample is below -2, outside the default band.
+        let plate = |p: [f32; 3]| 50.0 * (0.02 - (p[1] - 0.0625).abs());
+        let run = |coarse: u32| {
+            let options = RefineOptions {
+                coarse,
+                resolution: 64,
+                ..RefineOptions::default()
+            };
+            let (mesh, _) =
+                extract_coarse_to_fine(&options, |pts| pts.iter().map(|&p| plate(p)).collect())
+                    .unwrap();
+            let grid = options.grid();
+            (mesh, marching_cubes(&grid.sample(plate), &grid, 0.0))
+        };
+        let (from_16, dense) = run(16);
+        assert!(from_16.faces.is_empty() && !dense.faces.is_empty());
+        let (from_default, dense) = run(RefineOptions::default().coarse);
+        assert_eq!(from_default, dense);
     }
 
     #[test]
