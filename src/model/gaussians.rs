@@ -153,7 +153,8 @@ impl GaussianSet {
     /// form: a Gaussian's log-density is linear in a point's ten monomials
     /// `(x², y², z², xy, xz, yz, x, y, z, 1)`, so the `[B, m, N]` table is one batched matmul
     /// of inner size 10 and its backward another, instead of `[B, m, N, 3]` intermediates
-    /// (about 10x faster on CPU with gradients). It rounds differently (absolute errors near
+    /// (inversion steps on 1000 interior points per shape: 1.3x faster overall, README,
+    /// "Editing status"). It rounds differently (absolute errors near
     /// 1e-3 for points at distance 1 from a Gaussian at the variance floor), so training keeps
     /// the direct form, and with it the bundled model's bit-for-bit reproduction; inversion
     /// uses this one.
@@ -310,15 +311,16 @@ mod tests {
         };
         let values_and_gradients = |expanded: bool| {
             let set = GaussianSet::from_raw(raw.value.val());
-            let density = if expanded {
-                set.log_weighted_density_expanded(points.clone())
+            let (density, nll) = if expanded {
+                (
+                    set.log_weighted_density_expanded(points.clone()),
+                    set.negative_log_likelihood_expanded(points.clone()),
+                )
             } else {
-                set.log_weighted_density(points.clone())
-            };
-            let nll = if expanded {
-                set.negative_log_likelihood_expanded(points.clone())
-            } else {
-                set.negative_log_likelihood(points.clone())
+                (
+                    set.log_weighted_density(points.clone()),
+                    set.negative_log_likelihood(points.clone()),
+                )
             };
             let grads = nll.backward();
             let grad = raw.value.grad(&grads).expect("gradient of the raw outputs");
