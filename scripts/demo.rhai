@@ -17,10 +17,13 @@ export_mesh(a, "inverted_a", #{ resolution: res });
 export_mesh(b, "inverted_b", #{ resolution: res });
 export_mesh(swivel, "inverted_swivel", #{ resolution: res });
 
-// Legs travel well from some inverted chairs and not from others: README, "Editing status".
+// Legs are chosen by their ground-truth label (the example meshes have part records), not by
+// height: seats sit at different heights, and one threshold for both chairs cuts a chair with
+// a high seat's legs in two (README, "Editing status").
+let legs = swivel.parts_labelled("legs");
+let mixed = swivel.replace(legs, b, b.parts_labelled("legs"));
 let y = -0.2;
-let mixed = swivel.replace(swivel.parts_below(y), b, b.parts_below(y));
-let tall = mixed.scale(mixed.parts_below(y), [1.0, 1.3, 1.0], #{ about: [0.0, y, 0.0] });
+let tall = mixed.scale(mixed.parts_labelled("legs"), [1.0, 1.3, 1.0], #{ about: [0.0, y, 0.0] });
 save_shape(tall, "demo-mixed-tall");
 export_mesh(tall, "mixed_tall", #{ resolution: res, colors: "edited" });
 progress(0.7, "mixed");

@@ -414,6 +414,48 @@ fn generate_invert_and_edit_write_meshes_and_previews() {
         "{stdout}"
     );
     assert_exported(&dir.path().join("inv"), "chair_00000");
+    // The mesh has a part record, so the inverted parts carry its labels and can be swapped
+    // by label.
+    let inverted = d("inv/chair_00000.spgp");
+    let set = spaghetti::edit::PartSet::read(Path::new(&inverted)).unwrap();
+    assert!(
+        spaghetti::edit::select_labelled(&set, "legs").len() >= 2,
+        "{:?}",
+        set.parts
+            .iter()
+            .map(|p| &p.origin.label)
+            .collect::<Vec<_>>()
+    );
+    let label_dir = d("by-label");
+    let mut args = vec![
+        "edit",
+        &inverted,
+        "--donor",
+        &inverted,
+        "--swap-label",
+        "legs",
+        "--out",
+        &label_dir,
+    ];
+    args.extend(small);
+    let stdout = ok(&args);
+    assert!(stdout.contains("swapped"), "{stdout}");
+    assert_exported(&dir.path().join("by-label"), "edited");
+    // Training shapes have no labels: said, not silently swapped for nothing.
+    fails(
+        &[
+            "edit",
+            "train:0",
+            "--donor",
+            &inverted,
+            "--swap-label",
+            "legs",
+            "--out",
+            &d("bad"),
+        ],
+        "the base has no part labelled 'legs'",
+    );
+    assert!(!dir.path().join("bad/base.glb").exists());
 
     let edit_dir = d("edit");
     let mut args = vec![

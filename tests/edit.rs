@@ -145,7 +145,7 @@ fn unseen_chairs_invert_to_their_exact_occupancy() {
             .collect();
         let score = iou(&inside(&prepare(set), &points), &truth);
         eprintln!("inversion {}: IoU {score:.3}", set.parts[0].origin.shape);
-        // The target is 0.85; the bundled model reaches 0.73, 0.73 and 0.91 (README).
+        // The target is 0.85; the bundled model reaches 0.73, 0.71 and 0.91 (README).
         assert!(
             score >= 0.6,
             "{}: IoU {score:.3}",

@@ -53,6 +53,10 @@ pub struct PrepareArgs {
     /// Near-surface points per shape and sigma.
     #[arg(long, default_value_t = PrepareOptions::default().near)]
     near: usize,
+    /// Standard deviations of the near-surface perturbations, comma-separated (the paper's
+    /// 0.01 and 0.02 by default).
+    #[arg(long, value_delimiter = ',', default_values_t = PrepareOptions::default().sigmas)]
+    sigmas: Vec<f32>,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -62,12 +66,15 @@ pub fn run(command: DataCommand) -> Result<()> {
     match command {
         DataCommand::Synth(a) => synth(&a),
         DataCommand::Prepare(a) => {
+            if let Some(bad) = a.sigmas.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
+                bail!("--sigmas: {bad} is not a positive standard deviation");
+            }
             let options = PrepareOptions {
                 interior: a.interior,
                 uniform: a.uniform,
                 near: a.near,
+                sigmas: a.sigmas,
                 seed: a.seed,
-                ..Default::default()
             };
             prepare(&a.input, &a.out, &options)
         }

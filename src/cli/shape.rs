@@ -7,7 +7,8 @@ use glam::Vec3;
 use indicatif::{ProgressBar, ProgressStyle};
 use spaghetti::data::prepare::{PrepareOptions, prepare_one};
 use spaghetti::edit::{
-    self, Affine, BUNDLED_MODEL, Coloring, PartSet, PreparedShape, ShapeModel, select_where,
+    self, Affine, BUNDLED_MODEL, Coloring, PartSet, PreparedShape, ShapeModel, select_labelled,
+    select_where,
 };
 use spaghetti::geometry::RefineOptions;
 use spaghetti::mesh_io::{MeshFormat, write_atomically, write_mesh};
@@ -231,12 +232,17 @@ pub struct EditArgs {
     base: String,
     #[command(flatten)]
     output: OutputArgs,
-    /// Another shape (same forms as the base) for --swap-below and --interpolate.
+    /// Another shape (same forms as the base) for --swap-below, --swap-label and --interpolate.
     #[arg(long)]
     donor: Option<String>,
     /// Replace the base's parts centred below this height by the donor's parts below it.
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(long, allow_hyphen_values = true, conflicts_with = "swap_label")]
     swap_below: Option<f32>,
+    /// Replace the base's parts with this ground-truth label (e.g. `legs`) by the donor's
+    /// parts with it: part sets inverted from meshes with part records carry labels, and a
+    /// label follows a part where one height does not fit both seats.
+    #[arg(long)]
+    swap_label: Option<String>,
     /// Stretch the parts centred below this height vertically, away from this plane.
     #[arg(long, allow_hyphen_values = true)]
     stretch_below: Option<f32>,
@@ -261,6 +267,17 @@ fn load_shape(model: &ShapeModel, spec: &str) -> Result<PartSet> {
     Ok(PartSet::read(Path::new(spec))?)
 }
 
+/// Replaces the parts `own` of `set` by the parts `taken` of `donor` and says so.
+fn swap(set: &mut PartSet, own: &[usize], donor: &PartSet, taken: &[usize]) -> Result<()> {
+    edit::replace(set, own, donor, taken)?;
+    println!(
+        "swapped {} parts for {} of the donor",
+        own.len(),
+        taken.len()
+    );
+    Ok(())
+}
+
 /// Mixes, stretches and interpolates part sets, writing the inputs and the result.
 pub fn edit(a: EditArgs) -> Result<()> {
     let o = &a.output;
@@ -271,22 +288,12 @@ pub fn edit(a: EditArgs) -> Result<()> {
         .as_deref()
         .map(|d| load_shape(&model, d))
         .transpose()?;
-    let need_donor = a.swap_below.is_some() || a.interpolate.is_some();
+    let need_donor = a.swap_below.is_some() || a.swap_label.is_some() || a.interpolate.is_some();
     let donor = match (donor, need_donor) {
-        (None, true) => bail!("--swap-below and --interpolate need --donor"),
+        (None, true) => bail!("--swap-below, --swap-label and --interpolate need --donor"),
         (d, _) => d,
     };
-    export(
-        &model,
-        &base,
-        &model.prepare(&base)?,
-        "base",
-        o,
-        Coloring::Parts,
-    )?;
-    if let Some(d) = &donor {
-        export(&model, d, &model.prepare(d)?, "donor", o, Coloring::Parts)?;
-    }
+    // Every edit is checked before anything is written.
     let mut set = base.clone();
     if let (Some(y), Some(d)) = (a.swap_below, &donor) {
         let own = select_where(&set, |g| g.mu[1] < y);
@@ -294,12 +301,18 @@ pub fn edit(a: EditArgs) -> Result<()> {
         if taken.is_empty() {
             bail!("--swap-below {y}: the donor has no parts centred below {y}");
         }
-        edit::replace(&mut set, &own, d, &taken)?;
-        println!(
-            "swapped {} parts for {} of the donor",
-            own.len(),
-            taken.len()
-        );
+        swap(&mut set, &own, d, &taken)?;
+    }
+    if let (Some(label), Some(d)) = (&a.swap_label, &donor) {
+        let labelled = |s: &PartSet, who: &str| {
+            let chosen = select_labelled(s, label);
+            if chosen.is_empty() {
+                bail!("--swap-label {label}: the {who} has no part labelled '{label}'");
+            }
+            Ok(chosen)
+        };
+        let (own, taken) = (labelled(&set, "base")?, labelled(d, "donor")?);
+        swap(&mut set, &own, d, &taken)?;
     }
     if let Some(y) = a.stretch_below {
         let chosen = select_where(&set, |g| g.mu[1] < y);
@@ -319,6 +332,17 @@ pub fn edit(a: EditArgs) -> Result<()> {
         }
         _ => model.prepare(&set)?,
     };
+    export(
+        &model,
+        &base,
+        &model.prepare(&base)?,
+        "base",
+        o,
+        Coloring::Parts,
+    )?;
+    if let Some(d) = &donor {
+        export(&model, d, &model.prepare(d)?, "donor", o, Coloring::Parts)?;
+    }
     export(
         &model,
         &set,

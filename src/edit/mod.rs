@@ -11,7 +11,8 @@ pub mod shape_model;
 pub mod worker;
 
 pub use ops::{
-    Affine, add, centroid, interpolation_target, remove, replace, select_where, transform, twin,
+    Affine, add, centroid, interpolation_target, remove, replace, select_labelled, select_where,
+    transform, twin,
 };
 pub use part_set::{Part, PartOrigin, PartSet, PartSetFileError};
 pub use shape_model::{BUNDLED_MODEL, Coloring, EditError, PreparedShape, ShapeModel, model_id};

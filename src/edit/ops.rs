@@ -82,6 +82,13 @@ pub fn select_where(set: &PartSet, predicate: impl Fn(&Gaussian) -> bool) -> Vec
         .collect()
 }
 
+/// Indices of the parts whose ground-truth label is `label`.
+pub fn select_labelled(set: &PartSet, label: &str) -> Vec<usize> {
+    (0..set.len())
+        .filter(|&i| set.parts[i].origin.label.as_deref() == Some(label))
+        .collect()
+}
+
 /// The mirror twin of part `index` under `x -> -x`: the other part whose centre is nearest to
 /// the mirrored centre, if it lies within `tolerance`. A part on the mirror plane has none.
 pub fn twin(set: &PartSet, index: usize, tolerance: f32) -> Option<usize> {
@@ -327,6 +334,11 @@ mod tests {
         assert_eq!(twin(&s, 0, 0.05), Some(2));
         assert_eq!(twin(&s, 1, 0.05), None);
         assert_eq!(select_where(&s, |g| g.mu[1] < -0.3), vec![0, 2]);
+        let mut labelled = s.clone();
+        labelled.parts[2].origin.label = Some("legs".into());
+        labelled.parts[1].origin.label = Some("seat".into());
+        assert_eq!(select_labelled(&labelled, "legs"), vec![2]);
+        assert!(select_labelled(&s, "legs").is_empty());
     }
 
     #[test]

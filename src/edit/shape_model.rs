@@ -249,7 +249,8 @@ impl ShapeModel {
     /// Inverts prepared samples of unseen shapes (one batch), named by `names`, each starting
     /// from the training code that explains it best ([`InversionConfig::candidates`]) or from
     /// the mean of the fitted latent distribution; the GMM loss weighs what it weighed in
-    /// training unless `config` says otherwise.
+    /// training unless `config` says otherwise. Parts get ground-truth labels where the
+    /// samples have them ([`PartSet::assign_labels`]).
     pub fn invert(
         &self,
         samples: &[ShapeSamples],
@@ -269,7 +270,11 @@ impl ShapeModel {
         config.gmm_weight.get_or_insert(self.config.loss.gmm_weight);
         let starts = self.inversion_starts(samples, &config);
         let result = invert(network, &starts, samples, &config, &device, progress);
-        Ok((self.part_sets(&result.parts, names), result))
+        let mut sets = self.part_sets(&result.parts, names);
+        for (set, s) in sets.iter_mut().zip(samples) {
+            set.assign_labels(s);
+        }
+        Ok((sets, result))
     }
 
     /// One starting shape code per sample (row-major): the training code whose Gaussians give

@@ -4,7 +4,7 @@
 //!
 //! Other backends (the optional GPU one) keep the module's generic forward pass.
 
-use super::fused_decoder::{self, DecoderInputs, DecoderLayout, SavedForward};
+use super::fused_decoder::{self, Chunking, DecoderInputs, DecoderLayout, SavedForward};
 use super::layers::OccupancyDecoder;
 use burn::backend::autodiff::Autodiff;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -27,6 +27,8 @@ pub struct DecoderCall {
     pub points: usize,
     /// Parts per shape.
     pub parts: usize,
+    /// How the rows are cut into tasks.
+    pub chunking: Chunking,
 }
 
 /// The fused decoder as a backend operation.
@@ -66,6 +68,7 @@ fn inputs(
         shapes: call.shapes,
         points_per_shape: call.points,
         parts: call.parts,
+        chunking: call.chunking,
     }
 }
 
@@ -219,6 +222,16 @@ impl OccupancyDecoder {
         Tensor::cat(parts, 0)
     }
 
+    /// A decoder whose parameters train cuts rows as training always did; a frozen one
+    /// balances them (see [`Chunking`]).
+    fn chunking(&self) -> Chunking {
+        if self.encoding.weight.val().is_require_grad() {
+            Chunking::Fixed
+        } else {
+            Chunking::Balanced
+        }
+    }
+
     /// Occupancy logits `[B, N]` for points `[B, N, 3]` and contextual codes `[B, m, dim_h]`
     /// through the fused operation; `bias` `[B, m]` masks parts (0 kept, very negative
     /// dropped). The device must be [`supported`].
@@ -236,6 +249,7 @@ impl OccupancyDecoder {
             shapes,
             points: n,
             parts,
+            chunking: self.chunking(),
         };
         let params = self.flat_parameters();
         debug_assert_eq!(params.dims()[0], call.layout.parameters());
@@ -372,8 +386,13 @@ mod tests {
             (dctx, has_weight_gradient)
         };
         let (full, trained) = run(&decoder);
-        let (frozen, tracked) = run(&decoder.clone().no_grad());
+        let frozen_decoder = decoder.clone().no_grad();
+        let (frozen, tracked) = run(&frozen_decoder);
         assert!(trained && !tracked);
-        assert_eq!(full, frozen);
+        // Training keeps its row chunks (and so its rounding); the frozen decoder may cut the
+        // rows differently, which changes only the order of the sums.
+        assert_eq!(decoder.chunking(), Chunking::Fixed);
+        assert_eq!(frozen_decoder.chunking(), Chunking::Balanced);
+        assert!(worst_relative(&frozen, &full) < 1e-5);
     }
 }

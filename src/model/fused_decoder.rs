@@ -19,8 +19,10 @@ use super::kernels::{
 };
 use rayon::prelude::*;
 
-/// Rows per task.
+/// Rows per task (at most, with [`Chunking::Balanced`]).
 const CHUNK: usize = 256;
+/// Fewest rows of a balanced task: smaller ones would cost more in overhead than they save.
+const MIN_BALANCED_ROWS: usize = 32;
 
 /// Sizes of f_c; they fix the order and length of the flat parameter vector.
 #[derive(Clone, Debug, PartialEq)]
@@ -195,6 +197,37 @@ pub struct DecoderInputs {
     pub points_per_shape: usize,
     /// Parts per shape.
     pub parts: usize,
+    /// How the rows are cut into tasks.
+    pub chunking: Chunking,
+}
+
+/// How each shape's rows are cut into tasks for the rayon pool.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Chunking {
+    /// Chunks of 256 rows, the last one shorter. Training uses these: its parameter
+    /// gradients are sums over each chunk's rows, so the chunk sizes fix their rounding, and
+    /// the bundled model reproduces bit for bit only with the sizes it was trained with.
+    Fixed,
+    /// Equal chunks of at most 256 rows, enough of them to give every worker one: a frozen
+    /// network (inversion) on a few shapes keeps both cores busy (300 points of one shape are
+    /// two tasks of 150 rows instead of 256 and 44).
+    Balanced,
+}
+
+/// Rows per task of a shape with `points` rows in a batch of `shapes`.
+fn chunk_rows(chunking: Chunking, points: usize, shapes: usize) -> usize {
+    match chunking {
+        Chunking::Fixed => CHUNK,
+        Chunking::Balanced => {
+            let workers = rayon::current_num_threads().max(1);
+            let chunks = points
+                .div_ceil(CHUNK)
+                .max(workers.div_ceil(shapes.max(1)))
+                .min(points.div_ceil(MIN_BALANCED_ROWS))
+                .max(1);
+            points.div_ceil(chunks)
+        }
+    }
 }
 
 /// One shape's keys and values and their folded forms, per layer.
@@ -253,15 +286,15 @@ pub struct DecoderGradients {
 }
 
 fn tasks(inputs: &DecoderInputs) -> Vec<Task> {
+    let n = inputs.points_per_shape;
+    let rows = chunk_rows(inputs.chunking, n, inputs.shapes);
     (0..inputs.shapes)
         .flat_map(|shape| {
-            (0..inputs.points_per_shape)
-                .step_by(CHUNK)
-                .map(move |start| Task {
-                    shape,
-                    start,
-                    rows: CHUNK.min(inputs.points_per_shape - start),
-                })
+            (0..n).step_by(rows.max(1)).map(move |start| Task {
+                shape,
+                start,
+                rows: rows.min(n - start),
+            })
         })
         .collect()
 }
@@ -964,5 +997,38 @@ fn unfold(
     DecoderGradients {
         params: acc.params,
         contextual,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn balanced_chunks_are_equal_and_fixed_ones_keep_training_sizes() {
+        let workers = rayon::current_num_threads().max(1);
+        // Training's sizes: 1000 and 500 rows per shape in batches of 16.
+        for n in [1000, 500, 300] {
+            assert_eq!(chunk_rows(Chunking::Fixed, n, 16), CHUNK);
+        }
+        for (n, shapes) in [(300, 1), (300, 3), (1000, 16), (40, 1), (5000, 2)] {
+            let rows = chunk_rows(Chunking::Balanced, n, shapes);
+            let chunks = n.div_ceil(rows);
+            assert!(rows <= CHUNK, "{n} x {shapes}: {rows} rows");
+            // Equal up to rounding: the last chunk is short by less than one row per chunk.
+            assert!(
+                chunks * rows - n < chunks,
+                "{n} x {shapes}: {chunks} of {rows}"
+            );
+            let wanted = workers.div_ceil(shapes).min(n.div_ceil(MIN_BALANCED_ROWS));
+            assert!(
+                chunks >= wanted,
+                "{n} x {shapes}: {chunks} chunks, {workers} workers"
+            );
+        }
+        // One shape of 300 points on two workers: two tasks of 150, not 256 and 44.
+        if workers == 2 {
+            assert_eq!(chunk_rows(Chunking::Balanced, 300, 1), 150);
+        }
     }
 }

@@ -331,12 +331,8 @@ impl Api {
         )?;
         let shapes: Vec<Shape> = sets
             .into_iter()
-            .zip(&samples)
             .zip(names)
-            .map(|((mut set, s), name)| {
-                set.assign_labels(s);
-                Shape::parts(name, set)
-            })
+            .map(|(set, name)| Shape::parts(name, set))
             .collect();
         self.record(
             "invert",
@@ -805,10 +801,7 @@ pub(super) fn register(engine: &mut Engine, ctx: &RecipeContext) {
                     s.name
                 )));
             }
-            let chosen: Vec<usize> = (0..set.len())
-                .filter(|&i| set.parts[i].origin.label.as_deref() == Some(label))
-                .collect();
-            Ok(index_array(&chosen))
+            Ok(index_array(&edit::select_labelled(set, label)))
         },
     );
     let a = api.clone();
