@@ -114,6 +114,22 @@ fn failures_exit_non_zero_with_one_line() {
         ],
         "/nonexistent-folder",
     );
+    let dir = tempfile::tempdir().unwrap();
+    let never = dir.path().join("never");
+    fails(
+        &[
+            "data",
+            "prepare",
+            "--in",
+            "examples/chairs",
+            "--out",
+            never.to_str().unwrap(),
+            "--sigmas",
+            "0.01,-0.02",
+        ],
+        "--sigmas: -0.02 is not a positive standard deviation",
+    );
+    assert!(!never.exists(), "a rejected option writes nothing");
 }
 
 #[test]

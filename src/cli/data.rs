@@ -66,9 +66,6 @@ pub fn run(command: DataCommand) -> Result<()> {
     match command {
         DataCommand::Synth(a) => synth(&a),
         DataCommand::Prepare(a) => {
-            if let Some(bad) = a.sigmas.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
-                bail!("--sigmas: {bad} is not a positive standard deviation");
-            }
             let options = PrepareOptions {
                 interior: a.interior,
                 uniform: a.uniform,
@@ -76,6 +73,7 @@ pub fn run(command: DataCommand) -> Result<()> {
                 sigmas: a.sigmas,
                 seed: a.seed,
             };
+            options.check().map_err(|e| anyhow::anyhow!("--{e}"))?;
             prepare(&a.input, &a.out, &options)
         }
     }

@@ -41,6 +41,24 @@ impl Default for PrepareOptions {
     }
 }
 
+impl PrepareOptions {
+    /// Checks the options: at least one interior point, and every sigma a positive, finite
+    /// standard deviation.
+    pub fn check(&self) -> Result<(), String> {
+        if self.interior == 0 {
+            return Err(
+                "interior: at least one interior point is needed (for the GMM loss)".into(),
+            );
+        }
+        match self.sigmas.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
+            Some(bad) => Err(format!(
+                "sigmas: {bad} is not a positive standard deviation"
+            )),
+            None => Ok(()),
+        }
+    }
+}
+
 /// The outcome for one input mesh.
 #[derive(Clone, Debug, PartialEq)]
 pub enum ShapeOutcome {
@@ -126,8 +144,10 @@ fn interior_parts_from_faces(mesh: &TriMesh, points: &[[f32; 3]]) -> Vec<u8> {
         .collect()
 }
 
-/// Prepares one mesh; the error message names the file and the problem.
+/// Prepares one mesh; the error message names the file and the problem (or the option, when
+/// [`PrepareOptions::check`] fails).
 pub fn prepare_one(path: &Path, options: &PrepareOptions) -> Result<ShapeSamples, String> {
+    options.check()?;
     let start = Instant::now();
     let mut mesh = mesh_io::read_mesh(path).map_err(|e| e.to_string())?;
     let record: Option<PrimitiveRecord> = match std::fs::read(record_path(path)) {
@@ -224,4 +244,28 @@ pub fn prepare_one(path: &Path, options: &PrepareOptions) -> Result<ShapeSamples
         points,
         labels,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn options_without_interior_or_with_a_bad_sigma_are_rejected() {
+        assert_eq!(PrepareOptions::default().check(), Ok(()));
+        for sigmas in [vec![0.0], vec![0.01, f32::NAN], vec![-0.02]] {
+            let options = PrepareOptions {
+                sigmas,
+                ..PrepareOptions::default()
+            };
+            assert!(options.check().unwrap_err().starts_with("sigmas: "));
+        }
+        let options = PrepareOptions {
+            interior: 0,
+            ..PrepareOptions::default()
+        };
+        assert!(options.check().unwrap_err().starts_with("interior: "));
+        let err = prepare_one(Path::new("examples/chairs/chair_00000.ply"), &options).unwrap_err();
+        assert!(err.starts_with("interior: "), "{err}");
+    }
 }
