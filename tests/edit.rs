@@ -8,7 +8,7 @@ use spaghetti::data::prepare::{PrepareOptions, prepare_one};
 use spaghetti::data::samples::ShapeSamples;
 use spaghetti::data::synth::{Category, PrimitiveRecord, ProceduralShape};
 use spaghetti::edit::{self, Affine, Coloring, PartSet, PreparedShape, ShapeModel, select_where};
-use spaghetti::geometry::{GridSpec, RefineOptions, SeededRng, marching_cubes};
+use spaghetti::geometry::{GridSpec, RefineOptions, SeededRng, TriMesh, marching_cubes};
 use spaghetti::mesh_io::{read_mesh, write_mesh};
 use spaghetti::model::InversionConfig;
 use std::sync::OnceLock;
@@ -292,6 +292,7 @@ fn coarse_to_fine_meshes_equal_dense_marching_cubes() {
     let shape = prepare(&set);
     let options = RefineOptions {
         resolution: 128,
+        vertex_steps: 0,
         ..RefineOptions::default()
     };
     let (mesh, stats) = model().mesh(&shape, &options, Coloring::None).unwrap();
@@ -334,6 +335,29 @@ fn coarse_to_fine_meshes_equal_dense_marching_cubes() {
     assert!(mesh.is_watertight());
     assert!(stats.queries * 5 < stats.dense_queries, "{stats:?}");
     assert!(mesh.face_parts.is_some() && mesh.colors.is_none());
+
+    // The default vertex step keeps the faces and every vertex within a cell of the dense
+    // mesh, and puts the vertices nearer the decoded surface (logits nearer 0).
+    let stepped = RefineOptions {
+        vertex_steps: 1,
+        ..options
+    };
+    let (settled, settled_stats) = model().mesh(&shape, &stepped, Coloring::None).unwrap();
+    assert_eq!(settled.faces, mesh.faces);
+    assert_eq!(settled_stats.queries, stats.queries);
+    assert!(settled_stats.vertex_queries > 0, "{settled_stats:?}");
+    let worst = settled.positions.iter().map(nearest).fold(0.0f32, f32::max);
+    assert!(
+        worst < voxel,
+        "a settled vertex {worst} away from the dense mesh"
+    );
+    let off_surface = |m: &TriMesh| {
+        let logits = model().occupancy(&shape, &m.positions);
+        logits.iter().map(|l| l.abs()).sum::<f32>() / logits.len() as f32
+    };
+    let (before, after) = (off_surface(&mesh), off_surface(&settled));
+    eprintln!("mean |logit| at the vertices: {before:.4} interpolated, {after:.4} settled");
+    assert!(after < 0.5 * before, "{after} against {before}");
 }
 
 #[test]

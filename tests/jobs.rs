@@ -164,6 +164,12 @@ async fn the_sandbox_refuses_paths_outside_with_positions() {
             1,
             "unknown option 'colour'",
         ),
+        (
+            "export_mesh(training_shape(0), \"x\", #{ resolution: 64, vertex_steps: 9 });",
+            1,
+            1,
+            "'vertex_steps' must be at most 8",
+        ),
     ];
     for (text, line, column, needle) in cases {
         let job = run(

@@ -4,7 +4,7 @@
 use anyhow::Result;
 use clap::Args;
 use spaghetti::edit::{BUNDLED_MODEL, Coloring, PreparedShape, ShapeModel};
-use spaghetti::geometry::{RefineOptions, extract_labelled_coarse_to_fine};
+use spaghetti::geometry::{MAX_VERTEX_STEPS, RefineOptions, extract_labelled_coarse_to_fine};
 use spaghetti::model::train::TrainConfig;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -27,6 +27,10 @@ pub struct ExtractArgs {
     /// too (half that at each finer level).
     #[arg(long, default_value_t = RefineOptions::default().band)]
     band: f32,
+    /// Secant steps per vertex toward the surface (0: marching cubes' interpolation alone).
+    #[arg(long, default_value_t = RefineOptions::default().vertex_steps,
+          value_parser = clap::value_parser!(u32).range(0..=i64::from(MAX_VERTEX_STEPS)))]
+    vertex_steps: u32,
     /// Training shape whose mesh is extracted.
     #[arg(long, default_value_t = 0)]
     shape: usize,
@@ -53,6 +57,7 @@ pub fn run(a: ExtractArgs) -> Result<()> {
         coarse: a.coarse,
         resolution: a.resolution,
         band: a.band,
+        vertex_steps: a.vertex_steps,
         ..RefineOptions::default()
     };
     let model = ShapeModel::load(&a.model)?;
@@ -99,7 +104,7 @@ pub fn run(a: ExtractArgs) -> Result<()> {
     let again = model.occupancy(&shape, &queries);
     let one_batch_s = t.elapsed().as_secs_f64();
     assert_eq!(again.len(), queries.len());
-    let c2f_rate = stats.queries as f64 / extract_s;
+    let c2f_rate = (stats.queries + stats.vertex_queries) as f64 / extract_s;
     let dense_s = stats.dense_queries as f64 / rate;
     println!(
         "  trained ({} parameters)",
@@ -111,6 +116,13 @@ pub fn run(a: ExtractArgs) -> Result<()> {
         stats.dense_queries,
         100.0 * stats.queries as f64 / stats.dense_queries as f64,
         stats.surface_cells,
+    );
+    println!(
+        "    vertex steps     {} x {} vertices: {} queries more ({:.2}% of dense in all)",
+        options.vertex_steps,
+        labels.len(),
+        stats.vertex_queries,
+        100.0 * (stats.queries + stats.vertex_queries) as f64 / stats.dense_queries as f64,
     );
     println!(
         "    seconds          prepare {prepare_s:.3}, extract with part labels {extract_s:.2} (network {eval_s:.2} in {batches} batches, bookkeeping and marching cubes {:.2}), colours {colour_s:.3}, total {:.2} per mesh",

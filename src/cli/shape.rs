@@ -10,7 +10,7 @@ use spaghetti::edit::{
     self, Affine, BUNDLED_MODEL, Coloring, PartSet, PreparedShape, ShapeModel, select_labelled,
     select_where,
 };
-use spaghetti::geometry::RefineOptions;
+use spaghetti::geometry::{MAX_VERTEX_STEPS, RefineOptions};
 use spaghetti::mesh_io::{MeshFormat, write_atomically, write_mesh};
 use spaghetti::model::InversionConfig;
 use spaghetti::render;
@@ -39,6 +39,11 @@ pub struct OutputArgs {
     /// too (half that at each finer level).
     #[arg(long, default_value_t = RefineOptions::default().band)]
     pub band: f32,
+    /// Secant steps that move each vertex toward the surface along its grid edge (0: marching
+    /// cubes' linear interpolation alone, which shows terraces on thin parts).
+    #[arg(long, default_value_t = RefineOptions::default().vertex_steps,
+          value_parser = clap::value_parser!(u32).range(0..=i64::from(MAX_VERTEX_STEPS)))]
+    pub vertex_steps: u32,
     /// Pixels of the PNG previews.
     #[arg(long, default_value_t = 512)]
     pub preview: u32,
@@ -50,6 +55,7 @@ impl OutputArgs {
             coarse: self.coarse,
             resolution: self.resolution,
             band: self.band,
+            vertex_steps: self.vertex_steps,
             ..RefineOptions::default()
         }
     }
@@ -89,7 +95,7 @@ fn export(
         mesh_path.display(),
         mesh.faces.len(),
         set.len(),
-        100.0 * stats.queries as f64 / stats.dense_queries as f64,
+        100.0 * (stats.queries + stats.vertex_queries) as f64 / stats.dense_queries as f64,
         start.elapsed().as_secs_f64()
     );
     Ok(())

@@ -10,7 +10,7 @@
 //! dense marching cubes at the same resolution whenever every piece of surface is seen by a
 //! split or crossing cell; a piece far from any sample within the band can be missed.
 
-use super::marching_cubes::{GridSpec, extract_anchored_cells, extract_cells};
+use super::marching_cubes::{GridSpec, VertexSources, extract_anchored_cells};
 use super::mesh::TriMesh;
 
 /// Grid sizes of a coarse-to-fine extraction.
@@ -36,11 +36,20 @@ pub struct RefineOptions {
     /// with their spacing. It is not applied at the last doubling (only crossing cells are
     /// split into final cells).
     pub band: f32,
+    /// Secant steps that move each vertex along its grid edge toward the level crossing of the
+    /// function itself (one query per vertex and step). Marching cubes places a vertex by
+    /// linear interpolation of the edge's two values, which is exact only where the function is
+    /// linear at the grid's scale: across a thin part whose logits rise steeply and then
+    /// flatten just above the level, the vertices of the two faces follow the grid's phase
+    /// and the surface shows terraces one or two cells apart. 0: interpolation alone, the
+    /// mesh of dense marching cubes.
+    pub vertex_steps: u32,
 }
 
 impl Default for RefineOptions {
     /// 256^3 cells over `[-1, 1]^3`, refined from 32^3 without margin, splitting coarse cells
-    /// within 2 of level 0 (occupancy logits), finer ones within half of the coarser band.
+    /// within 2 of level 0 (occupancy logits), finer ones within half of the coarser band; one
+    /// secant step per vertex.
     /// From 16^3 the bundled model's training shapes give the same meshes, but an inverted
     /// chair whose parts are all thinner than the 16^3 spacing, with steep logits, was missed
     /// whole (no sample inside, none within the band).
@@ -52,15 +61,22 @@ impl Default for RefineOptions {
             level: 0.0,
             margin: 0,
             band: 2.0,
+            vertex_steps: 1,
         }
     }
 }
 
+/// Most vertex steps worth asking for: each halves the bracket at least as well as bisection
+/// does near a simple crossing, so a few already reach float precision.
+pub const MAX_VERTEX_STEPS: u32 = 8;
+
 /// What an extraction evaluated.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct ExtractionStats {
-    /// Points evaluated.
+    /// Grid points evaluated.
     pub queries: usize,
+    /// Points evaluated by the vertex steps ([`RefineOptions::vertex_steps`]).
+    pub vertex_queries: usize,
     /// Points a dense grid at the final resolution would evaluate.
     pub dense_queries: usize,
     /// Crossing cells at the final resolution.
@@ -349,14 +365,9 @@ pub fn extract_coarse_to_fine(
     options: &RefineOptions,
     mut eval: impl FnMut(&[[f32; 3]]) -> Vec<f32>,
 ) -> Result<(TriMesh, ExtractionStats), RefineOptionsError> {
-    let refined = refine(options, false, |p| (eval(p), Vec::new()))?;
-    let mesh = extract_cells(
-        &refined.grid,
-        refined.surface.iter().copied(),
-        |i, j, k| refined.store.value([i, j, k]),
-        options.level,
-    );
-    Ok((mesh, refined.stats))
+    let mut eval = |p: &[[f32; 3]]| (eval(p), Vec::new());
+    let (mesh, _, stats) = extract(options, false, &mut eval)?;
+    Ok((mesh, stats))
 }
 
 /// [`extract_coarse_to_fine`] for a function that also gives a label per point (`eval` returns
@@ -365,17 +376,107 @@ pub fn extract_coarse_to_fine(
 /// the statistics.
 pub fn extract_labelled_coarse_to_fine(
     options: &RefineOptions,
-    eval: impl FnMut(&[[f32; 3]]) -> (Vec<f32>, Vec<u16>),
+    mut eval: impl FnMut(&[[f32; 3]]) -> (Vec<f32>, Vec<u16>),
 ) -> Result<(TriMesh, Vec<u16>, ExtractionStats), RefineOptionsError> {
-    let refined = refine(options, true, eval)?;
-    let (mesh, anchors) = extract_anchored_cells(
+    extract(options, true, &mut eval)
+}
+
+/// Refinement, marching cubes over the final crossing cells, then the vertex steps.
+fn extract(
+    options: &RefineOptions,
+    labelled: bool,
+    eval: &mut impl FnMut(&[[f32; 3]]) -> (Vec<f32>, Vec<u16>),
+) -> Result<(TriMesh, Vec<u16>, ExtractionStats), RefineOptionsError> {
+    let refined = refine(options, labelled, &mut *eval)?;
+    let (mut mesh, sources) = extract_anchored_cells(
         &refined.grid,
         refined.surface.iter().copied(),
         |i, j, k| refined.store.value([i, j, k]),
         options.level,
     );
-    let labels = anchors.iter().map(|&a| refined.store.label(a)).collect();
-    Ok((mesh, labels, refined.stats))
+    let mut stats = refined.stats;
+    stats.vertex_queries = settle_vertices(&mut mesh, &sources, &refined, options, |p| eval(p).0);
+    let labels = if labelled {
+        sources
+            .edges
+            .iter()
+            .map(|&[inside, _]| refined.store.label(inside))
+            .collect()
+    } else {
+        Vec::new()
+    };
+    Ok((mesh, labels, stats))
+}
+
+/// Moves every edge vertex toward the level crossing on its edge by `options.vertex_steps`
+/// steps of regula falsi (the bracket shrinks to the side of the new sample that still
+/// straddles the level), then puts every centre vertex back at the mean of its ring. Returns
+/// the points evaluated.
+fn settle_vertices(
+    mesh: &mut TriMesh,
+    sources: &VertexSources,
+    refined: &Refined,
+    options: &RefineOptions,
+    mut eval: impl FnMut(&[[f32; 3]]) -> Vec<f32>,
+) -> usize {
+    if options.vertex_steps == 0 || mesh.positions.is_empty() {
+        return 0;
+    }
+    let level = options.level;
+    let mut is_edge = vec![true; mesh.positions.len()];
+    for (c, _) in &sources.centres {
+        is_edge[*c as usize] = false;
+    }
+    let moving: Vec<usize> = (0..mesh.positions.len()).filter(|&v| is_edge[v]).collect();
+    let sample = |p: [u32; 3]| {
+        (
+            refined.grid.position(p[0], p[1], p[2]),
+            refined.store.value(p),
+        )
+    };
+    // (inside point, its value, outside point, its value) per moving vertex.
+    let mut brackets: Vec<([f32; 3], f32, [f32; 3], f32)> = moving
+        .iter()
+        .map(|&v| {
+            let [inside, outside] = sources.edges[v];
+            let ((pi, vi), (po, vo)) = (sample(inside), sample(outside));
+            (pi, vi, po, vo)
+        })
+        .collect();
+    let mut queries = 0;
+    for _ in 0..options.vertex_steps {
+        let points: Vec<[f32; 3]> = moving.iter().map(|&v| mesh.positions[v]).collect();
+        let values = eval(&points);
+        queries += points.len();
+        for ((&v, bracket), (&p, &f)) in moving
+            .iter()
+            .zip(&mut brackets)
+            .zip(points.iter().zip(&values))
+        {
+            let (pi, vi, po, vo) = bracket;
+            if f > level {
+                (*pi, *vi) = (p, f);
+            } else {
+                (*po, *vo) = (p, f);
+            }
+            let t = if *vo != *vi {
+                ((level - *vi) / (*vo - *vi)).clamp(0.0, 1.0)
+            } else {
+                0.5
+            };
+            mesh.positions[v] = std::array::from_fn(|a| pi[a] + t * (po[a] - pi[a]));
+        }
+    }
+    for (c, ring) in &sources.centres {
+        let mut mean = [0f32; 3];
+        for &v in ring {
+            for (m, x) in mean.iter_mut().zip(mesh.positions[v as usize]) {
+                *m += x / ring.len() as f32;
+            }
+        }
+        mesh.positions[*c as usize] = mean;
+    }
+    queries
 }
 
 /// The samples and final crossing cells of one refinement.
@@ -437,6 +538,7 @@ fn refine(
     }
     let stats = ExtractionStats {
         queries: samples.queries,
+        vertex_queries: 0,
         dense_queries: grid.len(),
         surface_cells: surface.len(),
     };
@@ -513,6 +615,7 @@ mod tests {
             coarse: 32,
             resolution: 128,
             band: 0.0,
+            vertex_steps: 0,
             ..RefineOptions::default()
         };
         let ((mesh, stats), dense) = both(&options);
@@ -530,6 +633,7 @@ mod tests {
     fn at_256_it_equals_dense_with_under_three_percent_of_the_queries() {
         let options = RefineOptions {
             band: 0.0,
+            vertex_steps: 0,
             ..RefineOptions::default()
         };
         let ((mesh, stats), dense) = both(&options);
@@ -540,6 +644,56 @@ mod tests {
             stats.queries,
             stats.dense_queries
         );
+    }
+
+    #[test]
+    fn vertex_steps_put_the_vertices_on_a_steep_surface() {
+        // A sphere whose values saturate within a fraction of a cell, as logits do across a
+        // thin part: linear interpolation of two corner values misplaces the vertices.
+        let radius = 0.5;
+        let norm = |p: [f32; 3]| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+        let steep = |p: [f32; 3]| ((radius - norm(p)) / 0.003).tanh();
+        let extract = |vertex_steps: u32| {
+            let options = RefineOptions {
+                resolution: 128,
+                band: 0.0,
+                vertex_steps,
+                ..RefineOptions::default()
+            };
+            let (mesh, stats) =
+                extract_coarse_to_fine(&options, |p| p.iter().map(|&q| steep(q)).collect())
+                    .unwrap();
+            let errors: Vec<f32> = mesh
+                .positions
+                .iter()
+                .map(|&p| (norm(p) - radius).abs())
+                .collect();
+            let mean = errors.iter().sum::<f32>() / errors.len() as f32;
+            (mesh, stats, mean)
+        };
+        let cell = RefineOptions::default().grid().spacing * 2.0;
+        let (plain, plain_stats, before) = extract(0);
+        assert_eq!(plain_stats.vertex_queries, 0);
+        assert!(
+            before > 0.05 * cell,
+            "interpolation error {before} of a cell {cell}"
+        );
+        let mut last = before;
+        for steps in [1, 3] {
+            let (settled, stats, after) = extract(steps);
+            eprintln!("{steps} steps: mean error {after} (interpolation {before})");
+            assert_eq!(
+                settled.faces, plain.faces,
+                "the steps move vertices, not faces"
+            );
+            assert_eq!(stats.queries, plain_stats.queries);
+            assert!(
+                stats.vertex_queries > 0
+                    && stats.vertex_queries <= steps as usize * plain.positions.len()
+            );
+            assert!(after < 0.5 * last, "{steps} steps: {after} against {last}");
+            last = after;
+        }
     }
 
     #[test]
@@ -622,6 +776,7 @@ mod tests {
             let options = RefineOptions {
                 coarse,
                 resolution: 64,
+                vertex_steps: 0,
                 ..RefineOptions::default()
             };
             let (mesh, _) =
@@ -641,6 +796,7 @@ mod tests {
         let options = RefineOptions {
             coarse: 24,
             resolution: 24,
+            vertex_steps: 0,
             ..RefineOptions::default()
         };
         let ((mesh, stats), dense) = both(&options);

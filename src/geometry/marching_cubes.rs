@@ -230,19 +230,30 @@ pub fn extract_cells(
     extract_anchored_cells(grid, cells, value, level).0
 }
 
-/// [`extract_cells`], also giving each vertex its *anchor*: the inside end of the grid edge
-/// it lies on (a centre vertex takes its ring's first anchor), so per-sample data such as a
-/// part label can be carried to the vertices.
+/// Where the vertices of an extracted mesh lie on the grid.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct VertexSources {
+    /// Per vertex, the inside and the outside end of the grid edge it lies on. The first is the
+    /// vertex's *anchor*, through which per-sample data such as a part label reaches it. A
+    /// centre vertex has its ring's first vertex's ends.
+    pub edges: Vec<[[u32; 3]; 2]>,
+    /// Each centre vertex (added inside a cell for the ambiguous cases) with the ring of edge
+    /// vertices it is the mean of.
+    pub centres: Vec<(u32, Vec<u32>)>,
+}
+
+/// [`extract_cells`], also saying where each vertex lies on the grid ([`VertexSources`]).
 pub fn extract_anchored_cells(
     grid: &GridSpec,
     cells: impl IntoIterator<Item = [u32; 3]>,
     value: impl Fn(u32, u32, u32) -> f32,
     level: f32,
-) -> (TriMesh, Vec<[u32; 3]>) {
+) -> (TriMesh, VertexSources) {
     let table = table();
     let mut vertex_of_edge: FxHashMap<u64, u32> = FxHashMap::default();
     let mut positions: Vec<[f32; 3]> = Vec::new();
-    let mut anchors: Vec<[u32; 3]> = Vec::new();
+    let mut edges: Vec<[[u32; 3]; 2]> = Vec::new();
+    let mut centres: Vec<(u32, Vec<u32>)> = Vec::new();
     let mut faces: Vec<[u32; 3]> = Vec::new();
     let (nx, ny) = (u64::from(grid.dims[0]), u64::from(grid.dims[1]));
     for [i, j, k] in cells {
@@ -259,40 +270,39 @@ pub fn extract_anchored_cells(
             continue;
         }
         let mut local = [u32::MAX; 12];
-        let mut vertex = |e: usize, positions: &mut Vec<[f32; 3]>, anchors: &mut Vec<[u32; 3]>| {
-            if local[e] != u32::MAX {
-                return local[e];
-            }
-            let (lo, axis) = EDGES[e];
-            let o = corner_offset(lo);
-            let (a, b) = ([i + o[0], j + o[1], k + o[2]], lo | 1 << axis);
-            let key =
-                3 * (u64::from(a[0]) + nx * (u64::from(a[1]) + ny * u64::from(a[2]))) + axis as u64;
-            let id = *vertex_of_edge.entry(key).or_insert_with(|| {
-                let (va, vb) = (v[lo], v[b]);
-                let t = if vb != va {
-                    ((level - va) / (vb - va)).clamp(0.0, 1.0)
-                } else {
-                    0.5
-                };
-                let mut p = grid.position(a[0], a[1], a[2]);
-                p[axis] += t * grid.spacing;
-                positions.push(p);
-                let mut anchor = a;
-                if va <= level {
-                    anchor[axis] += 1;
+        let mut vertex =
+            |e: usize, positions: &mut Vec<[f32; 3]>, edges: &mut Vec<[[u32; 3]; 2]>| {
+                if local[e] != u32::MAX {
+                    return local[e];
                 }
-                anchors.push(anchor);
-                positions.len() as u32 - 1
-            });
-            local[e] = id;
-            id
-        };
+                let (lo, axis) = EDGES[e];
+                let o = corner_offset(lo);
+                let (a, b) = ([i + o[0], j + o[1], k + o[2]], lo | 1 << axis);
+                let key = 3 * (u64::from(a[0]) + nx * (u64::from(a[1]) + ny * u64::from(a[2])))
+                    + axis as u64;
+                let id = *vertex_of_edge.entry(key).or_insert_with(|| {
+                    let (va, vb) = (v[lo], v[b]);
+                    let t = if vb != va {
+                        ((level - va) / (vb - va)).clamp(0.0, 1.0)
+                    } else {
+                        0.5
+                    };
+                    let mut p = grid.position(a[0], a[1], a[2]);
+                    p[axis] += t * grid.spacing;
+                    positions.push(p);
+                    let mut other = a;
+                    other[axis] += 1;
+                    edges.push(if va > level { [a, other] } else { [other, a] });
+                    positions.len() as u32 - 1
+                });
+                local[e] = id;
+                id
+            };
         let mut center_ids = Vec::new();
         for ring in &table.centers[mask] {
             let ids: Vec<u32> = ring
                 .iter()
-                .map(|&e| vertex(e as usize, &mut positions, &mut anchors))
+                .map(|&e| vertex(e as usize, &mut positions, &mut edges))
                 .collect();
             let mut c = [0f32; 3];
             for id in &ids {
@@ -301,21 +311,24 @@ pub fn extract_anchored_cells(
                 }
             }
             positions.push(c);
-            anchors.push(anchors[ids[0] as usize]);
-            center_ids.push(positions.len() as u32 - 1);
+            edges.push(edges[ids[0] as usize]);
+            let id = positions.len() as u32 - 1;
+            centres.push((id, ids));
+            center_ids.push(id);
         }
         for tri in &table.triangles[mask] {
             let ids = tri.map(|e| {
                 if e >= CENTER {
                     center_ids[(e - CENTER) as usize]
                 } else {
-                    vertex(e as usize, &mut positions, &mut anchors)
+                    vertex(e as usize, &mut positions, &mut edges)
                 }
             });
             faces.push(ids);
         }
     }
-    (TriMesh::new(positions, faces), anchors)
+    let sources = VertexSources { edges, centres };
+    (TriMesh::new(positions, faces), sources)
 }
 
 /// Marching cubes over a whole dense grid (`values` in [`GridSpec::index`] order). Samples on

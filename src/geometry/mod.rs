@@ -12,7 +12,8 @@ pub mod sampling;
 pub mod winding;
 
 pub use extraction::{
-    ExtractionStats, RefineOptions, extract_coarse_to_fine, extract_labelled_coarse_to_fine,
+    ExtractionStats, MAX_VERTEX_STEPS, RefineOptions, extract_coarse_to_fine,
+    extract_labelled_coarse_to_fine,
 };
 pub use gaussian::{Gaussian, mixture_log_likelihood};
 pub use marching_cubes::{GridSpec, extract_cells, marching_cubes};

@@ -11,7 +11,7 @@ use crate::data::prepare::{PrepareOptions, prepare_one};
 use crate::edit::{
     self, Affine, CancelToken, Coloring, ModelWorker, PartSet, PreparedShape, WorkerError,
 };
-use crate::geometry::RefineOptions;
+use crate::geometry::{MAX_VERTEX_STEPS, RefineOptions};
 use crate::mesh_io::{MeshFormat, encode_mesh, write_atomically};
 use crate::model::InversionConfig;
 use crate::render;
@@ -540,6 +540,7 @@ impl Api {
                 "resolution",
                 "coarse",
                 "band",
+                "vertex_steps",
                 "colors",
                 "preview",
                 "preview_size",
@@ -570,6 +571,14 @@ impl Api {
                 .map(|b| number(b, "export_mesh: band"))
                 .transpose()?
                 .map_or(defaults.band, |b| b as f32),
+            vertex_steps: match count(options, "vertex_steps", what)? {
+                Some(n) if n > MAX_VERTEX_STEPS as usize => {
+                    return Err(fail(format!(
+                        "export_mesh: 'vertex_steps' must be at most {MAX_VERTEX_STEPS}"
+                    )));
+                }
+                n => n.map_or(defaults.vertex_steps, |n| n as u32),
+            },
             ..defaults
         };
         let colors = option::<rhai::ImmutableString>(options, "colors", what)?
@@ -630,10 +639,12 @@ impl Api {
                 "resolution": refine.resolution,
                 "coarse": refine.coarse,
                 "band": refine.band,
+                "vertex_steps": refine.vertex_steps,
                 "colors": colors,
                 "preview": preview.then_some(preview_size),
                 "faces": mesh.faces.len(),
                 "queries": stats.queries,
+                "vertex_queries": stats.vertex_queries,
             }),
             vec![shape.hash.clone()],
             outputs,
