@@ -66,8 +66,8 @@ impl Default for RefineOptions {
     }
 }
 
-/// Most vertex steps worth asking for: each halves the bracket at least as well as bisection
-/// does near a simple crossing, so a few already reach float precision.
+/// Most vertex steps a caller may ask for (more only cost queries: three already put the
+/// vertices of a saturating test surface within 1e-7 of it).
 pub const MAX_VERTEX_STEPS: u32 = 8;
 
 /// What an extraction evaluated.
