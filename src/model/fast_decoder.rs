@@ -51,6 +51,7 @@ impl Dense {
     }
 
     /// `out = x W + b` for `rows` rows of `x`.
+    #[inline(always)]
     fn forward(&self, x: &[f32], rows: usize, out: &mut Vec<f32>) {
         out.resize(rows * self.output, 0.0);
         if let Some(b) = &self.bias {
@@ -80,6 +81,7 @@ impl Norm {
         Self { gamma, beta }
     }
 
+    #[inline(always)]
     fn forward(&self, x: &[f32], out: &mut Vec<f32>) {
         let d = self.gamma.len();
         out.resize(x.len(), 0.0);
@@ -275,7 +277,39 @@ impl FastDecoder {
         all
     }
 
+    /// One block of rows, through the AVX-512 build of [`FastDecoder::forward_block_portable`]
+    /// where the CPU has it.
     fn forward_block(&self, shape: &FoldedShape, points: &[[f32; 3]], output: Output) -> Pass {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU runs AVX-512F, checked on the line above.
+            return unsafe { self.forward_block_avx512(shape, points, output) };
+        }
+        self.forward_block_portable(shape, points, output)
+    }
+
+    /// [`FastDecoder::forward_block_portable`] compiled for AVX-512F: its element-wise loops
+    /// (sine encoding, softmax, layer norms, ReLU) run 16 lanes wide instead of the baseline's
+    /// 4. The same operations in the same order (Rust never fuses or reorders float
+    /// arithmetic), so the same bits (tested); the GEMMs dispatch on their own.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn forward_block_avx512(
+        &self,
+        shape: &FoldedShape,
+        points: &[[f32; 3]],
+        output: Output,
+    ) -> Pass {
+        self.forward_block_portable(shape, points, output)
+    }
+
+    #[inline(always)]
+    fn forward_block_portable(
+        &self,
+        shape: &FoldedShape,
+        points: &[[f32; 3]],
+        output: Output,
+    ) -> Pass {
         let n = points.len();
         let d = self.d;
         let m = shape.parts;
@@ -433,8 +467,11 @@ mod tests {
             // The combined pass gives exactly what the two passes give.
             assert_eq!(
                 fast.forward_with_attention(&folded, &p),
-                (out_logits, out_attention)
+                (out_logits.clone(), out_attention)
             );
+            // The portable build gives the same bits as the one this CPU dispatched to.
+            let portable = fast.forward_block_portable(&folded, &p[..256], super::Output::Logit);
+            assert_eq!(portable.logits, out_logits[..256]);
         }
     }
 }

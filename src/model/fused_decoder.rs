@@ -300,6 +300,7 @@ fn tasks(inputs: &DecoderInputs) -> Vec<Task> {
 }
 
 /// `out = xh gamma + beta` per row.
+#[inline(always)]
 fn affine(xh: &[f32], gamma: &[f32], beta: &[f32], out: &mut [f32]) {
     let d = gamma.len();
     for (o, x) in out.chunks_exact_mut(d).zip(xh.chunks_exact(d)) {
@@ -311,6 +312,7 @@ fn affine(xh: &[f32], gamma: &[f32], beta: &[f32], out: &mut [f32]) {
 
 /// Backward of `u = LN(x)`: accumulates the gamma and beta gradients and adds the input
 /// gradient `rstd (g - mean(g) - xh mean(g xh))`, `g = du gamma`, to `dx`.
+#[inline(always)]
 fn layer_norm_backward(
     du: &[f32],
     xh: &[f32],
@@ -448,6 +450,7 @@ fn fold_shape(
 }
 
 /// `z = p W_e + b_e` for a chunk's points (`[rows, d - 3]`).
+#[inline(always)]
 fn encoding_arguments(
     layout: &DecoderLayout,
     off: &Offsets,
@@ -470,7 +473,42 @@ fn encoding_arguments(
     z
 }
 
+/// One task's forward pass, through the AVX-512 build of [`forward_chunk_portable`] where the
+/// CPU has it.
 fn forward_chunk(
+    layout: &DecoderLayout,
+    off: &Offsets,
+    inputs: &DecoderInputs,
+    fold: &ShapeFold,
+    task: Task,
+    save: bool,
+) -> (Vec<f32>, Option<ChunkSaved>) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU runs AVX-512F, checked on the line above.
+        return unsafe { forward_chunk_avx512(layout, off, inputs, fold, task, save) };
+    }
+    forward_chunk_portable(layout, off, inputs, fold, task, save)
+}
+
+/// [`forward_chunk_portable`] compiled for AVX-512F: the element-wise loops run 16 lanes wide,
+/// the same operations in the same order, so the same bits (a committed model still
+/// reproduces; tested).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn forward_chunk_avx512(
+    layout: &DecoderLayout,
+    off: &Offsets,
+    inputs: &DecoderInputs,
+    fold: &ShapeFold,
+    task: Task,
+    save: bool,
+) -> (Vec<f32>, Option<ChunkSaved>) {
+    forward_chunk_portable(layout, off, inputs, fold, task, save)
+}
+
+#[inline(always)]
+fn forward_chunk_portable(
     layout: &DecoderLayout,
     off: &Offsets,
     inputs: &DecoderInputs,
@@ -671,8 +709,49 @@ pub fn backward(
     unfold(layout, &off, inputs, saved, acc)
 }
 
+/// One task's backward pass, through the AVX-512 build of [`backward_chunk_portable`] where
+/// the CPU has it.
 #[allow(clippy::too_many_arguments)]
 fn backward_chunk(
+    layout: &DecoderLayout,
+    off: &Offsets,
+    inputs: &DecoderInputs,
+    saved: &SavedForward,
+    task: Task,
+    chunk: &ChunkSaved,
+    dlogits: &[f32],
+    acc: &mut Accumulator,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU runs AVX-512F, checked on the line above.
+        return unsafe {
+            backward_chunk_avx512(layout, off, inputs, saved, task, chunk, dlogits, acc)
+        };
+    }
+    backward_chunk_portable(layout, off, inputs, saved, task, chunk, dlogits, acc)
+}
+
+/// [`backward_chunk_portable`] compiled for AVX-512F, as [`forward_chunk_avx512`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+fn backward_chunk_avx512(
+    layout: &DecoderLayout,
+    off: &Offsets,
+    inputs: &DecoderInputs,
+    saved: &SavedForward,
+    task: Task,
+    chunk: &ChunkSaved,
+    dlogits: &[f32],
+    acc: &mut Accumulator,
+) {
+    backward_chunk_portable(layout, off, inputs, saved, task, chunk, dlogits, acc)
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn backward_chunk_portable(
     layout: &DecoderLayout,
     off: &Offsets,
     inputs: &DecoderInputs,
@@ -1003,6 +1082,69 @@ fn unfold(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    type BackwardChunk = fn(
+        &DecoderLayout,
+        &Offsets,
+        &DecoderInputs,
+        &SavedForward,
+        Task,
+        &ChunkSaved,
+        &[f32],
+        &mut Accumulator,
+    );
+
+    #[test]
+    fn the_portable_build_gives_the_same_bits_as_the_dispatched_one() {
+        let layout = DecoderLayout {
+            d: 16,
+            dim_h: 8,
+            heads: 2,
+            ffn: 32,
+            layers: 2,
+            head: vec![16, 1],
+            head_skip: None,
+            frequency: 30.0,
+        };
+        let wave = |n: usize, f: f32, a: f32| (0..n).map(|i| a * (i as f32 * f).sin()).collect();
+        let (shapes, points, parts) = (2, 40, 4);
+        let inputs = DecoderInputs {
+            points: wave(shapes * points * 3, 0.37, 0.9),
+            contextual: wave(shapes * parts * layout.dim_h, 0.61, 1.0),
+            bias: vec![0.0; shapes * parts],
+            params: wave(layout.offsets().total, 0.77, 0.3),
+            shapes,
+            points_per_shape: points,
+            parts,
+            chunking: Chunking::Balanced,
+        };
+        let off = layout.offsets();
+        let (logits, saved) = forward(&layout, &inputs, true);
+        let saved = saved.expect("saved forward");
+        let dlogits = wave(logits.len(), 0.13, 1.0);
+        let folded = inputs.shapes * layout.layers * 2 * layout.d * layout.heads * parts;
+        let zero = || Accumulator {
+            params: Some(vec![0.0; off.total]),
+            folded: vec![0.0; folded],
+        };
+        let (mut dispatched, mut portable) = (zero(), zero());
+        for (task, chunk) in saved.tasks.iter().zip(&saved.chunks) {
+            let fold = &saved.folds[task.shape];
+            let (a, _) = forward_chunk(&layout, &off, &inputs, fold, *task, false);
+            let (b, _) = forward_chunk_portable(&layout, &off, &inputs, fold, *task, false);
+            assert_eq!(a, b);
+            for (build, acc) in [
+                (backward_chunk as BackwardChunk, &mut dispatched),
+                (backward_chunk_portable, &mut portable),
+            ] {
+                build(&layout, &off, &inputs, &saved, *task, chunk, &dlogits, acc);
+            }
+        }
+        assert!(logits.iter().all(|v| v.is_finite()));
+        assert_eq!(dispatched.params, portable.params);
+        assert_eq!(dispatched.folded, portable.folded);
+        assert!(dispatched.folded.iter().any(|&g| g != 0.0));
+    }
 
     #[test]
     fn balanced_chunks_are_equal_and_fixed_ones_keep_training_sizes() {

@@ -208,6 +208,7 @@ pub fn matmul(
 }
 
 /// `sum f(v)` over `row` in 16 independent lanes, so the compiler can vectorise it.
+#[inline(always)]
 pub fn lane_sum(row: &[f32], f: impl Fn(f32) -> f32) -> f32 {
     let mut lanes = [0.0f32; 16];
     let chunks = row.chunks_exact(16);
@@ -223,6 +224,7 @@ pub fn lane_sum(row: &[f32], f: impl Fn(f32) -> f32) -> f32 {
 /// `sin x` for the encoding's arguments: reduction by pi in two parts (Cody-Waite), then an
 /// odd polynomial on `[-pi/2, pi/2]`; absolute error below 1e-6 for `|x| < 2500` (tested),
 /// branch-free so loops over it vectorise.
+#[inline(always)]
 pub fn fast_sin(x: f32) -> f32 {
     const PI_HI: f32 = 3.140625;
     const PI_LO: f32 = 9.676_536e-4;
@@ -235,16 +237,28 @@ pub fn fast_sin(x: f32) -> f32 {
                 + r2 * (8.333_331e-3
                     + r2 * (-1.984_083e-4 + r2 * (2.752_397e-6 + r2 * -2.386_834e-8)))));
     // (-1)^k without a branch: flip the sign bit when k is odd.
-    let odd = (k as i32 & 1) as u32;
+    let odd = (integer_bits(k) & 1) as u32;
     f32::from_bits(p.to_bits() ^ (odd << 31))
+}
+
+/// Rounding's shift, `1.5 * 2^23`: from `2^23` to `2^24` consecutive integers are consecutive
+/// bit patterns.
+const SHIFT: f32 = 12_582_912.0;
+
+/// `k as i32` for an integer-valued `|k| < 2^22`, in plain arithmetic: `k + SHIFT` is exact
+/// and its bits are `SHIFT`'s plus `k`. Rust's saturating `as` conversion compiles to
+/// compares and conditional moves that stop loops from vectorising; this does not.
+#[inline(always)]
+fn integer_bits(k: f32) -> i32 {
+    (k + SHIFT).to_bits() as i32 - SHIFT.to_bits() as i32
 }
 
 /// `f32::round` (ties away from zero) for `|x| < 2^22` in plain arithmetic, so loops over it
 /// vectorise (`f32::round` is a library call on x86-64): adding and removing `1.5 * 2^23`
 /// rounds to the nearest integer with ties to even, and ties rounded down are moved up.
 /// Exactly `f32::round` there (tested), so training arithmetic is unchanged.
+#[inline(always)]
 fn round_half_away(x: f32) -> f32 {
-    const SHIFT: f32 = 12_582_912.0;
     let a = x.abs();
     let t = (a + SHIFT) - SHIFT;
     let t = if a - t == 0.5 { t + 1.0 } else { t };
@@ -255,6 +269,7 @@ fn round_half_away(x: f32) -> f32 {
 /// the nearest integer to `x log2(e)`, `r` reduced in two parts (Cody-Waite) and Cephes'
 /// polynomial for `e^r`; relative error below 1e-6 (tested), exactly 0 below -87, and
 /// branch-free so loops over it vectorise.
+#[inline(always)]
 pub fn fast_exp(x: f32) -> f32 {
     const LN2_HI: f32 = 0.693_359_4;
     const LN2_LO: f32 = -2.121_944_4e-4;
@@ -266,11 +281,12 @@ pub fn fast_exp(x: f32) -> f32 {
         * r
         + 0.5;
     let e = p * r * r + r + 1.0;
-    let scale = f32::from_bits(((k as i32 + 127) as u32) << 23);
+    let scale = f32::from_bits(((integer_bits(k) + 127) as u32) << 23);
     if x < -87.0 { 0.0 } else { e * scale }
 }
 
 /// Mean and reciprocal standard deviation (with [`LAYER_NORM_EPSILON`]) of a row.
+#[inline(always)]
 pub fn row_statistics(row: &[f32]) -> (f32, f32) {
     let d = row.len() as f32;
     let mean = lane_sum(row, |v| v) / d;
@@ -279,6 +295,7 @@ pub fn row_statistics(row: &[f32]) -> (f32, f32) {
 }
 
 /// Layer norm without the affine part: `xh = (x - mean) rstd` per row.
+#[inline(always)]
 pub fn normalize(x: &[f32], d: usize, xh: &mut [f32], rstd: &mut [f32]) {
     for ((row, o), r) in x.chunks_exact(d).zip(xh.chunks_exact_mut(d)).zip(rstd) {
         let mean;
@@ -290,6 +307,7 @@ pub fn normalize(x: &[f32], d: usize, xh: &mut [f32], rstd: &mut [f32]) {
 }
 
 /// `max(x, 0)` in place.
+#[inline(always)]
 pub fn relu_in_place(x: &mut [f32]) {
     for v in x.iter_mut() {
         *v = if *v > 0.0 { *v } else { 0.0 };
@@ -297,6 +315,7 @@ pub fn relu_in_place(x: &mut [f32]) {
 }
 
 /// `grad` where `activation > 0` (a ReLU's output), else 0.
+#[inline(always)]
 pub fn relu_gradient(grad: &mut [f32], activation: &[f32]) {
     for (g, &a) in grad.iter_mut().zip(activation) {
         *g = if a > 0.0 { *g } else { 0.0 };
@@ -304,6 +323,7 @@ pub fn relu_gradient(grad: &mut [f32], activation: &[f32]) {
 }
 
 /// Adds `bias` to every row of `x`.
+#[inline(always)]
 pub fn add_rows(x: &mut [f32], bias: &[f32]) {
     for row in x.chunks_exact_mut(bias.len()) {
         for (v, b) in row.iter_mut().zip(bias) {
@@ -313,6 +333,7 @@ pub fn add_rows(x: &mut [f32], bias: &[f32]) {
 }
 
 /// `[a | b]` row by row.
+#[inline(always)]
 pub fn join_columns(a: &[f32], b: &[f32], rows: usize) -> Vec<f32> {
     let (wa, wb) = (a.len() / rows, b.len() / rows);
     let mut out = Vec::with_capacity(a.len() + b.len());
@@ -324,33 +345,56 @@ pub fn join_columns(a: &[f32], b: &[f32], rows: usize) -> Vec<f32> {
 }
 
 /// Softmax of `group` in place.
+#[inline(always)]
 pub fn softmax_in_place(group: &mut [f32]) {
-    softmax_with(group, f32::exp);
+    softmax_with(group, f32::exp, sequential_sum);
 }
 
-/// Softmax of `group` in place with [`fast_exp`]: the inference path's. Training keeps
-/// [`softmax_in_place`]'s exact exponential, so a committed model still reproduces bit for bit.
+/// Softmax of `group` in place with [`fast_exp`] and sums in a short tree ([`tree_sum`]): the
+/// inference path's. Training keeps [`softmax_in_place`]'s exact exponential and sequential
+/// sum, so a committed model still reproduces bit for bit.
+#[inline(always)]
 pub fn fast_softmax_in_place(group: &mut [f32]) {
-    softmax_with(group, fast_exp);
+    softmax_with(group, fast_exp, tree_sum);
 }
 
 #[inline(always)]
-fn softmax_with(group: &mut [f32], exp: impl Fn(f32) -> f32) {
+fn softmax_with(group: &mut [f32], exp: impl Fn(f32) -> f32, sum: impl Fn(&[f32]) -> f32) {
     let max = group
         .iter()
         .fold(f32::NEG_INFINITY, |m, &v| if v > m { v } else { m });
-    let mut sum = 0.0;
+    // The exponentials in a loop of their own, so it vectorises.
     for v in group.iter_mut() {
         *v = exp(*v - max);
-        sum += *v;
     }
-    let inv = 1.0 / sum;
+    let inv = 1.0 / sum(group);
     for v in group.iter_mut() {
         *v *= inv;
     }
 }
 
+/// The sum of `v` in order: one chain of dependent additions.
+#[inline(always)]
+fn sequential_sum(v: &[f32]) -> f32 {
+    v.iter().fold(0.0, |s, &x| s + x)
+}
+
+/// The sum of `v` in a fixed tree: strided into 8 lanes, then halved to 4, 2 and 1, so a group
+/// of 16 parts is a chain of 5 dependent additions rather than 16.
+#[inline(always)]
+fn tree_sum(v: &[f32]) -> f32 {
+    let mut lanes = [0.0f32; 8];
+    for chunk in v.chunks(8) {
+        for (l, &x) in lanes.iter_mut().zip(chunk) {
+            *l += x;
+        }
+    }
+    let quarter: [f32; 4] = std::array::from_fn(|i| lanes[i] + lanes[i + 4]);
+    (quarter[0] + quarter[2]) + (quarter[1] + quarter[3])
+}
+
 /// Adds the column sums of row-major `x` (`cols` wide) to `dst`.
+#[inline(always)]
 pub fn add_column_sums(dst: &mut [f32], x: &[f32], cols: usize) {
     for row in x.chunks_exact(cols) {
         for (d, &v) in dst.iter_mut().zip(row) {
@@ -370,6 +414,13 @@ mod tests {
             .map(|x| (fast_sin(x) as f64 - (x as f64).sin()).abs())
             .fold(0.0, f64::max);
         assert!(worst < 1e-6, "{worst:e}");
+    }
+
+    #[test]
+    fn integer_bits_equal_the_conversion_for_every_integer_in_range() {
+        for k in -(1 << 22) + 1..1 << 22 {
+            assert_eq!(integer_bits(k as f32), k);
+        }
     }
 
     #[test]
@@ -405,6 +456,18 @@ mod tests {
             softmax(&mut g);
             let total: f32 = g.iter().sum();
             assert!((total - 1.0).abs() < 1e-6 && g[1] == 0.0 && g[2] > g[0] && g[0] > g[3]);
+        }
+    }
+
+    #[test]
+    fn the_tree_sum_adds_every_element_once() {
+        for len in 0..40 {
+            let v: Vec<f32> = (0..len).map(|i| 1.0 + i as f32 * 0.25).collect();
+            let exact: f64 = v.iter().map(|&x| f64::from(x)).sum();
+            assert!(
+                (f64::from(tree_sum(&v)) - exact).abs() < 1e-5 * (1.0 + exact),
+                "{len}"
+            );
         }
     }
 
