@@ -2,12 +2,13 @@
 // chair the legs of the second, stretch them, interpolate the first and the swivel chair,
 // sample a new one, and export each step as GLB + PNG (+ part set).
 //
-// Parameters: resolution (256), latent_steps (50), part_steps (1000), seed (1).
+// Parameters: resolution (256), latent_steps (50), part_steps (500), code_steps (500), seed (1).
 let res = param("resolution", 256);
 let chairs = invert_all(["chairs/chair_00000.ply", "chairs/chair_00001.ply", "chairs/chair_00002.ply"], #{
     seed: param("seed", 1),
     latent_steps: param("latent_steps", 50),
-    part_steps: param("part_steps", 1000),
+    part_steps: param("part_steps", 500),
+    code_steps: param("code_steps", 500),
 });
 let a = chairs[0];
 let b = chairs[1];

@@ -386,6 +386,8 @@ fn pipelines_run_resume_and_report_yaml_errors_with_positions() {
         "-p",
         "part_steps=8",
         "-p",
+        "code_steps=8",
+        "-p",
         "resolution=64",
     ];
     let first = cli(&args);
@@ -466,6 +468,8 @@ fn the_main_job_runs_through_the_store_and_prints_lineage() {
         "latent_steps=8",
         "-p",
         "part_steps=8",
+        "-p",
+        "code_steps=8",
     ];
     let mut args = vec!["demo", "--data", d.to_str().unwrap()];
     args.extend(small);

@@ -98,6 +98,7 @@ fn inversion_weighs_the_gmm_term_as_training_did_unless_told() {
     let short = InversionConfig::new()
         .with_latent_steps(3)
         .with_part_steps(3)
+        .with_code_steps(3)
         .with_min_steps(3);
     let tokens = |config: &InversionConfig| {
         let (sets, _) = model()
@@ -115,19 +116,20 @@ fn inversion_weighs_the_gmm_term_as_training_did_unless_told() {
 
 #[test]
 fn unseen_chairs_invert_to_their_exact_occupancy() {
+    // Sixteen held-out chairs in one batch with the default settings, as `spaghetti invert`
+    // runs them; the settings were chosen on other chairs (`bench invert`'s 9000..9016).
+    let count = 16;
     let dir = tempfile::tempdir().unwrap();
-    let (shapes, samples) = unseen_chairs(dir.path(), 3);
-    let names: Vec<String> = (0..3).map(|i| format!("unseen_{i}")).collect();
+    let (shapes, samples) = unseen_chairs(dir.path(), count);
+    let names: Vec<String> = (0..count).map(|i| format!("unseen_{i}")).collect();
     let (sets, result) = model()
-        .invert(
-            &samples,
-            &names,
-            &InversionConfig::new().with_seed(3),
-            |_| std::ops::ControlFlow::Continue(()),
-        )
+        .invert(&samples, &names, &InversionConfig::new(), |_| {
+            std::ops::ControlFlow::Continue(())
+        })
         .unwrap();
-    assert!(result.steps[0] > 0 && result.steps[1] > 0);
+    assert!(result.steps.iter().all(|&n| n > 0), "{:?}", result.steps);
     let mut rng = SeededRng::new(11);
+    let mut scores = Vec::new();
     for ((set, shape), s) in sets.iter().zip(&shapes).zip(&samples) {
         let record: PrimitiveRecord = shape.record();
         let points: Vec<[f32; 3]> = (0..30_000)
@@ -145,17 +147,21 @@ fn unseen_chairs_invert_to_their_exact_occupancy() {
             .collect();
         let score = iou(&inside(&prepare(set), &points), &truth);
         eprintln!("inversion {}: IoU {score:.3}", set.parts[0].origin.shape);
-        // The target is 0.85; the bundled model reaches 0.73, 0.71 and 0.91 (README).
-        assert!(
-            score >= 0.6,
-            "{}: IoU {score:.3}",
-            set.parts[0].origin.shape
-        );
         assert_eq!(
             set.parts[0].origin.shape,
             s.header.source.trim_end_matches(".ply")
         );
+        scores.push(score);
     }
+    let mean = scores.iter().sum::<f64>() / scores.len() as f64;
+    eprintln!("inversion: mean IoU {mean:.3}");
+    // The target; README, "Editing status", gives the measured mean.
+    assert!(mean >= 0.85, "mean IoU {mean:.3} of {scores:.3?}");
+    // Even the hardest chair (a slatted back filled in) keeps its shape.
+    assert!(
+        scores.iter().all(|&x| x >= 0.6),
+        "every chair fits: {scores:.3?}"
+    );
 }
 
 #[test]

@@ -64,7 +64,7 @@ async fn run(runner: &Runner<SqliteStore>, req: JobRequest) -> spaghetti::jobs::
 }
 
 fn small() -> Value {
-    json!({ "resolution": 64, "latent_steps": 8, "part_steps": 8, "count": 2 })
+    json!({ "resolution": 64, "latent_steps": 8, "part_steps": 8, "code_steps": 8, "count": 2 })
 }
 
 #[tokio::test(flavor = "multi_thread")]
@@ -76,7 +76,7 @@ async fn every_example_recipe_runs_and_replays_byte_for_byte() {
         ("interpolate_backs.rhai", small(), 6),
         (
             "invert.rhai",
-            json!({ "mesh": "chairs/chair_00001.ply", "resolution": 64, "latent_steps": 8, "part_steps": 8 }),
+            json!({ "mesh": "chairs/chair_00001.ply", "resolution": 64, "latent_steps": 8, "part_steps": 8, "code_steps": 8 }),
             3,
         ),
         ("generate_batch.rhai", small(), 6),
@@ -279,8 +279,7 @@ async fn runaway_recipes_are_stopped() {
 
     // Cancelling a running job also stops a long model call (an inversion of 5000 steps).
     let (_d, runner) = setup(Limits::default()).await;
-    let params =
-        json!({ "mesh": "chairs/chair_00000.ply", "latent_steps": 5000, "part_steps": 5000 });
+    let params = json!({ "mesh": "chairs/chair_00000.ply", "latent_steps": 5000, "part_steps": 5000, "code_steps": 5000 });
     let r = Recipe::read(&repo("scripts/invert.rhai")).unwrap();
     let job = runner
         .store()
@@ -313,7 +312,7 @@ async fn runaway_recipes_are_stopped() {
 async fn lineage_follows_saved_shapes_back_to_input_files() {
     let (_d, runner) = setup(Limits::default()).await;
     let r = Recipe::read(&repo("scripts/invert.rhai")).unwrap();
-    let params = json!({ "mesh": "chairs/chair_00001.ply", "resolution": 64, "latent_steps": 8, "part_steps": 8, "seed": 4 });
+    let params = json!({ "mesh": "chairs/chair_00001.ply", "resolution": 64, "latent_steps": 8, "part_steps": 8, "code_steps": 8, "seed": 4 });
     let first = run(&runner, request(&runner, r, params)).await;
     assert_eq!(first.state, JobState::Succeeded);
     let text = "let s = load_shape(\"chair_00001\");\nlet legs = s.parts_labelled(\"legs\");\n\

@@ -31,6 +31,9 @@ pub struct InvertArgs {
     /// Most steps of stage 2.
     #[arg(long)]
     part_steps: Option<usize>,
+    /// Most steps of stage 3.
+    #[arg(long)]
+    code_steps: Option<usize>,
     /// Occupancy points per shape and step.
     #[arg(long)]
     occupancy_points: Option<usize>,
@@ -43,6 +46,9 @@ pub struct InvertArgs {
     /// Peak learning rate of stage 2.
     #[arg(long)]
     part_lr: Option<f64>,
+    /// Peak learning rate of stage 3.
+    #[arg(long)]
+    code_lr: Option<f64>,
     /// Weight of the GMM loss beside occupancy (default: the model's training weight).
     #[arg(long)]
     gmm_weight: Option<f64>,
@@ -72,6 +78,9 @@ pub fn run(a: InvertArgs) -> Result<()> {
     if let Some(n) = a.part_steps {
         config.part_steps = n;
     }
+    if let Some(n) = a.code_steps {
+        config.code_steps = n;
+    }
     if let Some(n) = a.occupancy_points {
         config.occupancy_points = n;
     }
@@ -83,6 +92,9 @@ pub fn run(a: InvertArgs) -> Result<()> {
     }
     if let Some(x) = a.part_lr {
         config.part_lr = x;
+    }
+    if let Some(x) = a.code_lr {
+        config.code_lr = x;
     }
     if let Some(x) = a.gmm_weight {
         config.gmm_weight = Some(x);
@@ -108,23 +120,25 @@ pub fn run(a: InvertArgs) -> Result<()> {
     );
     let t = Instant::now();
     // When each stage reported its first step.
-    let mut first_step: [Option<f64>; 2] = [None; 2];
+    let mut first_step: [Option<f64>; 3] = [None; 3];
     let (sets, result) = model.invert(&samples, &names, &config, |p| {
         first_step[usize::from(p.stage - 1)].get_or_insert_with(|| t.elapsed().as_secs_f64());
         std::ops::ControlFlow::Continue(())
     })?;
     let s = t.elapsed().as_secs_f64();
     println!(
-        "  seconds          {s:.1} in all, {:.2} per shape (steps {} + {})",
+        "  seconds          {s:.1} in all, {:.2} per shape (steps {} + {} + {})",
         s / a.count as f64,
         result.steps[0],
-        result.steps[1]
+        result.steps[1],
+        result.steps[2]
     );
-    if let [Some(one), Some(two)] = first_step {
+    if let [Some(one), Some(two), Some(three)] = first_step {
         println!(
-            "  of which         {one:.1} to stage 1's first step (starting codes), {:.1} stage 1, {:.1} stage 2",
+            "  of which         {one:.1} to stage 1's first step (starting codes), {:.1} stage 1, {:.1} stage 2, {:.1} stage 3",
             two - one,
-            s - two
+            three - two,
+            s - three
         );
     }
     let mut rng = SeededRng::new(11);

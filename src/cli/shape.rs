@@ -152,9 +152,12 @@ pub struct InvertArgs {
     /// `InversionConfig`).
     #[arg(long)]
     latent_steps: Option<usize>,
-    /// Most steps of stage 2 (part codes on occupancy and the GMM loss).
+    /// Most steps of stage 2 (part tokens on occupancy and the GMM loss).
     #[arg(long)]
     part_steps: Option<usize>,
+    /// Most steps of stage 3 (surface codes on occupancy, Gaussians fixed).
+    #[arg(long)]
+    code_steps: Option<usize>,
 }
 
 /// Fits part sets to unseen meshes.
@@ -183,32 +186,28 @@ pub fn invert(a: InvertArgs) -> Result<()> {
     let config = InversionConfig::new()
         .with_seed(a.seed)
         .with_latent_steps(a.latent_steps.unwrap_or(defaults.latent_steps))
-        .with_part_steps(a.part_steps.unwrap_or(defaults.part_steps));
-    let bar = ProgressBar::new((config.latent_steps + config.part_steps) as u64);
+        .with_part_steps(a.part_steps.unwrap_or(defaults.part_steps))
+        .with_code_steps(a.code_steps.unwrap_or(defaults.code_steps));
+    let bar = ProgressBar::new(config.total_steps() as u64);
     bar.set_style(
         ProgressStyle::with_template("{bar:30} {pos}/{len} {elapsed} {msg}")
             .expect("valid template"),
     );
     let start = Instant::now();
     let (sets, result) = model.invert(&samples, &names, &config, |p| {
-        let done = if p.stage == 1 {
-            p.step
-        } else {
-            config.latent_steps + p.step
-        };
-        bar.set_position(done as u64 + 1);
+        bar.set_position(config.position(&p) as u64);
         bar.set_message(format!("stage {} loss {:.4}", p.stage, p.loss));
         std::ops::ControlFlow::Continue(())
     })?;
     bar.finish_and_clear();
     println!(
-        "inverted {} shapes in {:.1} s (stage 1: {} steps, loss {:.4}; stage 2: {} steps, loss {:.4})",
+        "inverted {} shapes in {:.1} s (steps and final loss of each stage: {})",
         sets.len(),
         start.elapsed().as_secs_f64(),
-        result.steps[0],
-        result.losses[0],
-        result.steps[1],
-        result.losses[1]
+        (0..3)
+            .map(|i| format!("{} {} {:.4}", i + 1, result.steps[i], result.losses[i]))
+            .collect::<Vec<_>>()
+            .join(", ")
     );
     for ((set, name), s) in sets.iter().zip(&names).zip(&samples) {
         let prepared = model.prepare(set)?;

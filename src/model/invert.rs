@@ -1,9 +1,14 @@
-//! Inversion of shapes the model has not seen: two stages, as in the paper's section 3.7.
+//! Inversion of shapes the model has not seen: the paper's two stages (section 3.7), then a
+//! third that refines the surface codes alone.
 //!
 //! Stage 1 optimises the shape codes `z_a` on the GMM likelihood of interior points (f_a
 //! frozen), so the Gaussians land on the shape. Stage 2 optimises the part tokens `z_b`
-//! directly on occupancy plus the GMM loss with the whole network frozen. Each stage stops early
-//! once its loss stops improving. Works on a batch of shapes at once.
+//! directly on occupancy plus the GMM loss with the whole network frozen; a token carries its
+//! part's Gaussian and surface code together. Stage 3 keeps the Gaussians and optimises the
+//! surface codes `s_j` on occupancy alone: freed from the projection that ties them to the
+//! Gaussians, they fit unseen chairs better in less time than more stage-2 steps (README,
+//! "Editing status"). The network stays frozen throughout. Each stage stops early once its loss
+//! stops improving. Works on a batch of shapes at once.
 
 use super::gaussians::GaussianSet;
 use super::losses::bce_with_logits;
@@ -25,14 +30,20 @@ pub struct InversionConfig {
     #[config(default = 50)]
     pub latent_steps: usize,
     /// Most steps of stage 2 (part tokens on occupancy and GMM).
-    #[config(default = 1000)]
+    #[config(default = 500)]
     pub part_steps: usize,
+    /// Most steps of stage 3 (surface codes on occupancy, Gaussians fixed).
+    #[config(default = 500)]
+    pub code_steps: usize,
     /// Peak learning rate of stage 1.
     #[config(default = 3e-3)]
     pub latent_lr: f64,
     /// Peak learning rate of stage 2.
     #[config(default = 1e-2)]
     pub part_lr: f64,
+    /// Peak learning rate of stage 3.
+    #[config(default = 3e-3)]
+    pub code_lr: f64,
     /// Linear warm-up steps of each stage.
     #[config(default = 10)]
     pub warmup: usize,
@@ -86,10 +97,24 @@ pub struct InversionConfig {
     pub candidates: usize,
 }
 
+impl InversionConfig {
+    /// Most steps of all three stages together.
+    pub fn total_steps(&self) -> usize {
+        self.latent_steps + self.part_steps + self.code_steps
+    }
+
+    /// Where `p` stands among [`total_steps`](Self::total_steps): the most steps of the
+    /// stages before it plus its own steps taken (for progress bars).
+    pub fn position(&self, p: &InversionProgress) -> usize {
+        let before = [0, self.latent_steps, self.latent_steps + self.part_steps];
+        before[usize::from(p.stage.clamp(1, 3) - 1)] + p.step + 1
+    }
+}
+
 /// Progress of a running inversion.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct InversionProgress {
-    /// 1 (shape codes) or 2 (part tokens).
+    /// 1 (shape codes), 2 (part tokens) or 3 (surface codes).
     pub stage: u8,
     /// Step within the stage.
     pub step: usize,
@@ -105,9 +130,9 @@ pub struct Inversion {
     /// The fitted parts (detached), one row per shape.
     pub parts: Parts,
     /// Steps taken in each stage.
-    pub steps: [usize; 2],
+    pub steps: [usize; 3],
     /// Final smoothed loss of each stage.
-    pub losses: [f32; 2],
+    pub losses: [f32; 3],
 }
 
 #[derive(Module, Debug)]
@@ -117,6 +142,11 @@ struct ShapeCodes {
 
 #[derive(Module, Debug)]
 struct PartTokens {
+    value: Param<Tensor<3>>,
+}
+
+#[derive(Module, Debug)]
+struct SurfaceCodes {
     value: Param<Tensor<3>>,
 }
 
@@ -140,11 +170,12 @@ impl Plateau {
         }
     }
 
-    /// Records a loss; true once the stage should stop.
+    /// Records a loss; true once the stage should stop. Improvement is measured against the
+    /// best loss's magnitude, since a stage's loss may be negative (the GMM term).
     fn update(&mut self, loss: f64) -> bool {
-        let s = self.smoothed.map_or(loss, |s| 0.9 * s + 0.1 * loss);
+        let s = self.smoothed.map_or(loss, |s| 0.95 * s + 0.05 * loss);
         self.smoothed = Some(s);
-        if s < self.best * (1.0 - self.min_improvement) {
+        if !self.best.is_finite() || self.best - s > self.min_improvement * self.best.abs() {
             self.best = s;
             self.since_best = 0;
         } else {
@@ -203,7 +234,7 @@ fn optimise<M: Module>(
 /// `dim_z` per shape, row-major: e.g. the mean of the fitted latent distribution, or a nearby
 /// training code). `device` must have autodiff; `model` is
 /// frozen. `progress` is called after every step; when it breaks, the current stage ends and
-/// the next stops after its first step (callers that cancel discard the result).
+/// each later one stops after its first step (callers that cancel discard the result).
 pub fn invert(
     model: &Spaghetti,
     starts: &[f32],
@@ -286,12 +317,84 @@ pub fn invert(
         },
     );
     let parts = model.parts_from_tokens(tokens.value.val().detach());
+    let gaussians = GaussianSet::detach(&parts.gaussians);
+    let codes = SurfaceCodes {
+        value: Param::from_tensor(parts.codes.detach()),
+    };
+    let occupancy_only = BatchSizes {
+        interior: 0,
+        ..sizes
+    };
+    let (codes, code_steps, stage3) = optimise(
+        codes,
+        3,
+        c.code_steps,
+        c.code_lr,
+        c,
+        &mut progress,
+        |codes: &SurfaceCodes| {
+            let batch = sample_batch(shapes, &all, occupancy_only, &mut rng, device);
+            let contextual = model.mix(codes.value.val(), &gaussians, None);
+            bce_with_logits(
+                model.occupancy(batch.points, contextual, None),
+                batch.labels,
+            )
+        },
+    );
     Inversion {
         parts: Parts {
-            codes: parts.codes.detach(),
-            gaussians: GaussianSet::detach(&parts.gaussians),
+            codes: codes.value.val().detach(),
+            gaussians,
         },
-        steps: [latent_steps, part_steps],
-        losses: [stage1, stage2],
+        steps: [latent_steps, part_steps, code_steps],
+        losses: [stage1, stage2, stage3],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plateau() -> Plateau {
+        Plateau::new(&InversionConfig::new().with_patience(5))
+    }
+
+    #[test]
+    fn a_falling_negative_loss_is_an_improvement_and_a_flat_one_a_plateau() {
+        let mut p = plateau();
+        for i in 0..50 {
+            assert!(!p.update(-1.0 - 0.1 * f64::from(i)), "still falling at {i}");
+        }
+        let mut flat = plateau();
+        let stopped = (0..50).position(|_| flat.update(-2.0));
+        assert_eq!(stopped, Some(5), "a constant loss stops after the patience");
+    }
+
+    #[test]
+    fn a_rising_negative_loss_stops() {
+        let mut p = plateau();
+        let stopped = (0..50).position(|i| p.update(-2.0 + 0.01 * f64::from(i)));
+        assert_eq!(stopped, Some(5));
+    }
+
+    #[test]
+    fn positions_run_through_all_three_stages() {
+        let c = InversionConfig::new()
+            .with_latent_steps(2)
+            .with_part_steps(3)
+            .with_code_steps(4);
+        let at = |stage, step| {
+            c.position(&InversionProgress {
+                stage,
+                step,
+                steps: 0,
+                loss: 0.0,
+            })
+        };
+        assert_eq!(c.total_steps(), 9);
+        assert_eq!(
+            [at(1, 0), at(1, 1), at(2, 0), at(3, 0), at(3, 3)],
+            [1, 2, 3, 6, 9]
+        );
     }
 }

@@ -284,7 +284,11 @@ impl Api {
 
     fn invert(&self, paths: &[String], options: &Map) -> Res<Vec<Shape>> {
         let what = "invert";
-        check_options(options, &["seed", "latent_steps", "part_steps"], what)?;
+        check_options(
+            options,
+            &["seed", "latent_steps", "part_steps", "code_steps"],
+            what,
+        )?;
         let start = Instant::now();
         let defaults = InversionConfig::new();
         let seed = option::<INT>(options, "seed", what)?.unwrap_or(0);
@@ -293,7 +297,8 @@ impl Api {
             .with_latent_steps(
                 count(options, "latent_steps", what)?.unwrap_or(defaults.latent_steps),
             )
-            .with_part_steps(count(options, "part_steps", what)?.unwrap_or(defaults.part_steps));
+            .with_part_steps(count(options, "part_steps", what)?.unwrap_or(defaults.part_steps))
+            .with_code_steps(count(options, "code_steps", what)?.unwrap_or(defaults.code_steps));
         let mut inputs = Vec::new();
         let mut samples = Vec::new();
         for p in paths {
@@ -307,20 +312,15 @@ impl Api {
             samples.push(prepare_one(&real, &prepare).map_err(|e| fail(format!("{p}: {e}")))?);
         }
         let names: Vec<String> = paths.iter().map(|p| stem(p)).collect();
-        let total = (config.latent_steps + config.part_steps) as f64;
+        let total = config.total_steps().max(1) as f64;
         let mut last = Instant::now();
         let (sets, _) = worker(
             self.worker
                 .invert(&samples, &names, &config, &self.cancel, |p| {
                     if last.elapsed().as_millis() >= 500 {
                         last = Instant::now();
-                        let done = if p.stage == 1 {
-                            p.step
-                        } else {
-                            config.latent_steps + p.step
-                        };
                         let _ = self.host.progress(
-                            done as f64 / total,
+                            config.position(&p) as f64 / total,
                             &format!(
                                 "inverting: stage {} step {} loss {:.4}",
                                 p.stage, p.step, p.loss
@@ -341,6 +341,7 @@ impl Api {
                 "seed": seed,
                 "latent_steps": config.latent_steps,
                 "part_steps": config.part_steps,
+                "code_steps": config.code_steps,
             }),
             inputs,
             shapes.iter().map(|s| s.hash.clone()).collect(),
