@@ -422,11 +422,15 @@ fn generate_invert_and_edit_write_meshes_and_previews() {
         "20",
         "--part-steps",
         "20",
+        "--code-steps",
+        "20",
     ];
     args.extend(small);
     let stdout = ok(&args);
     assert!(
-        stdout.contains("inverted 1 shapes") && stdout.contains("IoU"),
+        stdout.contains("inverted 1 shapes")
+            && stdout.contains("stage 3: 20 steps")
+            && stdout.contains("IoU"),
         "{stdout}"
     );
     assert_exported(&dir.path().join("inv"), "chair_00000");

@@ -201,13 +201,18 @@ pub fn invert(a: InvertArgs) -> Result<()> {
     })?;
     bar.finish_and_clear();
     println!(
-        "inverted {} shapes in {:.1} s (steps and final loss of each stage: {})",
+        "inverted {} shapes in {:.1} s ({})",
         sets.len(),
         start.elapsed().as_secs_f64(),
         (0..3)
-            .map(|i| format!("{} {} {:.4}", i + 1, result.steps[i], result.losses[i]))
+            .map(|i| format!(
+                "stage {}: {} steps, loss {:.4}",
+                i + 1,
+                result.steps[i],
+                result.losses[i]
+            ))
             .collect::<Vec<_>>()
-            .join(", ")
+            .join("; ")
     );
     for ((set, name), s) in sets.iter().zip(&names).zip(&samples) {
         let prepared = model.prepare(set)?;
