@@ -71,16 +71,8 @@ pub struct InvertArgs {
 
 pub fn run(a: InvertArgs) -> Result<()> {
     let model = ShapeModel::load(&a.model)?;
-    let mut config = InversionConfig::new();
-    if let Some(n) = a.latent_steps {
-        config.latent_steps = n;
-    }
-    if let Some(n) = a.part_steps {
-        config.part_steps = n;
-    }
-    if let Some(n) = a.code_steps {
-        config.code_steps = n;
-    }
+    let mut config =
+        InversionConfig::new().with_stage_steps([a.latent_steps, a.part_steps, a.code_steps]);
     if let Some(n) = a.occupancy_points {
         config.occupancy_points = n;
     }

@@ -182,12 +182,11 @@ pub fn invert(a: InvertArgs) -> Result<()> {
                 .into_owned()
         })
         .collect();
-    let defaults = InversionConfig::new();
-    let config = InversionConfig::new()
-        .with_seed(a.seed)
-        .with_latent_steps(a.latent_steps.unwrap_or(defaults.latent_steps))
-        .with_part_steps(a.part_steps.unwrap_or(defaults.part_steps))
-        .with_code_steps(a.code_steps.unwrap_or(defaults.code_steps));
+    let config = InversionConfig::new().with_seed(a.seed).with_stage_steps([
+        a.latent_steps,
+        a.part_steps,
+        a.code_steps,
+    ]);
     let bar = ProgressBar::new(config.total_steps() as u64);
     bar.set_style(
         ProgressStyle::with_template("{bar:30} {pos}/{len} {elapsed} {msg}")

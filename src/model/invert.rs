@@ -98,6 +98,22 @@ pub struct InversionConfig {
 }
 
 impl InversionConfig {
+    /// This config with the most steps of the stages given (latent, part, code) replaced; `None`
+    /// keeps a stage's.
+    pub fn with_stage_steps(mut self, steps: [Option<usize>; 3]) -> Self {
+        let stages = [
+            &mut self.latent_steps,
+            &mut self.part_steps,
+            &mut self.code_steps,
+        ];
+        for (stage, n) in stages.into_iter().zip(steps) {
+            if let Some(n) = n {
+                *stage = n;
+            }
+        }
+        self
+    }
+
     /// Most steps of all three stages together.
     pub fn total_steps(&self) -> usize {
         self.latent_steps + self.part_steps + self.code_steps
@@ -375,6 +391,16 @@ mod tests {
         let mut p = plateau();
         let stopped = (0..50).position(|i| p.update(-2.0 + 0.01 * f64::from(i)));
         assert_eq!(stopped, Some(5));
+    }
+
+    #[test]
+    fn stage_steps_replace_only_the_stages_given() {
+        let c = InversionConfig::new().with_stage_steps([Some(7), None, Some(0)]);
+        let d = InversionConfig::new();
+        assert_eq!(
+            [c.latent_steps, c.part_steps, c.code_steps],
+            [7, d.part_steps, 0]
+        );
     }
 
     #[test]

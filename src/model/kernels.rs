@@ -347,19 +347,18 @@ pub fn join_columns(a: &[f32], b: &[f32], rows: usize) -> Vec<f32> {
 /// Softmax of `group` in place.
 #[inline(always)]
 pub fn softmax_in_place(group: &mut [f32]) {
-    softmax_with(group, f32::exp, sequential_sum);
+    softmax_with(group, f32::exp);
 }
 
-/// Softmax of `group` in place with [`fast_exp`] and sums in a short tree ([`tree_sum`]): the
-/// inference path's. Training keeps [`softmax_in_place`]'s exact exponential and sequential
-/// sum, so a committed model still reproduces bit for bit.
+/// Softmax of `group` in place with [`fast_exp`]: the inference path's. Training keeps
+/// [`softmax_in_place`]'s exact exponential, so a committed model still reproduces bit for bit.
 #[inline(always)]
 pub fn fast_softmax_in_place(group: &mut [f32]) {
-    softmax_with(group, fast_exp, tree_sum);
+    softmax_with(group, fast_exp);
 }
 
 #[inline(always)]
-fn softmax_with(group: &mut [f32], exp: impl Fn(f32) -> f32, sum: impl Fn(&[f32]) -> f32) {
+fn softmax_with(group: &mut [f32], exp: impl Fn(f32) -> f32) {
     let max = group
         .iter()
         .fold(f32::NEG_INFINITY, |m, &v| if v > m { v } else { m });
@@ -367,30 +366,10 @@ fn softmax_with(group: &mut [f32], exp: impl Fn(f32) -> f32, sum: impl Fn(&[f32]
     for v in group.iter_mut() {
         *v = exp(*v - max);
     }
-    let inv = 1.0 / sum(group);
+    let inv = 1.0 / group.iter().fold(0.0, |s, &x| s + x);
     for v in group.iter_mut() {
         *v *= inv;
     }
-}
-
-/// The sum of `v` in order: one chain of dependent additions.
-#[inline(always)]
-fn sequential_sum(v: &[f32]) -> f32 {
-    v.iter().fold(0.0, |s, &x| s + x)
-}
-
-/// The sum of `v` in a fixed tree: strided into 8 lanes, then halved to 4, 2 and 1, so a group
-/// of 16 parts is a chain of 5 dependent additions rather than 16.
-#[inline(always)]
-fn tree_sum(v: &[f32]) -> f32 {
-    let mut lanes = [0.0f32; 8];
-    for chunk in v.chunks(8) {
-        for (l, &x) in lanes.iter_mut().zip(chunk) {
-            *l += x;
-        }
-    }
-    let quarter: [f32; 4] = std::array::from_fn(|i| lanes[i] + lanes[i + 4]);
-    (quarter[0] + quarter[2]) + (quarter[1] + quarter[3])
 }
 
 /// Adds the column sums of row-major `x` (`cols` wide) to `dst`.
@@ -456,18 +435,6 @@ mod tests {
             softmax(&mut g);
             let total: f32 = g.iter().sum();
             assert!((total - 1.0).abs() < 1e-6 && g[1] == 0.0 && g[2] > g[0] && g[0] > g[3]);
-        }
-    }
-
-    #[test]
-    fn the_tree_sum_adds_every_element_once() {
-        for len in 0..40 {
-            let v: Vec<f32> = (0..len).map(|i| 1.0 + i as f32 * 0.25).collect();
-            let exact: f64 = v.iter().map(|&x| f64::from(x)).sum();
-            assert!(
-                (f64::from(tree_sum(&v)) - exact).abs() < 1e-5 * (1.0 + exact),
-                "{len}"
-            );
         }
     }
 

@@ -290,15 +290,14 @@ impl Api {
             what,
         )?;
         let start = Instant::now();
-        let defaults = InversionConfig::new();
         let seed = option::<INT>(options, "seed", what)?.unwrap_or(0);
         let config = InversionConfig::new()
             .with_seed(seed as u64)
-            .with_latent_steps(
-                count(options, "latent_steps", what)?.unwrap_or(defaults.latent_steps),
-            )
-            .with_part_steps(count(options, "part_steps", what)?.unwrap_or(defaults.part_steps))
-            .with_code_steps(count(options, "code_steps", what)?.unwrap_or(defaults.code_steps));
+            .with_stage_steps([
+                count(options, "latent_steps", what)?,
+                count(options, "part_steps", what)?,
+                count(options, "code_steps", what)?,
+            ]);
         let mut inputs = Vec::new();
         let mut samples = Vec::new();
         for p in paths {
