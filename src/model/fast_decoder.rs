@@ -10,7 +10,8 @@
 //! layer norms, the sine encoding and the per-head softmax run fused over each row.
 
 use super::kernels::{
-    add_rows, fast_sin, fast_softmax_in_place, join_columns, matmul, relu_in_place, row_statistics,
+    add_rows, dispatch_avx512, fast_sin, fast_softmax_in_place, join_columns, matmul,
+    relu_in_place, row_statistics,
 };
 use super::layers::OccupancyDecoder;
 use burn::module::Param;
@@ -277,30 +278,15 @@ impl FastDecoder {
         all
     }
 
-    /// One block of rows, through the AVX-512 build of [`FastDecoder::forward_block_portable`]
-    /// where the CPU has it.
-    fn forward_block(&self, shape: &FoldedShape, points: &[[f32; 3]], output: Output) -> Pass {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU runs AVX-512F, checked on the line above.
-            return unsafe { self.forward_block_avx512(shape, points, output) };
-        }
-        self.forward_block_portable(shape, points, output)
-    }
-
-    /// [`FastDecoder::forward_block_portable`] compiled for AVX-512F: its element-wise loops
-    /// (sine encoding, softmax, layer norms, ReLU) run 16 lanes wide instead of the baseline's
-    /// 4. The same operations in the same order (Rust never fuses or reorders float
-    /// arithmetic), so the same bits (tested); the GEMMs dispatch on their own.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    fn forward_block_avx512(
-        &self,
-        shape: &FoldedShape,
-        points: &[[f32; 3]],
-        output: Output,
-    ) -> Pass {
-        self.forward_block_portable(shape, points, output)
+    dispatch_avx512! {
+        /// One block of rows ([`FastDecoder::forward_block_portable`], in its AVX-512 build
+        /// where the CPU has it; the GEMMs dispatch on their own).
+        fn forward_block / forward_block_avx512 => forward_block_portable(
+            &self,
+            shape: &FoldedShape,
+            points: &[[f32; 3]],
+            output: Output,
+        ) -> Pass
     }
 
     #[inline(always)]

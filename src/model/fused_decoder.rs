@@ -14,8 +14,8 @@
 //! (`decoder_op`) concatenates the module's parameters in that order.
 
 use super::kernels::{
-    MatMut, MatRef, add_column_sums, add_rows, fast_sin, gemm, join_columns, lane_sum, normalize,
-    relu_gradient, relu_in_place, softmax_in_place,
+    MatMut, MatRef, add_column_sums, add_rows, dispatch_avx512, fast_sin, gemm, join_columns,
+    lane_sum, normalize, relu_gradient, relu_in_place, softmax_in_place,
 };
 use rayon::prelude::*;
 
@@ -473,38 +473,17 @@ fn encoding_arguments(
     z
 }
 
-/// One task's forward pass, through the AVX-512 build of [`forward_chunk_portable`] where the
-/// CPU has it.
-fn forward_chunk(
-    layout: &DecoderLayout,
-    off: &Offsets,
-    inputs: &DecoderInputs,
-    fold: &ShapeFold,
-    task: Task,
-    save: bool,
-) -> (Vec<f32>, Option<ChunkSaved>) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the CPU runs AVX-512F, checked on the line above.
-        return unsafe { forward_chunk_avx512(layout, off, inputs, fold, task, save) };
-    }
-    forward_chunk_portable(layout, off, inputs, fold, task, save)
-}
-
-/// [`forward_chunk_portable`] compiled for AVX-512F: the element-wise loops run 16 lanes wide,
-/// the same operations in the same order, so the same bits (a committed model still
-/// reproduces; tested).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn forward_chunk_avx512(
-    layout: &DecoderLayout,
-    off: &Offsets,
-    inputs: &DecoderInputs,
-    fold: &ShapeFold,
-    task: Task,
-    save: bool,
-) -> (Vec<f32>, Option<ChunkSaved>) {
-    forward_chunk_portable(layout, off, inputs, fold, task, save)
+dispatch_avx512! {
+    /// One task's forward pass ([`forward_chunk_portable`], in its AVX-512 build where the CPU
+    /// has it).
+    fn forward_chunk / forward_chunk_avx512 => forward_chunk_portable(
+        layout: &DecoderLayout,
+        off: &Offsets,
+        inputs: &DecoderInputs,
+        fold: &ShapeFold,
+        task: Task,
+        save: bool,
+    ) -> (Vec<f32>, Option<ChunkSaved>)
 }
 
 #[inline(always)]
@@ -709,44 +688,20 @@ pub fn backward(
     unfold(layout, &off, inputs, saved, acc)
 }
 
-/// One task's backward pass, through the AVX-512 build of [`backward_chunk_portable`] where
-/// the CPU has it.
-#[allow(clippy::too_many_arguments)]
-fn backward_chunk(
-    layout: &DecoderLayout,
-    off: &Offsets,
-    inputs: &DecoderInputs,
-    saved: &SavedForward,
-    task: Task,
-    chunk: &ChunkSaved,
-    dlogits: &[f32],
-    acc: &mut Accumulator,
-) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the CPU runs AVX-512F, checked on the line above.
-        return unsafe {
-            backward_chunk_avx512(layout, off, inputs, saved, task, chunk, dlogits, acc)
-        };
-    }
-    backward_chunk_portable(layout, off, inputs, saved, task, chunk, dlogits, acc)
-}
-
-/// [`backward_chunk_portable`] compiled for AVX-512F, as [`forward_chunk_avx512`].
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[allow(clippy::too_many_arguments)]
-fn backward_chunk_avx512(
-    layout: &DecoderLayout,
-    off: &Offsets,
-    inputs: &DecoderInputs,
-    saved: &SavedForward,
-    task: Task,
-    chunk: &ChunkSaved,
-    dlogits: &[f32],
-    acc: &mut Accumulator,
-) {
-    backward_chunk_portable(layout, off, inputs, saved, task, chunk, dlogits, acc)
+dispatch_avx512! {
+    /// One task's backward pass ([`backward_chunk_portable`], in its AVX-512 build where the
+    /// CPU has it).
+    #[allow(clippy::too_many_arguments)]
+    fn backward_chunk / backward_chunk_avx512 => backward_chunk_portable(
+        layout: &DecoderLayout,
+        off: &Offsets,
+        inputs: &DecoderInputs,
+        saved: &SavedForward,
+        task: Task,
+        chunk: &ChunkSaved,
+        dlogits: &[f32],
+        acc: &mut Accumulator,
+    )
 }
 
 #[inline(always)]

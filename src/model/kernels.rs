@@ -1,6 +1,55 @@
 //! Row-major `f32` kernels shared by the decoder's inference and training paths: a strided
 //! matrix product on top of the `gemm` crate, lane-parallel sums and a vectorisable sine.
 
+/// Defines `$name`, which runs `$portable` (an `#[inline(always)]` function) compiled for
+/// AVX-512F where the CPU has it (checked at run time) and as built otherwise. `$avx` names
+/// the AVX-512F clone. The element-wise loops of the clone run 16 lanes wide; the operations
+/// and their order stay the same (Rust never fuses or reorders float arithmetic), so both
+/// builds give the same bits, and a model trained on one reproduces on the other.
+///
+/// The `&self` form defines a method calling `self.$portable`.
+macro_rules! dispatch_avx512 {
+    ($(#[$attr:meta])* fn $name:ident / $avx:ident => $portable:ident
+        ($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)?) => {
+        $(#[$attr])*
+        fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU runs AVX-512F, checked on the line above.
+                return unsafe { $avx($($arg),*) };
+            }
+            $portable($($arg),*)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx512f")]
+        $(#[$attr])*
+        fn $avx($($arg: $ty),*) $(-> $ret)? {
+            $portable($($arg),*)
+        }
+    };
+    ($(#[$attr:meta])* fn $name:ident / $avx:ident => $portable:ident
+        (&self, $($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)?) => {
+        $(#[$attr])*
+        fn $name(&self, $($arg: $ty),*) $(-> $ret)? {
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU runs AVX-512F, checked on the line above.
+                return unsafe { self.$avx($($arg),*) };
+            }
+            self.$portable($($arg),*)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx512f")]
+        $(#[$attr])*
+        fn $avx(&self, $($arg: $ty),*) $(-> $ret)? {
+            self.$portable($($arg),*)
+        }
+    };
+}
+pub(crate) use dispatch_avx512;
+
 /// Epsilon of every layer norm (burn's default).
 pub const LAYER_NORM_EPSILON: f32 = 1e-5;
 
