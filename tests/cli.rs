@@ -361,6 +361,22 @@ fn train_checkpoints_resumes_and_evaluates() {
     // The breakdown names the synthesised chairs' parts; every chair has a seat.
     let seat = table.lines().find(|l| l.starts_with("| seat |")).unwrap();
     assert!(seat.starts_with("| seat | 3 |"), "{table}");
+    let table = ok(&[
+        "eval",
+        "transforms",
+        "--model",
+        &format!("{r}/model"),
+        "--shapes",
+        "2",
+        "--resolution",
+        "12",
+    ]);
+    let row = table.lines().find(|l| l.starts_with(&model)).unwrap();
+    let cells: Vec<&str> = row.trim_matches('|').split('|').map(str::trim).collect();
+    assert_eq!(cells[1], "2", "{table}");
+    let agreement: Vec<f64> = cells[2..].iter().map(|c| c.parse().unwrap()).collect();
+    assert_eq!(agreement.len(), 5, "{table}");
+    assert!(agreement.iter().all(|a| (0.0..=1.0).contains(a)), "{table}");
     fails(
         &[
             "train",

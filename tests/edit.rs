@@ -211,6 +211,33 @@ fn translating_a_part_moves_its_region_and_leaves_the_others() {
     }
 }
 
+#[test]
+fn whole_chairs_moved_or_scaled_decode_moved_or_scaled() {
+    // Training moves and scales Gaussians and points together (translations up to 0.15,
+    // scales 0.9 to 1.1), so the decoder follows its Gaussians rather than fixed positions.
+    let cases = [
+        ("x + 0.1", Affine::translate(Vec3::new(0.1, 0.0, 0.0))),
+        ("scale 1.1", Affine::scale(Vec3::splat(1.1), Vec3::ZERO)),
+    ];
+    for (name, map) in cases {
+        let agreement: Vec<f64> = (0..4)
+            .map(|i| {
+                let set = model().training_shape(i).unwrap();
+                model().transform_agreement(&set, &map, 32).unwrap()
+            })
+            .collect();
+        let mean = agreement.iter().sum::<f64>() / agreement.len() as f64;
+        eprintln!("{name}: {agreement:.3?}");
+        assert!(mean > 0.85, "{name}: mean agreement {mean:.3}");
+    }
+    let set = model().training_shape(0).unwrap();
+    let flat = Affine::scale(Vec3::new(1.0, 0.0, 1.0), Vec3::ZERO);
+    assert!(matches!(
+        model().transform_agreement(&set, &flat, 8),
+        Err(edit::EditError::Singular(_))
+    ));
+}
+
 /// The mean of the points where `mask` holds.
 fn centroid(points: &[[f32; 3]], mask: &[bool]) -> Vec3 {
     let (sum, n) = points

@@ -197,7 +197,14 @@ fn tiny_model_learns_and_follows_its_gaussians() {
 #[test]
 fn every_preset_loads_and_bad_configs_are_refused() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
-    for preset in ["tiny", "small", "paper", "small-no-enc", "small-no-dis"] {
+    for preset in [
+        "tiny",
+        "small",
+        "paper",
+        "small-no-enc",
+        "small-no-dis",
+        "small-half-augmentation",
+    ] {
         let c = TrainConfig::from_yaml_file(&dir.join(format!("{preset}.yaml"))).unwrap();
         assert!(c.steps > 0 && c.model.parts > 0, "{preset}");
         assert_eq!(c.model.mixing, preset != "small-no-enc", "{preset}");

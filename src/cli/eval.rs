@@ -1,10 +1,13 @@
-//! `spaghetti eval parts`: the part metrics of the paper's Table 4 for trained models.
+//! `spaghetti eval parts`: the part metrics of the paper's Table 4 for trained models;
+//! `spaghetti eval transforms`: how closely a model's decodes follow moved Gaussians.
 
 use anyhow::{Context, Result};
 use burn::tensor::Device;
 use clap::{Args, Subcommand};
+use glam::Vec3;
 use spaghetti::checkpoint::load_checkpoint;
 use spaghetti::data::samples::ShapeSamples;
+use spaghetti::edit::{Affine, ShapeModel};
 use spaghetti::model::metrics::{PartDetail, PartGroundTruth, mean_scores, part_scores};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -13,6 +16,22 @@ use std::path::{Path, PathBuf};
 pub enum EvalCommand {
     /// Reconstruction IoU, part correspondence (Cor.) and coverage (Cov.) on training shapes.
     Parts(PartsArgs),
+    /// How closely decodes follow Gaussians moved, scaled or rotated together (equivariance),
+    /// on training shapes.
+    Transforms(TransformsArgs),
+}
+
+#[derive(Args)]
+pub struct TransformsArgs {
+    /// Checkpoint folders (one table row each).
+    #[arg(long = "model", required = true)]
+    models: Vec<PathBuf>,
+    /// Training shapes per model (the first ones).
+    #[arg(long, default_value_t = 12)]
+    shapes: usize,
+    /// Grid points per axis over `[-1, 1]^3`.
+    #[arg(long, default_value_t = 48)]
+    resolution: u32,
 }
 
 #[derive(Args)]
@@ -76,7 +95,49 @@ fn print_parts(model: &Path, parts: &BTreeMap<String, PartSummary>) {
 }
 
 pub fn run(command: EvalCommand) -> Result<()> {
-    let EvalCommand::Parts(a) = command;
+    match command {
+        EvalCommand::Parts(a) => parts(a),
+        EvalCommand::Transforms(a) => transforms(a),
+    }
+}
+
+/// The maps `eval transforms` applies to every Gaussian of a shape, with their column names.
+fn similarity_maps() -> Vec<(&'static str, Affine)> {
+    vec![
+        ("x + 0.1", Affine::translate(Vec3::new(0.1, 0.0, 0.0))),
+        ("y + 0.15", Affine::translate(Vec3::new(0.0, 0.15, 0.0))),
+        ("scale 1.15", Affine::scale(Vec3::splat(1.15), Vec3::ZERO)),
+        ("scale 0.85", Affine::scale(Vec3::splat(0.85), Vec3::ZERO)),
+        (
+            "turn 20° about y",
+            Affine::rotate(Vec3::Y, 20f32.to_radians(), Vec3::ZERO),
+        ),
+    ]
+}
+
+fn transforms(a: TransformsArgs) -> Result<()> {
+    let maps = similarity_maps();
+    let names: Vec<&str> = maps.iter().map(|(n, _)| *n).collect();
+    println!("| model | shapes | {} |", names.join(" | "));
+    println!("|---|---|{}", "---|".repeat(maps.len()));
+    for dir in &a.models {
+        let model = ShapeModel::load(dir)?;
+        let shapes = a.shapes.min(model.training_shapes().len());
+        let mut means = Vec::new();
+        for (_, map) in &maps {
+            let mut sum = 0.0;
+            for i in 0..shapes {
+                let set = model.training_shape(i)?;
+                sum += model.transform_agreement(&set, map, a.resolution)?;
+            }
+            means.push(format!("{:.3}", sum / shapes.max(1) as f64));
+        }
+        println!("| {} | {shapes} | {} |", dir.display(), means.join(" | "));
+    }
+    Ok(())
+}
+
+fn parts(a: PartsArgs) -> Result<()> {
     let device = Device::flex();
     println!("| model | shapes | IoU | Cor. | Cov. | IoU (cube) |");
     println!("|---|---|---|---|---|---|");

@@ -51,6 +51,24 @@ impl Affine {
         }
     }
 
+    /// The map of a point.
+    pub fn apply_point(&self, p: Vec3) -> Vec3 {
+        self.matrix * p + self.translation
+    }
+
+    /// The inverse map, `None` when the linear part is singular.
+    pub fn inverse(&self) -> Option<Self> {
+        let d = self.matrix.determinant();
+        if !d.is_finite() || d.abs() < 1e-12 {
+            return None;
+        }
+        let matrix = self.matrix.inverse();
+        Some(Self {
+            matrix,
+            translation: -(matrix * self.translation),
+        })
+    }
+
     fn apply(&self, g: &Gaussian) -> Gaussian {
         g.transformed(rows(self.matrix), self.translation.to_array())
     }
@@ -240,6 +258,21 @@ pub fn interpolation_target(
 mod tests {
     use super::*;
     use crate::edit::part_set::PartOrigin;
+
+    #[test]
+    fn an_inverse_undoes_its_map_and_a_flat_map_has_none() {
+        let map = Affine::rotate(Vec3::new(1.0, 2.0, 0.5), 0.7, Vec3::new(0.1, -0.2, 0.3));
+        let map = Affine {
+            matrix: Mat3::from_diagonal(Vec3::new(1.2, 0.8, 1.0)) * map.matrix,
+            translation: map.translation + Vec3::new(0.05, 0.0, -0.1),
+        };
+        let p = Vec3::new(0.3, -0.4, 0.25);
+        let back = map.inverse().unwrap();
+        assert!((back.apply_point(map.apply_point(p)) - p).length() < 1e-5);
+        assert!((map.apply_point(back.apply_point(p)) - p).length() < 1e-5);
+        let flat = Affine::scale(Vec3::new(1.0, 0.0, 1.0), Vec3::ZERO);
+        assert!(flat.inverse().is_none());
+    }
 
     fn set(centres: &[[f32; 3]]) -> PartSet {
         PartSet {

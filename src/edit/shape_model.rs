@@ -2,12 +2,13 @@
 //! generation and inversion, and decoding part sets (or attention blends of them) to occupancy,
 //! part labels and meshes.
 
+use super::ops::{Affine, transform};
 use super::part_set::{Part, PartOrigin, PartSet};
 use crate::checkpoint::{CheckpointError, LatentDistribution, load_checkpoint};
 use crate::data::samples::ShapeSamples;
 use crate::geometry::{
-    ExtractionStats, Gaussian, RefineOptions, SeededRng, TriMesh, extract_labelled_coarse_to_fine,
-    mixture_log_likelihood, part_color,
+    ExtractionStats, Gaussian, GridSpec, RefineOptions, SeededRng, TriMesh,
+    extract_labelled_coarse_to_fine, mixture_log_likelihood, part_color,
 };
 use crate::model::train::TrainConfig;
 use crate::model::{
@@ -15,6 +16,7 @@ use crate::model::{
     Spaghetti, invert,
 };
 use burn::tensor::{Device, Tensor, TensorData};
+use glam::Vec3;
 use rayon::prelude::*;
 use sha2::{Digest, Sha256};
 use std::collections::HashMap;
@@ -62,6 +64,9 @@ pub enum EditError {
         /// How many there are.
         len: usize,
     },
+    /// A map without an inverse where one is needed.
+    #[error("the map is singular (determinant {0})")]
+    Singular(f32),
     /// Invalid extraction options.
     #[error(transparent)]
     Refine(#[from] crate::geometry::extraction::RefineOptionsError),
@@ -437,6 +442,48 @@ impl ShapeModel {
             .map(|chunk| self.fast.forward(&shape.folded, chunk))
             .collect::<Vec<_>>()
             .concat()
+    }
+
+    /// How closely the decoder follows a map of the whole shape (its equivariance): the IoU,
+    /// over a `resolution^3` grid in `[-1, 1]^3`, between the decode of `set` with every
+    /// Gaussian mapped by `map` and the decode of `set` itself carried by `map`. 1 for a
+    /// decoder that follows its Gaussians exactly; training's similarity augmentation is what
+    /// teaches it.
+    pub fn transform_agreement(
+        &self,
+        set: &PartSet,
+        map: &Affine,
+        resolution: u32,
+    ) -> Result<f64, EditError> {
+        let back = map
+            .inverse()
+            .ok_or(EditError::Singular(map.matrix.determinant()))?;
+        let grid = GridSpec::cube(resolution, 1.0);
+        let points: Vec<[f32; 3]> = (0..grid.len())
+            .map(|i| {
+                let (x, rest) = (i as u32 % resolution, i as u32 / resolution);
+                grid.position(x, rest % resolution, rest / resolution)
+            })
+            .collect();
+        let carried: Vec<[f32; 3]> = points
+            .iter()
+            .map(|&p| back.apply_point(Vec3::from(p)).to_array())
+            .collect();
+        let mut moved = set.clone();
+        let all: Vec<usize> = (0..set.len()).collect();
+        transform(&mut moved, &all, map, false)?;
+        let want = self.occupancy(&self.prepare(set)?, &carried);
+        let got = self.occupancy(&self.prepare(&moved)?, &points);
+        let (mut both, mut either) = (0usize, 0usize);
+        for (&w, &g) in want.iter().zip(&got) {
+            both += usize::from(w > 0.0 && g > 0.0);
+            either += usize::from(w > 0.0 || g > 0.0);
+        }
+        Ok(if either == 0 {
+            1.0
+        } else {
+            both as f64 / either as f64
+        })
     }
 
     /// For each point, the part that receives the most attention summed over layers and heads.
