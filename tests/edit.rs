@@ -213,8 +213,9 @@ fn translating_a_part_moves_its_region_and_leaves_the_others() {
 
 #[test]
 fn whole_chairs_moved_or_scaled_decode_moved_or_scaled() {
-    // Training moves and scales Gaussians and points together (translations up to 0.15,
-    // scales 0.9 to 1.1), so the decoder follows its Gaussians rather than fixed positions.
+    // Training moves and scales Gaussians and points together (the bundled preset: translations
+    // up to 0.3, scales 0.8 to 1.2), so the decoder follows its Gaussians rather than fixed
+    // positions.
     let cases = [
         ("x + 0.1", Affine::translate(Vec3::new(0.1, 0.0, 0.0))),
         ("scale 1.1", Affine::scale(Vec3::splat(1.1), Vec3::ZERO)),

@@ -122,17 +122,23 @@ fn transforms(a: TransformsArgs) -> Result<()> {
     println!("|---|---|{}", "---|".repeat(maps.len()));
     for dir in &a.models {
         let model = ShapeModel::load(dir)?;
-        let shapes = a.shapes.min(model.training_shapes().len());
+        let shapes = (0..a.shapes.min(model.training_shapes().len()))
+            .map(|i| model.training_shape(i))
+            .collect::<Result<Vec<_>, _>>()?;
         let mut means = Vec::new();
         for (_, map) in &maps {
             let mut sum = 0.0;
-            for i in 0..shapes {
-                let set = model.training_shape(i)?;
-                sum += model.transform_agreement(&set, map, a.resolution)?;
+            for set in &shapes {
+                sum += model.transform_agreement(set, map, a.resolution)?;
             }
-            means.push(format!("{:.3}", sum / shapes.max(1) as f64));
+            means.push(format!("{:.3}", sum / shapes.len().max(1) as f64));
         }
-        println!("| {} | {shapes} | {} |", dir.display(), means.join(" | "));
+        println!(
+            "| {} | {} | {} |",
+            dir.display(),
+            shapes.len(),
+            means.join(" | ")
+        );
     }
     Ok(())
 }

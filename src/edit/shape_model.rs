@@ -10,6 +10,7 @@ use crate::geometry::{
     ExtractionStats, Gaussian, GridSpec, RefineOptions, SeededRng, TriMesh,
     extract_labelled_coarse_to_fine, mixture_log_likelihood, part_color,
 };
+use crate::model::metrics::iou;
 use crate::model::train::TrainConfig;
 use crate::model::{
     BLOCK_ROWS, FastDecoder, FoldedShape, Inversion, InversionConfig, InversionProgress, Parts,
@@ -472,18 +473,10 @@ impl ShapeModel {
         let mut moved = set.clone();
         let all: Vec<usize> = (0..set.len()).collect();
         transform(&mut moved, &all, map, false)?;
-        let want = self.occupancy(&self.prepare(set)?, &carried);
-        let got = self.occupancy(&self.prepare(&moved)?, &points);
-        let (mut both, mut either) = (0usize, 0usize);
-        for (&w, &g) in want.iter().zip(&got) {
-            both += usize::from(w > 0.0 && g > 0.0);
-            either += usize::from(w > 0.0 || g > 0.0);
-        }
-        Ok(if either == 0 {
-            1.0
-        } else {
-            both as f64 / either as f64
-        })
+        let inside = |logits: Vec<f32>| logits.into_iter().map(|l| l > 0.0).collect::<Vec<_>>();
+        let want = inside(self.occupancy(&self.prepare(set)?, &carried));
+        let got = inside(self.occupancy(&self.prepare(&moved)?, &points));
+        Ok(iou(&got, &want))
     }
 
     /// For each point, the part that receives the most attention summed over layers and heads.

@@ -67,7 +67,8 @@ pub struct PartScores {
     pub coverage: f64,
 }
 
-fn iou(pred: &[bool], truth: &[bool]) -> f64 {
+/// Intersection over union of two masks (1 when both are empty).
+pub fn iou(pred: &[bool], truth: &[bool]) -> f64 {
     let (mut i, mut u) = (0usize, 0usize);
     for (&p, &t) in pred.iter().zip(truth) {
         i += usize::from(p && t);
