@@ -391,6 +391,49 @@ fn train_checkpoints_resumes_and_evaluates() {
     );
 }
 
+#[test]
+fn eval_moves_counts_and_lists_the_bundled_models_part_moves() {
+    let bundled = concat!(env!("CARGO_MANIFEST_DIR"), "/models/chairs-small");
+    let table = ok(&[
+        "eval",
+        "moves",
+        "--model",
+        bundled,
+        "--shapes",
+        "2",
+        "--resolution",
+        "32",
+        "--each",
+    ]);
+    // Two rows (the largest leg part, the largest part), each of the 2 shapes' parts moved
+    // 2 ways, each move listed once.
+    let rows: Vec<Vec<&str>> = table
+        .lines()
+        .filter(|l| l.starts_with(&format!("| {bundled} |")))
+        .map(|l| l.trim_matches('|').split('|').map(str::trim).collect())
+        .collect();
+    assert_eq!(rows.len(), 2, "{table}");
+    assert_eq!(
+        (rows[0][1], rows[1][1]),
+        ("largest leg", "largest"),
+        "{table}"
+    );
+    assert!(rows.iter().all(|r| r[2] == "4"), "{table}");
+    assert_eq!(
+        table.lines().filter(|l| l.starts_with("shape ")).count(),
+        8,
+        "{table}"
+    );
+    // The bundled model carries a moved leg with it (tests/edit.rs checks this more closely).
+    let followed: f64 = rows[0][3].parse().unwrap();
+    let rest: f64 = rows[0][7].parse().unwrap();
+    assert!(followed >= 0.5 && rest > 0.75, "{table}");
+    fails(
+        &["eval", "moves", "--model", "models/missing"],
+        "models/missing",
+    );
+}
+
 fn is_png(path: &Path) -> bool {
     std::fs::read(path).is_ok_and(|b| b.starts_with(b"\x89PNG\r\n\x1a\n"))
 }

@@ -1,5 +1,6 @@
 //! `spaghetti eval parts`: the part metrics of the paper's Table 4 for trained models;
-//! `spaghetti eval transforms`: how closely a model's decodes follow moved Gaussians.
+//! `spaghetti eval transforms`: how closely a model's decodes follow moved Gaussians;
+//! `spaghetti eval moves`: how closely a part's region follows its Gaussian moved alone.
 
 use anyhow::{Context, Result};
 use burn::tensor::Device;
@@ -7,7 +8,7 @@ use clap::{Args, Subcommand};
 use glam::Vec3;
 use spaghetti::checkpoint::load_checkpoint;
 use spaghetti::data::samples::ShapeSamples;
-use spaghetti::edit::{Affine, ShapeModel};
+use spaghetti::edit::{Affine, PartMove, ShapeModel};
 use spaghetti::model::metrics::{PartDetail, PartGroundTruth, mean_scores, part_scores};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -19,6 +20,28 @@ pub enum EvalCommand {
     /// How closely decodes follow Gaussians moved, scaled or rotated together (equivariance),
     /// on training shapes.
     Transforms(TransformsArgs),
+    /// How closely a part's region follows its Gaussian moved on its own (sideways and
+    /// forward), on training shapes: the largest leg part and the largest part of each.
+    Moves(MovesArgs),
+}
+
+#[derive(Args)]
+pub struct MovesArgs {
+    /// Checkpoint folders (rows of the table).
+    #[arg(long = "model", required = true)]
+    models: Vec<PathBuf>,
+    /// Training shapes per model (the first ones).
+    #[arg(long, default_value_t = 32)]
+    shapes: usize,
+    /// Grid points per axis over `[-1, 1]^3`.
+    #[arg(long, default_value_t = 48)]
+    resolution: u32,
+    /// How far each part moves, along x and along z.
+    #[arg(long, default_value_t = 0.15)]
+    distance: f32,
+    /// Also print every move.
+    #[arg(long)]
+    each: bool,
 }
 
 #[derive(Args)]
@@ -98,6 +121,7 @@ pub fn run(command: EvalCommand) -> Result<()> {
     match command {
         EvalCommand::Parts(a) => parts(a),
         EvalCommand::Transforms(a) => transforms(a),
+        EvalCommand::Moves(a) => moves(a),
     }
 }
 
@@ -190,6 +214,98 @@ fn parts(a: PartsArgs) -> Result<()> {
     if a.per_part {
         for (dir, parts) in &breakdowns {
             print_parts(dir, parts);
+        }
+    }
+    Ok(())
+}
+
+/// Means of [`PartMove`]s of one kind of part, the distances relative to the shift.
+#[derive(Default)]
+struct MoveSummary {
+    moves: usize,
+    followed: usize,
+    along: f64,
+    across: f64,
+    kept: f64,
+    rest: f64,
+}
+
+impl MoveSummary {
+    fn add(&mut self, m: &PartMove, distance: f32) {
+        self.moves += 1;
+        self.followed += usize::from(m.followed(distance));
+        self.along += f64::from(m.along / distance);
+        self.across += f64::from(m.across / distance);
+        self.kept += m.kept;
+        self.rest += m.rest;
+    }
+}
+
+fn moves(a: MovesArgs) -> Result<()> {
+    let shifts = [
+        ("x", Vec3::new(a.distance, 0.0, 0.0)),
+        ("z", Vec3::new(0.0, 0.0, a.distance)),
+    ];
+    let mut rows = Vec::new();
+    for dir in &a.models {
+        let model = ShapeModel::load(dir)?;
+        let (mut legs, mut largest) = (MoveSummary::default(), MoveSummary::default());
+        for i in 0..a.shapes.min(model.training_shapes().len()) {
+            let set = model.training_shape(i)?;
+            let sizes = model.region_sizes(&set, a.resolution)?;
+            let biggest = |candidates: &mut dyn Iterator<Item = usize>| {
+                candidates
+                    .max_by_key(|&j| sizes[j])
+                    .filter(|&j| sizes[j] > 0)
+            };
+            let leg = biggest(&mut (0..set.len()).filter(|&j| set.parts[j].gaussian.mu[1] < -0.2));
+            let top = biggest(&mut (0..set.len()));
+            for (kind, part, summary) in [("leg", leg, &mut legs), ("largest", top, &mut largest)] {
+                let Some(part) = part else { continue };
+                for (axis, shift) in shifts {
+                    let m = model.part_move(&set, part, shift, a.resolution)?;
+                    if a.each {
+                        println!(
+                            "shape {i} {kind} part {part} {axis} + {}: along {:.3}, across {:.3}, size {:.2}, rest {:.3}{}",
+                            a.distance,
+                            m.along,
+                            m.across,
+                            m.kept,
+                            m.rest,
+                            if m.followed(a.distance) {
+                                ""
+                            } else {
+                                " (not followed)"
+                            }
+                        );
+                    }
+                    summary.add(&m, a.distance);
+                }
+            }
+        }
+        rows.push((dir.clone(), legs, largest));
+    }
+    println!(
+        "| model | part | moves | followed | along / distance | across / distance | size kept | rest IoU |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
+    for (dir, legs, largest) in &rows {
+        for (kind, s) in [("largest leg", legs), ("largest", largest)] {
+            if s.moves == 0 {
+                println!("| {} | {kind} | 0 | - | - | - | - | - |", dir.display());
+                continue;
+            }
+            let n = s.moves as f64;
+            println!(
+                "| {} | {kind} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.3} |",
+                dir.display(),
+                s.moves,
+                s.followed as f64 / n,
+                s.along / n,
+                s.across / n,
+                s.kept / n,
+                s.rest / n
+            );
         }
     }
     Ok(())

@@ -15,5 +15,7 @@ pub use ops::{
     transform, twin,
 };
 pub use part_set::{Part, PartOrigin, PartSet, PartSetFileError};
-pub use shape_model::{BUNDLED_MODEL, Coloring, EditError, PreparedShape, ShapeModel, model_id};
+pub use shape_model::{
+    BUNDLED_MODEL, Coloring, EditError, PartMove, PreparedShape, ShapeModel, model_id,
+};
 pub use worker::{CancelToken, ModelWorker, WorkerError, WorkerStats};
