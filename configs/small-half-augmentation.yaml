@@ -1,4 +1,4 @@
-# The `small` preset with half the similarity augmentation (README, "Model status": passes the part-metric targets, not bundled yet).
+# The `small` preset with half the similarity augmentation (README, "Model status": passes the part-metric targets, but a part moved alone is followed less often, so it is not bundled).
 model:
   dim_z: 128
   parts: 16
