@@ -181,8 +181,9 @@ fn translating_a_part_moves_its_region_and_leaves_the_others() {
             .into_iter()
             .max_by_key(|&j| sizes[j])
             .unwrap();
-        for shift in [Vec3::X * distance, Vec3::Z * distance] {
-            let m = model().part_move(&set, leg, shift, 48).unwrap();
+        let shifts = [Vec3::X * distance, Vec3::Z * distance];
+        let measured = model().part_moves(&set, leg, &shifts, 48).unwrap();
+        for (shift, m) in shifts.iter().zip(measured) {
             eprintln!("chair {i}, leg {leg}, {shift}: {m:?}");
             assert!(
                 m.along > 0.4 * distance,
@@ -196,8 +197,8 @@ fn translating_a_part_moves_its_region_and_leaves_the_others() {
     assert!(followed >= 12, "{followed} of 16 moves followed");
     // A part that is not there (or moved by nothing) is an error or no move, not a panic.
     let set = model().training_shape(0).unwrap();
-    assert!(model().part_move(&set, 99, Vec3::X, 16).is_err());
-    let still = model().part_move(&set, 0, Vec3::ZERO, 16).unwrap();
+    assert!(model().part_moves(&set, 99, &[Vec3::X], 16).is_err());
+    let still = model().part_moves(&set, 0, &[Vec3::ZERO], 16).unwrap()[0];
     assert_eq!(
         (still.along, still.across, still.kept, still.rest),
         (0.0, 0.0, 1.0, 1.0)

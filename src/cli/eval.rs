@@ -262,8 +262,8 @@ fn moves(a: MovesArgs) -> Result<()> {
             let top = biggest(&mut (0..set.len()));
             for (kind, part, summary) in [("leg", leg, &mut legs), ("largest", top, &mut largest)] {
                 let Some(part) = part else { continue };
-                for (axis, shift) in shifts {
-                    let m = model.part_move(&set, part, shift, a.resolution)?;
+                let moves = model.part_moves(&set, part, &shifts.map(|(_, s)| s), a.resolution)?;
+                for ((axis, _), m) in shifts.iter().zip(&moves) {
                     if a.each {
                         println!(
                             "shape {i} {kind} part {part} {axis} + {}: along {:.3}, across {:.3}, size {:.2}, rest {:.3}{}",
@@ -279,7 +279,7 @@ fn moves(a: MovesArgs) -> Result<()> {
                             }
                         );
                     }
-                    summary.add(&m, a.distance);
+                    summary.add(m, a.distance);
                 }
             }
         }

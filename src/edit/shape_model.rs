@@ -488,46 +488,55 @@ impl ShapeModel {
         Ok(sizes)
     }
 
-    /// Where part `part`'s region goes when its Gaussian alone is translated by `shift`, on a
-    /// `resolution^3` grid in `[-1, 1]^3`: the decoder should carry the region with it, keep
-    /// its size, and leave the other parts' regions where they were.
-    pub fn part_move(
+    /// Where part `part`'s region goes when its Gaussian alone is translated by each of
+    /// `shifts` (one [`PartMove`] each, the unmoved shape decoded once), on a `resolution^3`
+    /// grid in `[-1, 1]^3`: the decoder should carry the region with it, keep its size, and
+    /// leave the other parts' regions where they were.
+    pub fn part_moves(
         &self,
         set: &PartSet,
         part: usize,
-        shift: Vec3,
+        shifts: &[Vec3],
         resolution: u32,
-    ) -> Result<PartMove, EditError> {
+    ) -> Result<Vec<PartMove>, EditError> {
         let points = cube_points(resolution);
-        let mut moved = set.clone();
-        transform(&mut moved, &[part], &Affine::translate(shift), false)?;
-        let (before, after) = (self.owners(set, &points)?, self.owners(&moved, &points)?);
         let region = |owners: &[Option<u16>], own: bool| -> Vec<bool> {
             owners
                 .iter()
                 .map(|o| o.is_some_and(|j| (j as usize == part) == own))
                 .collect()
         };
-        let (old, new) = (region(&before, true), region(&after, true));
         let size = |mask: &[bool]| mask.iter().filter(|&&x| x).count();
-        let rest = iou(&region(&after, false), &region(&before, false));
-        let kept = size(&new) as f64 / size(&old).max(1) as f64;
-        let (Some(from), Some(to)) = (centroid(&points, &old), centroid(&points, &new)) else {
-            return Ok(PartMove {
-                along: 0.0,
-                across: 0.0,
-                kept,
-                rest,
-            });
-        };
-        let direction = shift.normalize_or_zero();
-        let along = (to - from).dot(direction);
-        Ok(PartMove {
-            along,
-            across: (to - from - along * direction).length(),
-            kept,
-            rest,
-        })
+        let before = self.owners(set, &points)?;
+        let (old, old_rest) = (region(&before, true), region(&before, false));
+        let from = centroid(&points, &old);
+        shifts
+            .iter()
+            .map(|&shift| {
+                let mut moved = set.clone();
+                transform(&mut moved, &[part], &Affine::translate(shift), false)?;
+                let after = self.owners(&moved, &points)?;
+                let new = region(&after, true);
+                let kept = size(&new) as f64 / size(&old).max(1) as f64;
+                let rest = iou(&region(&after, false), &old_rest);
+                let (Some(from), Some(to)) = (from, centroid(&points, &new)) else {
+                    return Ok(PartMove {
+                        along: 0.0,
+                        across: 0.0,
+                        kept,
+                        rest,
+                    });
+                };
+                let direction = shift.normalize_or_zero();
+                let along = (to - from).dot(direction);
+                Ok(PartMove {
+                    along,
+                    across: (to - from - along * direction).length(),
+                    kept,
+                    rest,
+                })
+            })
+            .collect()
     }
 
     /// For each point, the dominant part where the decode of `set` puts it inside.
@@ -628,7 +637,7 @@ fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().try_into_vec::<f32>().expect("f32 tensor")
 }
 
-/// What [`ShapeModel::part_move`] measured: how a part's region followed its moved Gaussian.
+/// What [`ShapeModel::part_moves`] measured: how a part's region followed its moved Gaussian.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PartMove {
     /// How far the region's centroid travelled along the shift (0 when either region is empty).
