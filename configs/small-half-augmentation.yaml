@@ -1,4 +1,4 @@
-# The `small` preset with half the similarity augmentation (README, "Model status": passes the part-metric targets, but a part moved alone is followed less often, so it is not bundled).
+# The `small` preset as it was before 2026-12-18 (no part-move pass), with half the similarity augmentation (README, "Model status": passes the part-metric targets, but a part moved alone is followed less often, so it is not bundled).
 model:
   dim_z: 128
   parts: 16

@@ -24,9 +24,11 @@ loss:
   disentangle: false
   dis_min_parts: 4
   dis_max_parts: 12
-  dis_fraction: 0.5
-  augment_scale: 0.2
-  augment_translate: 0.3
+  dis_fraction: 0.4
+  move_shift: 0.15
+  move_fraction: 0.25
+  augment_scale: 0.1
+  augment_translate: 0.15
   augment_rotate: 0.0
 steps: 8000
 batch_shapes: 16

@@ -25,6 +25,8 @@ loss:
   dis_min_parts: 2
   dis_max_parts: 7
   dis_fraction: 1.0
+  move_shift: 0.1
+  move_fraction: 0.25
   augment_scale: 0.1
   augment_translate: 0.15
   augment_rotate: 0.0

@@ -170,8 +170,8 @@ fn translating_a_part_moves_its_region_and_leaves_the_others() {
     // moved 0.15 sideways and 0.15 forward on its own. Legs are one to three cells thick here
     // and stay joined to the seat (the mixing network bends them rather than cut them off), so
     // a region is followed by its centroid (`PartMove::followed`: more than half the way, its
-    // size and the rest of the chair kept). The bundled model follows 13 of these 16 moves;
-    // the misses still travel 0.07 or more, or shrink a thin leg below half its cells.
+    // size and the rest of the chair kept). The bundled model follows 14 of these 16 moves;
+    // one miss travels 0.067, the other drifts sideways as far as half its travel.
     let distance = 0.15;
     let mut moves = Vec::new();
     for i in 0..8 {
@@ -194,11 +194,16 @@ fn translating_a_part_moves_its_region_and_leaves_the_others() {
         }
     }
     let followed = moves.iter().filter(|m| m.followed(distance)).count();
+    eprintln!("{followed} of 16 moves followed");
     assert!(followed >= 12, "{followed} of 16 moves followed");
     // A part that is not there (or moved by nothing) is an error or no move, not a panic.
     let set = model().training_shape(0).unwrap();
     assert!(model().part_moves(&set, 99, &[Vec3::X], 16).is_err());
-    let still = model().part_moves(&set, 0, &[Vec3::ZERO], 16).unwrap()[0];
+    let sizes = model().region_sizes(&set, 16).unwrap();
+    let largest = (0..sizes.len()).max_by_key(|&j| sizes[j]).unwrap();
+    let still = model()
+        .part_moves(&set, largest, &[Vec3::ZERO], 16)
+        .unwrap()[0];
     assert_eq!(
         (still.along, still.across, still.kept, still.rest),
         (0.0, 0.0, 1.0, 1.0)
@@ -208,7 +213,7 @@ fn translating_a_part_moves_its_region_and_leaves_the_others() {
 #[test]
 fn whole_chairs_moved_or_scaled_decode_moved_or_scaled() {
     // Training moves and scales Gaussians and points together (the bundled preset: translations
-    // up to 0.3, scales 0.8 to 1.2), so the decoder follows its Gaussians rather than fixed
+    // up to 0.15, scales 0.9 to 1.1), so the decoder follows its Gaussians rather than fixed
     // positions.
     let cases = [
         ("x + 0.1", Affine::translate(Vec3::new(0.1, 0.0, 0.0))),

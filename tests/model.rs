@@ -56,6 +56,7 @@ fn tiny_model_learns_and_follows_its_gaussians() {
         ),
         ("gmm", |s| s.gmm),
         ("disentangle", |s| s.disentangle),
+        ("part_move", |s| s.part_move),
         ("total", |s| s.total),
     ] {
         let (a, b) = (mean(first, f), mean(last, f));
@@ -243,6 +244,18 @@ fn every_preset_loads_and_bad_configs_are_refused() {
         err.contains("share.yaml") && err.contains("occupancy_interior"),
         "{err}"
     );
+    for (setting, value) in [("move_fraction", "-0.5"), ("dis_fraction", "1.5")] {
+        let path = tmp.path().join(format!("{setting}.yaml"));
+        let text = std::fs::read_to_string(dir.join("tiny.yaml"))
+            .unwrap()
+            .replace(&format!("{setting}: "), &format!("{setting}: {value} #"));
+        std::fs::write(&path, text).unwrap();
+        let err = TrainConfig::from_yaml_file(&path).unwrap_err().to_string();
+        assert!(
+            err.contains(&format!("{setting}.yaml")) && err.contains(&format!("{setting} {value}")),
+            "{err}"
+        );
+    }
     let broken = tmp.path().join("broken.yaml");
     std::fs::write(&broken, "model:\n  dim_z: [unclosed\n").unwrap();
     let err = TrainConfig::from_yaml_file(&broken)

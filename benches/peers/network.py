@@ -210,6 +210,18 @@ def train_step(model, latents, opt_net, opt_lat, batch, loss_c):
         bias = ((keep - 1) * 1e9)[:, None, None]
         kv = model.decoder.keys_values(model.mix(codes, moved, keep))
         total = total + bce(model.decoder(p, kv, bias), lab)
+    reach = loss_c.get("move_shift") or 0.0
+    if reach > 0:
+        # Part moves: some parts shifted, the last points carried by the parts that own them.
+        mu, axes, lam, phi = moved
+        moving = (torch.rand(b, mu.shape[1]) < 0.5).float()
+        n = max(1, round(pts.shape[1] * (loss_c.get("move_fraction") or 0.5)))
+        p, lab = pts[:, -n:], labels[:, -n:]
+        owner = log_weighted_density(tuple(t.detach() for t in moved), p.detach()).argmax(1)
+        step = (torch.rand(b, 1, 3) * 2 - 1) * reach
+        p = p + moving.gather(1, owner)[..., None] * step
+        kv = model.decoder.keys_values(model.mix(codes, (mu + moving[..., None] * step, axes, lam, phi)))
+        total = total + bce(model.decoder(p, kv), lab)
     opt_net.zero_grad()
     opt_lat.zero_grad()
     total.backward()

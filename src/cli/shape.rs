@@ -390,8 +390,12 @@ pub fn model_info(a: ModelArgs) -> Result<()> {
         model.training_shapes().first().map_or("", String::as_str)
     );
     println!(
-        "  switches         mixing {}, disentangle {}",
-        c.model.mixing, c.loss.disentangle
+        "  switches         mixing {}, disentangle {}, part moves {}",
+        c.model.mixing,
+        c.loss.disentangle,
+        c.loss
+            .part_move_shift()
+            .map_or("off".to_string(), |t| format!("+/- {t}"))
     );
     Ok(())
 }

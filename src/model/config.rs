@@ -103,6 +103,18 @@ pub struct LossConfig {
     /// doubles the cost of a step at 1.0).
     #[config(default = 1.0)]
     pub dis_fraction: f64,
+    /// Part-move pass: a contiguous subset of parts (chosen as the disentanglement pass
+    /// chooses) moved by a random shift of up to `+/- move_shift` per axis, the points their
+    /// Gaussians explain carried with them, all parts decoded. It teaches the decoder that
+    /// moving some parts' Gaussians moves those parts and leaves the others. `None` or 0: off
+    /// (optional, like the fraction, so that configs written before the pass still load).
+    #[config(default = "None")]
+    pub move_shift: Option<f64>,
+    /// Fraction of each batch's occupancy points that the part-move pass decodes (`None`:
+    /// 0.5): the last ones, so they differ from the disentanglement pass's while the two
+    /// fractions sum to at most 1.
+    #[config(default = "None")]
+    pub move_fraction: Option<f64>,
     /// Random similarity augmentation: scale range `1 +/- scale`.
     #[config(default = 0.2)]
     pub augment_scale: f64,
@@ -112,6 +124,18 @@ pub struct LossConfig {
     /// Random rotation about y up to this angle (radians; 0 = none).
     #[config(default = 0.0)]
     pub augment_rotate: f64,
+}
+
+impl LossConfig {
+    /// The part-move pass's largest shift per axis, when the pass is on.
+    pub fn part_move_shift(&self) -> Option<f64> {
+        self.move_shift.filter(|&t| t > 0.0)
+    }
+
+    /// The share of the occupancy points the part-move pass decodes.
+    pub fn part_move_fraction(&self) -> f64 {
+        self.move_fraction.unwrap_or(0.5)
+    }
 }
 
 impl SpaghettiConfig {

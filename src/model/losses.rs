@@ -1,8 +1,9 @@
-//! Training losses: occupancy BCE, GMM likelihood, the disentanglement pass and the latent
-//! regulariser, with random similarity augmentation of Gaussians and queries together.
+//! Training losses: occupancy BCE, GMM likelihood, the disentanglement and part-move passes
+//! and the latent regulariser, with random similarity augmentation of Gaussians and queries
+//! together.
 
 use super::config::{DisentangleSubsets, LossConfig};
-use super::gaussians::Similarity;
+use super::gaussians::{GaussianSet, Similarity};
 use super::network::Spaghetti;
 use crate::geometry::SeededRng;
 use burn::tensor::{Int, Tensor, TensorData};
@@ -27,6 +28,8 @@ pub struct LossTerms {
     pub gmm: Tensor<1>,
     /// Disentanglement BCE (zero when off).
     pub disentangle: Tensor<1>,
+    /// Part-move BCE (zero when off).
+    pub part_move: Tensor<1>,
     /// Weighted latent regulariser.
     pub latent: Tensor<1>,
     /// Sum of the terms.
@@ -165,47 +168,100 @@ pub fn losses(
     let occupancy = bce_with_logits(logits, batch.labels.clone());
 
     let disentangle = if c.disentangle {
-        let m = moved.dims()[1];
-        let mu: Vec<f32> = moved
-            .mu
-            .clone()
-            .into_data()
-            .try_into_vec::<f32>()
-            .expect("f32 centres");
-        let keep = Tensor::<2>::from_data(
-            TensorData::new(disentangle_keep(&mu, b, m, c, rng), [b, m]),
-            &device,
-        );
+        let keep = contiguous_subsets(&moved, c, rng);
         // Points whose most likely Gaussian was dropped become outside. The points are random
         // samples, so the first `dis_fraction` of them are a random subset.
-        let n = ((points.dims()[1] as f64 * c.dis_fraction).round() as usize)
-            .clamp(1, points.dims()[1]);
-        let points = points.narrow(1, 0, n);
-        let labels = batch.labels.clone().narrow(1, 0, n);
-        let owner: Tensor<3, Int> = moved
-            .detach()
-            .log_weighted_density(points.clone().detach())
-            .argmax(1);
-        let owner_kept = keep
-            .clone()
-            .reshape([b, m, 1])
-            .expand([b, m, n])
-            .gather(1, owner)
-            .reshape([b, n]);
+        let (points, labels) = first_share(&points, &batch.labels, c.dis_fraction);
+        let owner_kept = per_point(&keep, &moved, &points);
         let labels = labels * owner_kept;
-        let contextual = model.mix(parts.codes, &moved, Some(keep.clone()));
+        let contextual = model.mix(parts.codes.clone(), &moved, Some(keep.clone()));
         bce_with_logits(model.occupancy(points, contextual, Some(keep)), labels)
     } else {
         Tensor::zeros([1], &device)
     };
-    let total = occupancy.clone() + gmm.clone() + disentangle.clone() + latent.clone();
+    let part_move = if let Some(t) = c.part_move_shift() {
+        // Move some parts; the points they explain move with them and keep their labels.
+        let moving = contiguous_subsets(&moved, c, rng);
+        let t = t as f32;
+        let shift: Vec<f32> = (0..3 * b).map(|_| rng.range(-t, t)).collect();
+        let shift = Tensor::<3>::from_data(TensorData::new(shift, [b, 1, 3]), &device);
+        let (points, labels) = last_share(&points, &batch.labels, c.part_move_fraction());
+        let carried = per_point(&moving, &moved, &points).unsqueeze_dim::<3>(2);
+        let m = moved.dims()[1];
+        let mut shifted = moved.clone();
+        shifted.mu = moved.mu.clone() + moving.reshape([b, m, 1]) * shift.clone();
+        let contextual = model.mix(parts.codes, &shifted, None);
+        let query = points + carried * shift;
+        bce_with_logits(model.occupancy(query, contextual, None), labels)
+    } else {
+        Tensor::zeros([1], &device)
+    };
+    let total =
+        occupancy.clone() + gmm.clone() + disentangle.clone() + part_move.clone() + latent.clone();
     LossTerms {
         occupancy,
         gmm,
         disentangle,
+        part_move,
         latent,
         total,
     }
+}
+
+/// [`disentangle_keep`] over the centres of `gaussians`, as a `[B, m]` tensor of 1 and 0.
+fn contiguous_subsets(gaussians: &GaussianSet, c: &LossConfig, rng: &mut SeededRng) -> Tensor<2> {
+    let [b, m] = gaussians.dims();
+    let mu: Vec<f32> = gaussians
+        .mu
+        .clone()
+        .into_data()
+        .try_into_vec::<f32>()
+        .expect("f32 centres");
+    Tensor::from_data(
+        TensorData::new(disentangle_keep(&mu, b, m, c, rng), [b, m]),
+        &gaussians.mu.device(),
+    )
+}
+
+/// For each of `points` `[B, n, 3]`, the value of `per_part` `[B, m]` at its most likely
+/// Gaussian: `[B, n]`, with no gradient through the attribution.
+fn per_point(per_part: &Tensor<2>, gaussians: &GaussianSet, points: &Tensor<3>) -> Tensor<2> {
+    let [b, m] = per_part.dims();
+    let n = points.dims()[1];
+    let owner: Tensor<3, Int> = gaussians
+        .detach()
+        .log_weighted_density(points.clone().detach())
+        .argmax(1);
+    per_part
+        .clone()
+        .reshape([b, m, 1])
+        .expand([b, m, n])
+        .gather(1, owner)
+        .reshape([b, n])
+}
+
+/// How many of `total` points a pass decoding `fraction` of them takes (at least one).
+fn share(total: usize, fraction: f64) -> usize {
+    ((total as f64 * fraction).round() as usize).clamp(1, total)
+}
+
+/// The first `fraction` of the points `[B, N, 3]` and their labels `[B, N]`.
+fn first_share(points: &Tensor<3>, labels: &Tensor<2>, fraction: f64) -> (Tensor<3>, Tensor<2>) {
+    let n = share(points.dims()[1], fraction);
+    (
+        points.clone().narrow(1, 0, n),
+        labels.clone().narrow(1, 0, n),
+    )
+}
+
+/// The last `fraction` of the points `[B, N, 3]` and their labels `[B, N]`.
+fn last_share(points: &Tensor<3>, labels: &Tensor<2>, fraction: f64) -> (Tensor<3>, Tensor<2>) {
+    let total = points.dims()[1];
+    let n = share(total, fraction);
+    (
+        points.clone().narrow(1, total - n, n),
+        labels.clone().narrow(1, total - n, n),
+    )
 }
 
 #[cfg(test)]
@@ -269,6 +325,63 @@ mod tests {
             }
             assert!(sizes.len() > 1, "{subsets:?}: always {sizes:?} parts");
         }
+    }
+
+    #[test]
+    fn points_take_the_value_of_the_part_that_explains_them() {
+        // Two round Gaussians on the x axis; the part-move pass carries the points the
+        // moving one explains, so each point must pick up its nearer part's value.
+        let device = Device::flex();
+        let gaussian = |x: f32| {
+            let mut g = vec![x, 0.0, 0.0];
+            g.extend([
+                1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.02, 0.02, 0.02,
+            ]);
+            g
+        };
+        let flat: Vec<f32> = [gaussian(-0.5), gaussian(0.5)].concat();
+        let set = GaussianSet::from_canonical(Tensor::from_data(
+            TensorData::new(flat, [1, 2, 16]),
+            &device,
+        ));
+        let points = Tensor::<3>::from_data(
+            TensorData::new(
+                vec![
+                    -0.45, 0.0, 0.0, 0.6, 0.1, 0.0, -0.6, 0.0, 0.1, 0.3, -0.1, 0.0,
+                ],
+                [1, 4, 3],
+            ),
+            &device,
+        );
+        let moving = Tensor::<2>::from_data(TensorData::new(vec![1.0f32, 0.0], [1, 2]), &device);
+        let carried = per_point(&moving, &set, &points)
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap();
+        assert_eq!(carried, [1.0, 0.0, 1.0, 0.0]);
+    }
+
+    #[test]
+    fn the_two_passes_take_different_points_while_their_shares_fit() {
+        let device = Device::flex();
+        let flat: Vec<f32> = (0..30).map(|i| i as f32).collect();
+        let points = Tensor::<3>::from_data(TensorData::new(flat, [1, 10, 3]), &device);
+        let labels = Tensor::<2>::from_data(
+            TensorData::new((0..10).map(|i| i as f32).collect::<Vec<_>>(), [1, 10]),
+            &device,
+        );
+        let ids = |l: Tensor<2>| l.into_data().try_into_vec::<f32>().unwrap();
+        let (p, first) = first_share(&points, &labels, 0.4);
+        let (q, last) = last_share(&points, &labels, 0.6);
+        assert_eq!(ids(first), [0.0, 1.0, 2.0, 3.0]);
+        assert_eq!(ids(last), [4.0, 5.0, 6.0, 7.0, 8.0, 9.0]);
+        // The points travel with their labels.
+        assert_eq!(p.dims(), [1, 4, 3]);
+        assert_eq!(
+            q.narrow(1, 0, 1).into_data().try_into_vec::<f32>().unwrap(),
+            [12.0, 13.0, 14.0]
+        );
+        assert_eq!(ids(first_share(&points, &labels, 0.01).1), [0.0]);
     }
 
     #[test]

@@ -53,7 +53,7 @@ pub struct TrainConfig {
 
 impl TrainConfig {
     /// Checks the network's sizes ([`SpaghettiConfig::validate`]) and that the loss fits the
-    /// network (mirror-pair subsets need a symmetric model).
+    /// network (mirror-pair subsets need a symmetric model) and that fractions are fractions.
     pub fn validate(&self) -> Result<(), String> {
         self.model.validate()?;
         if self.loss.dis_subsets == Some(DisentangleSubsets::MirrorPairs) && !self.model.symmetric {
@@ -63,6 +63,20 @@ impl TrainConfig {
             && !(0.0..=1.0).contains(&f)
         {
             return Err(format!("occupancy_interior {f} is not in [0, 1]"));
+        }
+        for (name, f) in [
+            ("dis_fraction", self.loss.dis_fraction),
+            ("move_fraction", self.loss.part_move_fraction()),
+        ] {
+            let fraction = f > 0.0 && f <= 1.0;
+            if !fraction {
+                return Err(format!("{name} {f} is not in (0, 1]"));
+            }
+        }
+        if let Some(t) = self.loss.move_shift
+            && (t < 0.0 || t.is_nan())
+        {
+            return Err(format!("move_shift {t} is not a distance"));
         }
         Ok(())
     }
@@ -113,6 +127,8 @@ pub struct StepLosses {
     pub gmm: f32,
     /// Disentanglement BCE.
     pub disentangle: f32,
+    /// Part-move BCE.
+    pub part_move: f32,
     /// Weighted latent regulariser.
     pub latent: f32,
     /// Total.
@@ -294,6 +310,7 @@ impl Trainer {
             occupancy: value(&terms.occupancy),
             gmm: value(&terms.gmm),
             disentangle: value(&terms.disentangle),
+            part_move: value(&terms.part_move),
             latent: value(&terms.latent),
             total: value(&terms.total),
         };
