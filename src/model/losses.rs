@@ -7,6 +7,7 @@ use super::gaussians::{GaussianSet, Similarity};
 use super::network::Spaghetti;
 use crate::geometry::SeededRng;
 use burn::tensor::{Int, Tensor, TensorData};
+use std::ops::Range;
 
 /// One training batch of `B` shapes.
 #[derive(Clone, Debug)]
@@ -168,10 +169,11 @@ pub fn losses(
     let occupancy = bce_with_logits(logits, batch.labels.clone());
 
     let disentangle = if c.disentangle {
-        let keep = contiguous_subsets(&moved, c, rng);
+        let keep = part_subsets(&moved, c, rng);
         // Points whose most likely Gaussian was dropped become outside. The points are random
         // samples, so the first `dis_fraction` of them are a random subset.
-        let (points, labels) = first_share(&points, &batch.labels, c.dis_fraction);
+        let all = points.dims()[1];
+        let (points, labels) = points_in(&points, &batch.labels, 0..share(all, c.dis_fraction));
         let owner_kept = per_point(&keep, &moved, &points);
         let labels = labels * owner_kept;
         let contextual = model.mix(parts.codes.clone(), &moved, Some(keep.clone()));
@@ -181,11 +183,14 @@ pub fn losses(
     };
     let part_move = if let Some(t) = c.part_move_shift() {
         // Move some parts; the points they explain move with them and keep their labels.
-        let moving = contiguous_subsets(&moved, c, rng);
+        let moving = part_subsets(&moved, c, rng);
         let t = t as f32;
         let shift: Vec<f32> = (0..3 * b).map(|_| rng.range(-t, t)).collect();
         let shift = Tensor::<3>::from_data(TensorData::new(shift, [b, 1, 3]), &device);
-        let (points, labels) = last_share(&points, &batch.labels, c.part_move_fraction());
+        // The last points, so they differ from the disentanglement pass's.
+        let all = points.dims()[1];
+        let n = share(all, c.part_move_fraction());
+        let (points, labels) = points_in(&points, &batch.labels, all - n..all);
         let carried = per_point(&moving, &moved, &points).unsqueeze_dim::<3>(2);
         let m = moved.dims()[1];
         let mut shifted = moved.clone();
@@ -209,7 +214,7 @@ pub fn losses(
 }
 
 /// [`disentangle_keep`] over the centres of `gaussians`, as a `[B, m]` tensor of 1 and 0.
-fn contiguous_subsets(gaussians: &GaussianSet, c: &LossConfig, rng: &mut SeededRng) -> Tensor<2> {
+fn part_subsets(gaussians: &GaussianSet, c: &LossConfig, rng: &mut SeededRng) -> Tensor<2> {
     let [b, m] = gaussians.dims();
     let mu: Vec<f32> = gaussians
         .mu
@@ -245,22 +250,16 @@ fn share(total: usize, fraction: f64) -> usize {
     ((total as f64 * fraction).round() as usize).clamp(1, total)
 }
 
-/// The first `fraction` of the points `[B, N, 3]` and their labels `[B, N]`.
-fn first_share(points: &Tensor<3>, labels: &Tensor<2>, fraction: f64) -> (Tensor<3>, Tensor<2>) {
-    let n = share(points.dims()[1], fraction);
+/// The points `[B, N, 3]` and their labels `[B, N]` in `range` of the N.
+fn points_in(
+    points: &Tensor<3>,
+    labels: &Tensor<2>,
+    range: Range<usize>,
+) -> (Tensor<3>, Tensor<2>) {
+    let (start, len) = (range.start, range.len());
     (
-        points.clone().narrow(1, 0, n),
-        labels.clone().narrow(1, 0, n),
-    )
-}
-
-/// The last `fraction` of the points `[B, N, 3]` and their labels `[B, N]`.
-fn last_share(points: &Tensor<3>, labels: &Tensor<2>, fraction: f64) -> (Tensor<3>, Tensor<2>) {
-    let total = points.dims()[1];
-    let n = share(total, fraction);
-    (
-        points.clone().narrow(1, total - n, n),
-        labels.clone().narrow(1, total - n, n),
+        points.clone().narrow(1, start, len),
+        labels.clone().narrow(1, start, len),
     )
 }
 
@@ -371,8 +370,9 @@ mod tests {
             &device,
         );
         let ids = |l: Tensor<2>| l.into_data().try_into_vec::<f32>().unwrap();
-        let (p, first) = first_share(&points, &labels, 0.4);
-        let (q, last) = last_share(&points, &labels, 0.6);
+        // The shares `losses` takes for fractions 0.4 and 0.6 of 10 points.
+        let (p, first) = points_in(&points, &labels, 0..share(10, 0.4));
+        let (q, last) = points_in(&points, &labels, 10 - share(10, 0.6)..10);
         assert_eq!(ids(first), [0.0, 1.0, 2.0, 3.0]);
         assert_eq!(ids(last), [4.0, 5.0, 6.0, 7.0, 8.0, 9.0]);
         // The points travel with their labels.
@@ -381,7 +381,8 @@ mod tests {
             q.narrow(1, 0, 1).into_data().try_into_vec::<f32>().unwrap(),
             [12.0, 13.0, 14.0]
         );
-        assert_eq!(ids(first_share(&points, &labels, 0.01).1), [0.0]);
+        // A pass always decodes at least one point.
+        assert_eq!(share(10, 0.01), 1);
     }
 
     #[test]
