@@ -22,7 +22,7 @@ loss:
   gmm_weight: 1.0
   latent_weight: 0.0001
   disentangle: true
-  dis_min_parts: 4
+  dis_min_parts: 2
   dis_max_parts: 12
   dis_fraction: 0.4
   move_shift: 0.15
