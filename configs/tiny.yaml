@@ -30,7 +30,7 @@ loss:
   augment_scale: 0.1
   augment_translate: 0.15
   augment_rotate: 0.0
-steps: 600
+steps: 1200
 batch_shapes: 4
 occupancy_points: 512
 interior_points: 256

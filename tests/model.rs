@@ -1,6 +1,6 @@
-//! The network trains: the tiny preset on a handful of procedural chairs, for a few hundred
-//! steps. Each loss term falls, training shapes are reconstructed, and the decoder follows its
-//! Gaussians (equivariance).
+//! The network trains: the tiny preset on a handful of procedural chairs, for 1200 steps
+//! (half a minute). Each loss term falls, training shapes are reconstructed, and the decoder
+//! follows its Gaussians (equivariance).
 
 use burn::tensor::{Device, Tensor, TensorData};
 use spaghetti::checkpoint::{load_checkpoint, save_checkpoint};
@@ -81,7 +81,10 @@ fn tiny_model_learns_and_follows_its_gaussians() {
         }
     }
     let iou = inter as f64 / union as f64;
-    assert!(iou > 0.15, "reconstruction IoU {iou}");
+    // Seeds 1 to 4 reach 0.48 to 0.54 here (and 0.70 to 0.73 / 0.39 to 0.60 below) on a CPU
+    // without AVX-512, whose kernels round differently; at 600 steps they scattered from 0.10
+    // to 0.27, too near chance for a threshold to hold on every CPU.
+    assert!(iou > 0.35, "reconstruction IoU {iou}");
 
     // Part metrics on the same model: every score is a fraction, reconstruction is learned.
     let scores: Vec<PartScores> = data
@@ -122,8 +125,8 @@ fn tiny_model_learns_and_follows_its_gaussians() {
     ] {
         assert!((0.0..=1.0).contains(&v), "{mean:?}");
     }
-    assert!(mean.reconstruction > 0.15, "{mean:?}");
-    assert!(mean.cube_reconstruction > 0.05, "{mean:?}");
+    assert!(mean.reconstruction > 0.5, "{mean:?}");
+    assert!(mean.cube_reconstruction > 0.2, "{mean:?}");
 
     // Equivariance: moving every Gaussian by t moves the decoded occupancy by t.
     let z = trainer.latents.select(&[0], &device);
