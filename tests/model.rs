@@ -81,9 +81,9 @@ fn tiny_model_learns_and_follows_its_gaussians() {
         }
     }
     let iou = inter as f64 / union as f64;
-    // Seeds 1 to 4 reach 0.48 to 0.54 here (and 0.70 to 0.73 / 0.39 to 0.60 below) on a CPU
-    // without AVX-512, whose kernels round differently; at 600 steps they scattered from 0.10
-    // to 0.27, too near chance for a threshold to hold on every CPU.
+    // Seeds 1 to 4 reach 0.48 to 0.54 here on a CPU without AVX-512, whose kernels round
+    // differently (seeds 1, 2 and 4: 0.70 to 0.73 and 0.39 to 0.60 below); at 600 steps they
+    // scattered from 0.10 to 0.27, too near chance for a threshold to hold on every CPU.
     assert!(iou > 0.35, "reconstruction IoU {iou}");
 
     // Part metrics on the same model: every score is a fraction, reconstruction is learned.
