@@ -25,6 +25,7 @@ loss:
   dis_min_parts: 2
   dis_max_parts: 12
   dis_fraction: 0.4
+  dis_interior: 0.25
   move_shift: 0.15
   move_fraction: 0.25
   augment_scale: 0.1

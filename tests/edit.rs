@@ -170,8 +170,8 @@ fn translating_a_part_moves_its_region_and_leaves_the_others() {
     // moved 0.15 sideways and 0.15 forward on its own. Legs are one to three cells thick here
     // and stay joined to the seat (the mixing network bends them rather than cut them off), so
     // a region is followed by its centroid (`PartMove::followed`: more than half the way, its
-    // size and the rest of the chair kept). The bundled model follows 13 of these 16 moves;
-    // two misses travel 0.063 and 0.071, the third keeps a quarter of its leg's size.
+    // size and the rest of the chair kept). The bundled model follows 15 of these 16 moves;
+    // the miss (chair 4, along z) drifts 0.10 sideways and keeps half its leg's size.
     let distance = 0.15;
     let mut moves = Vec::new();
     for i in 0..8 {

@@ -247,6 +247,18 @@ fn every_preset_loads_and_bad_configs_are_refused() {
         err.contains("share.yaml") && err.contains("occupancy_interior"),
         "{err}"
     );
+    let dis_share = tmp.path().join("dis-share.yaml");
+    let text = std::fs::read_to_string(dir.join("tiny.yaml"))
+        .unwrap()
+        .replace("dis_fraction:", "dis_interior: -0.25\n  dis_fraction:");
+    std::fs::write(&dis_share, text).unwrap();
+    let err = TrainConfig::from_yaml_file(&dis_share)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("dis-share.yaml") && err.contains("dis_interior -0.25"),
+        "{err}"
+    );
     for (setting, value) in [("move_fraction", "-0.5"), ("dis_fraction", "1.5")] {
         let path = tmp.path().join(format!("{setting}.yaml"));
         let text = std::fs::read_to_string(dir.join("tiny.yaml"))

@@ -103,6 +103,12 @@ pub struct LossConfig {
     /// doubles the cost of a step at 1.0).
     #[config(default = 1.0)]
     pub dis_fraction: f64,
+    /// Share of the disentanglement pass's points taken from the interior samples instead of
+    /// the occupancy points (inside when their most likely Gaussian is kept, outside when it
+    /// is dropped): a part decoded alone learns to fill its interior, which the full decode
+    /// does not pay for. `None` is 0 (the paper's pass; optional so that older configs load).
+    #[config(default = "None")]
+    pub dis_interior: Option<f64>,
     /// Part-move pass: a contiguous subset of parts (chosen as the disentanglement pass
     /// chooses) moved by a random shift of up to `+/- move_shift` per axis, the points their
     /// Gaussians explain carried with them, all parts decoded. It teaches the decoder that
@@ -130,6 +136,11 @@ impl LossConfig {
     /// The part-move pass's largest shift per axis, when the pass is on.
     pub fn part_move_shift(&self) -> Option<f64> {
         self.move_shift.filter(|&t| t > 0.0)
+    }
+
+    /// The share of the disentanglement pass's points taken from the interior samples.
+    pub fn dis_interior_share(&self) -> f64 {
+        self.dis_interior.unwrap_or(0.0)
     }
 
     /// The share of the occupancy points the part-move pass decodes.

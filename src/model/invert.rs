@@ -42,7 +42,7 @@ pub struct InversionConfig {
     #[config(default = 1e-2)]
     pub part_lr: f64,
     /// Peak learning rate of stage 3.
-    #[config(default = 3e-3)]
+    #[config(default = 1e-2)]
     pub code_lr: f64,
     /// Linear warm-up steps of each stage.
     #[config(default = 10)]

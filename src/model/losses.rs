@@ -171,9 +171,27 @@ pub fn losses(
     let disentangle = if c.disentangle {
         let keep = part_subsets(&moved, c, rng);
         // Points whose most likely Gaussian was dropped become outside. The points are random
-        // samples, so the first `dis_fraction` of them are a random subset.
+        // samples, so the first `dis_fraction` of them are a random subset (and so are the
+        // first interior samples).
         let all = points.dims()[1];
-        let (points, labels) = points_in(&points, &batch.labels, 0..share(all, c.dis_fraction));
+        let n = share(all, c.dis_fraction);
+        let inner =
+            ((n as f64 * c.dis_interior_share()).round() as usize).min(batch.interior.dims()[1]);
+        let (points, labels) = if inner == 0 {
+            points_in(&points, &batch.labels, 0..n)
+        } else {
+            let interior = sim.apply(batch.interior.clone().narrow(1, 0, inner));
+            let inside = Tensor::ones([b, inner], &device);
+            if inner == n {
+                (interior, inside)
+            } else {
+                let (points, labels) = points_in(&points, &batch.labels, 0..n - inner);
+                (
+                    Tensor::cat(vec![points, interior], 1),
+                    Tensor::cat(vec![labels, inside], 1),
+                )
+            }
+        };
         let owner_kept = per_point(&keep, &moved, &points);
         let labels = labels * owner_kept;
         let contextual = model.mix(parts.codes.clone(), &moved, Some(keep.clone()));
@@ -383,6 +401,72 @@ mod tests {
         );
         // A pass always decodes at least one point.
         assert_eq!(share(10, 0.01), 1);
+    }
+
+    #[test]
+    fn the_disentanglement_pass_decodes_its_interior_share_as_inside() {
+        // Every part kept and no augmentation: the pass decodes its points as the full decode
+        // does, so its loss is the BCE of the first occupancy points with their labels and
+        // then of the first interior points against "inside".
+        let device = Device::flex();
+        let config = crate::model::config::tiny_for_tests(None);
+        let model = Spaghetti::new(&config, &device);
+        let (b, n) = (2, 20);
+        let mut rng = SeededRng::new(9);
+        let mut uniform =
+            |len: usize| -> Vec<f32> { (0..len).map(|_| rng.range(-0.5, 0.5)).collect() };
+        let batch = Batch {
+            interior: Tensor::from_data(TensorData::new(uniform(b * n * 3), [b, n, 3]), &device),
+            points: Tensor::from_data(TensorData::new(uniform(b * n * 3), [b, n, 3]), &device),
+            labels: Tensor::from_data(
+                TensorData::new(
+                    uniform(b * n)
+                        .iter()
+                        .map(|&v| f32::from(v > 0.0))
+                        .collect::<Vec<_>>(),
+                    [b, n],
+                ),
+                &device,
+            ),
+        };
+        let z_a = Tensor::<2>::from_data(
+            TensorData::new(uniform(b * config.dim_z), [b, config.dim_z]),
+            &device,
+        );
+        let parts = model.decompose(z_a.clone());
+        let full_decode = |points: Tensor<3>, labels: Tensor<2>| {
+            let contextual = model.mix(parts.codes.clone(), &parts.gaussians, None);
+            bce_with_logits(model.occupancy(points, contextual, None), labels).into_scalar::<f32>()
+        };
+        for (share, occupancy) in [(0.0, n), (0.5, n / 2), (1.0, 0)] {
+            let c = LossConfig::new()
+                .with_dis_min_parts(config.parts)
+                .with_dis_max_parts(config.parts + 1)
+                .with_dis_fraction(1.0)
+                .with_dis_interior(Some(share))
+                .with_augment_scale(0.0)
+                .with_augment_translate(0.0);
+            let got = losses(&model, z_a.clone(), &batch, &c, &mut SeededRng::new(1))
+                .disentangle
+                .into_scalar::<f32>();
+            let inner = n - occupancy;
+            let inside = Tensor::ones([b, inner], &device);
+            let pieces = [
+                (occupancy, batch.points.clone(), batch.labels.clone()),
+                (inner, batch.interior.clone(), inside),
+            ];
+            let (points, labels): (Vec<_>, Vec<_>) = pieces
+                .into_iter()
+                .filter(|(len, _, _)| *len > 0)
+                .map(|(len, p, l)| (p.narrow(1, 0, len), l.narrow(1, 0, len)))
+                .unzip();
+            let (points, labels) = (Tensor::cat(points, 1), Tensor::cat(labels, 1));
+            let want = full_decode(points, labels);
+            assert!(
+                (got - want).abs() < 1e-4,
+                "share {share}: {got} against {want}"
+            );
+        }
     }
 
     #[test]

@@ -59,10 +59,15 @@ impl TrainConfig {
         if self.loss.dis_subsets == Some(DisentangleSubsets::MirrorPairs) && !self.model.symmetric {
             return Err("dis_subsets MirrorPairs needs a symmetric model".to_string());
         }
-        if let Some(f) = self.occupancy_interior
-            && !(0.0..=1.0).contains(&f)
-        {
-            return Err(format!("occupancy_interior {f} is not in [0, 1]"));
+        for (name, f) in [
+            ("occupancy_interior", self.occupancy_interior),
+            ("dis_interior", self.loss.dis_interior),
+        ] {
+            if let Some(f) = f
+                && !(0.0..=1.0).contains(&f)
+            {
+                return Err(format!("{name} {f} is not in [0, 1]"));
+            }
         }
         for (name, f) in [
             ("dis_fraction", self.loss.dis_fraction),
