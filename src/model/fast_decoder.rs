@@ -10,7 +10,7 @@
 //! layer norms, the sine encoding and the per-head softmax run fused over each row.
 
 use super::kernels::{
-    add_rows, dispatch_avx512, fast_sin, fast_softmax_in_place, join_columns, matmul,
+    add_rows, dispatch_simd, fast_sin, fast_softmax_in_place, join_columns, matmul,
     relu_in_place, row_statistics,
 };
 use super::layers::OccupancyDecoder;
@@ -278,10 +278,10 @@ impl FastDecoder {
         all
     }
 
-    dispatch_avx512! {
-        /// One block of rows ([`FastDecoder::forward_block_portable`], in its AVX-512 build
-        /// where the CPU has it; the GEMMs dispatch on their own).
-        fn forward_block / forward_block_avx512 => forward_block_portable(
+    dispatch_simd! {
+        /// One block of rows ([`FastDecoder::forward_block_portable`], in its AVX-512 or AVX2
+        /// build where the CPU has it; the GEMMs dispatch on their own).
+        fn forward_block / forward_block_avx512, forward_block_avx2 => forward_block_portable(
             &self,
             shape: &FoldedShape,
             points: &[[f32; 3]],

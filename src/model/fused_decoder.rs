@@ -14,7 +14,7 @@
 //! (`decoder_op`) concatenates the module's parameters in that order.
 
 use super::kernels::{
-    MatMut, MatRef, add_column_sums, add_rows, dispatch_avx512, fast_sin, gemm, join_columns,
+    MatMut, MatRef, add_column_sums, add_rows, dispatch_simd, fast_sin, gemm, join_columns,
     lane_sum, normalize, relu_gradient, relu_in_place, softmax_in_place,
 };
 use rayon::prelude::*;
@@ -473,10 +473,10 @@ fn encoding_arguments(
     z
 }
 
-dispatch_avx512! {
-    /// One task's forward pass ([`forward_chunk_portable`], in its AVX-512 build where the CPU
-    /// has it).
-    fn forward_chunk / forward_chunk_avx512 => forward_chunk_portable(
+dispatch_simd! {
+    /// One task's forward pass ([`forward_chunk_portable`], in its AVX-512 or AVX2 build where
+    /// the CPU has it).
+    fn forward_chunk / forward_chunk_avx512, forward_chunk_avx2 => forward_chunk_portable(
         layout: &DecoderLayout,
         off: &Offsets,
         inputs: &DecoderInputs,
@@ -688,11 +688,11 @@ pub fn backward(
     unfold(layout, &off, inputs, saved, acc)
 }
 
-dispatch_avx512! {
-    /// One task's backward pass ([`backward_chunk_portable`], in its AVX-512 build where the
-    /// CPU has it).
+dispatch_simd! {
+    /// One task's backward pass ([`backward_chunk_portable`], in its AVX-512 or AVX2 build
+    /// where the CPU has it).
     #[allow(clippy::too_many_arguments)]
-    fn backward_chunk / backward_chunk_avx512 => backward_chunk_portable(
+    fn backward_chunk / backward_chunk_avx512, backward_chunk_avx2 => backward_chunk_portable(
         layout: &DecoderLayout,
         off: &Offsets,
         inputs: &DecoderInputs,

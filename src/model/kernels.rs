@@ -2,21 +2,28 @@
 //! matrix product on top of the `gemm` crate, lane-parallel sums and a vectorisable sine.
 
 /// Defines `$name`, which runs `$portable` (an `#[inline(always)]` function) compiled for
-/// AVX-512F where the CPU has it (checked at run time) and as built otherwise. `$avx` names
-/// the AVX-512F clone. The element-wise loops of the clone run 16 lanes wide; the operations
-/// and their order stay the same (Rust never fuses or reorders float arithmetic), so both
-/// builds give the same bits, and a model trained on one reproduces on the other.
+/// AVX-512F or, failing that, AVX2 where the CPU has it (checked at run time) and as built
+/// otherwise (baseline x86-64: SSE2). `$avx512` and `$avx2` name the clones. Their
+/// element-wise loops run 16 and 8 lanes wide instead of 4; the operations and their order
+/// stay the same (Rust never fuses or reorders float arithmetic), so every build gives the
+/// same bits, and a model trained on one reproduces on the others.
 ///
 /// The `&self` form defines a method calling `self.$portable`.
-macro_rules! dispatch_avx512 {
-    ($(#[$attr:meta])* fn $name:ident / $avx:ident => $portable:ident
+macro_rules! dispatch_simd {
+    ($(#[$attr:meta])* fn $name:ident / $avx512:ident, $avx2:ident => $portable:ident
         ($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)?) => {
         $(#[$attr])*
         fn $name($($arg: $ty),*) $(-> $ret)? {
             #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the CPU runs AVX-512F, checked on the line above.
-                return unsafe { $avx($($arg),*) };
+            {
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU runs AVX-512F, checked on the line above.
+                    return unsafe { $avx512($($arg),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU runs AVX2, checked on the line above.
+                    return unsafe { $avx2($($arg),*) };
+                }
             }
             $portable($($arg),*)
         }
@@ -24,18 +31,31 @@ macro_rules! dispatch_avx512 {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx512f")]
         $(#[$attr])*
-        fn $avx($($arg: $ty),*) $(-> $ret)? {
+        fn $avx512($($arg: $ty),*) $(-> $ret)? {
+            $portable($($arg),*)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        $(#[$attr])*
+        fn $avx2($($arg: $ty),*) $(-> $ret)? {
             $portable($($arg),*)
         }
     };
-    ($(#[$attr:meta])* fn $name:ident / $avx:ident => $portable:ident
+    ($(#[$attr:meta])* fn $name:ident / $avx512:ident, $avx2:ident => $portable:ident
         (&self, $($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)?) => {
         $(#[$attr])*
         fn $name(&self, $($arg: $ty),*) $(-> $ret)? {
             #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the CPU runs AVX-512F, checked on the line above.
-                return unsafe { self.$avx($($arg),*) };
+            {
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU runs AVX-512F, checked on the line above.
+                    return unsafe { self.$avx512($($arg),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU runs AVX2, checked on the line above.
+                    return unsafe { self.$avx2($($arg),*) };
+                }
             }
             self.$portable($($arg),*)
         }
@@ -43,12 +63,19 @@ macro_rules! dispatch_avx512 {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx512f")]
         $(#[$attr])*
-        fn $avx(&self, $($arg: $ty),*) $(-> $ret)? {
+        fn $avx512(&self, $($arg: $ty),*) $(-> $ret)? {
+            self.$portable($($arg),*)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        $(#[$attr])*
+        fn $avx2(&self, $($arg: $ty),*) $(-> $ret)? {
             self.$portable($($arg),*)
         }
     };
 }
-pub(crate) use dispatch_avx512;
+pub(crate) use dispatch_simd;
 
 /// Epsilon of every layer norm (burn's default).
 pub const LAYER_NORM_EPSILON: f32 = 1e-5;
