@@ -10,8 +10,8 @@
 //! layer norms, the sine encoding and the per-head softmax run fused over each row.
 
 use super::kernels::{
-    add_rows, dispatch_simd, fast_sin, fast_softmax_in_place, join_columns, matmul,
-    relu_in_place, row_statistics,
+    add_rows, dispatch_simd, fast_sin, fast_softmax_in_place, join_columns, matmul, relu_in_place,
+    row_statistics,
 };
 use super::layers::OccupancyDecoder;
 use burn::module::Param;
