@@ -271,125 +271,126 @@ impl FastDecoder {
             attention: Vec::new(),
         };
         for block in points.chunks(BLOCK_ROWS) {
-            let pass = self.forward_block(shape, block, output);
+            let pass = forward_block(self, shape, block, output);
             all.logits.extend(pass.logits);
             all.attention.extend(pass.attention);
         }
         all
     }
+}
 
-    dispatch_simd! {
-        /// One block of rows ([`FastDecoder::forward_block_portable`], in its AVX-512 or AVX2
-        /// build where the CPU has it; the GEMMs dispatch on their own).
-        fn forward_block / forward_block_avx512, forward_block_avx2 => forward_block_portable(
-            &self,
-            shape: &FoldedShape,
-            points: &[[f32; 3]],
-            output: Output,
-        ) -> Pass
-    }
-
-    #[inline(always)]
-    fn forward_block_portable(
-        &self,
+dispatch_simd! {
+    /// One block of rows ([`forward_block_portable`], in its AVX-512 or AVX2 build where the
+    /// CPU has it; the GEMMs dispatch on their own).
+    fn forward_block / forward_block_avx512, forward_block_avx2 => forward_block_portable(
+        decoder: &FastDecoder,
         shape: &FoldedShape,
         points: &[[f32; 3]],
         output: Output,
-    ) -> Pass {
-        let n = points.len();
-        let d = self.d;
-        let m = shape.parts;
-        let gm = shape.groups * m;
-        let mut pe = vec![0.0f32; n * d];
-        let mut waves = Vec::new();
-        let flat: Vec<f32> = points.iter().flatten().copied().collect();
-        self.encoding.forward(&flat, n, &mut waves);
-        for (r, p) in points.iter().enumerate() {
-            let row = &mut pe[r * d..(r + 1) * d];
-            row[..3].copy_from_slice(p);
-            for (o, &w) in row[3..]
-                .iter_mut()
-                .zip(&waves[r * (d - 3)..(r + 1) * (d - 3)])
-            {
-                *o = fast_sin(self.frequency * w);
-            }
+    ) -> Pass
+}
+
+#[inline(always)]
+fn forward_block_portable(
+    decoder: &FastDecoder,
+    shape: &FoldedShape,
+    points: &[[f32; 3]],
+    output: Output,
+) -> Pass {
+    let n = points.len();
+    let d = decoder.d;
+    let m = shape.parts;
+    let gm = shape.groups * m;
+    let mut pe = vec![0.0f32; n * d];
+    let mut waves = Vec::new();
+    let flat: Vec<f32> = points.iter().flatten().copied().collect();
+    decoder.encoding.forward(&flat, n, &mut waves);
+    for (r, p) in points.iter().enumerate() {
+        let row = &mut pe[r * d..(r + 1) * d];
+        row[..3].copy_from_slice(p);
+        for (o, &w) in row[3..]
+            .iter_mut()
+            .zip(&waves[r * (d - 3)..(r + 1) * (d - 3)])
+        {
+            *o = fast_sin(decoder.frequency * w);
         }
-        let mut x = pe.clone();
-        let (mut t, mut s, mut h) = (Vec::new(), vec![0.0f32; n * gm], Vec::new());
-        let attention = output != Output::Logit;
-        let mut totals = if attention {
-            vec![0.0f32; n * m]
-        } else {
-            Vec::new()
-        };
-        let last_layer = self.blocks.len() - 1;
-        for (l, (block, folded)) in self.blocks.iter().zip(&shape.layers).enumerate() {
-            block.norm_attn.forward(&x, &mut t);
-            matmul(&mut s, &t, &folded.scores, n, d, gm, false);
-            for (r, row) in s.chunks_exact_mut(gm).enumerate() {
-                for (g, group) in row.chunks_exact_mut(m).enumerate() {
-                    fast_softmax_in_place(group);
-                    if attention {
-                        let w = shape.group_weight[g];
-                        for (a, &v) in totals[r * m..(r + 1) * m].iter_mut().zip(group.iter()) {
-                            *a += w * v;
-                        }
+    }
+    let mut x = pe.clone();
+    let (mut t, mut s, mut h) = (Vec::new(), vec![0.0f32; n * gm], Vec::new());
+    let attention = output != Output::Logit;
+    let mut totals = if attention {
+        vec![0.0f32; n * m]
+    } else {
+        Vec::new()
+    };
+    let last_layer = decoder.blocks.len() - 1;
+    for (l, (block, folded)) in decoder.blocks.iter().zip(&shape.layers).enumerate() {
+        block.norm_attn.forward(&x, &mut t);
+        matmul(&mut s, &t, &folded.scores, n, d, gm, false);
+        for (r, row) in s.chunks_exact_mut(gm).enumerate() {
+            for (g, group) in row.chunks_exact_mut(m).enumerate() {
+                fast_softmax_in_place(group);
+                if attention {
+                    let w = shape.group_weight[g];
+                    for (a, &v) in totals[r * m..(r + 1) * m].iter_mut().zip(group.iter()) {
+                        *a += w * v;
                     }
                 }
             }
-            if output == Output::Attention && l == last_layer {
-                return Pass {
-                    logits: Vec::new(),
-                    attention: totals,
-                };
-            }
-            if let Some(bias) = &block.out.bias {
-                add_rows(&mut x, bias);
-            }
-            matmul(&mut x, &s, &folded.values, n, gm, d, true);
-            block.norm_ffn.forward(&x, &mut t);
-            block.ffn_in.forward(&t, n, &mut h);
-            relu_in_place(&mut h);
-            if let Some(bias) = &block.ffn_out.bias {
-                add_rows(&mut x, bias);
-            }
-            matmul(
-                &mut x,
-                &h,
-                &block.ffn_out.weight,
-                n,
-                block.ffn_out.input,
-                d,
-                true,
-            );
         }
-        let mut input = vec![0.0f32; n * 2 * d];
-        for r in 0..n {
-            input[r * 2 * d..r * 2 * d + d].copy_from_slice(&pe[r * d..(r + 1) * d]);
-            input[r * 2 * d + d..(r + 1) * 2 * d].copy_from_slice(&x[r * d..(r + 1) * d]);
+        if output == Output::Attention && l == last_layer {
+            return Pass {
+                logits: Vec::new(),
+                attention: totals,
+            };
         }
-        let mut current = input.clone();
-        let mut next = Vec::new();
-        let last = self.head.len() - 1;
-        for (i, layer) in self.head.iter().enumerate() {
-            if self.head_skip == Some(i) {
-                current = join_columns(&current, &input, n);
-            }
-            layer.forward(&current, n, &mut next);
-            if i < last {
-                relu_in_place(&mut next);
-            }
-            std::mem::swap(&mut current, &mut next);
+        if let Some(bias) = &block.out.bias {
+            add_rows(&mut x, bias);
         }
-        Pass {
-            logits: current,
-            attention: totals,
+        matmul(&mut x, &s, &folded.values, n, gm, d, true);
+        block.norm_ffn.forward(&x, &mut t);
+        block.ffn_in.forward(&t, n, &mut h);
+        relu_in_place(&mut h);
+        if let Some(bias) = &block.ffn_out.bias {
+            add_rows(&mut x, bias);
         }
+        matmul(
+            &mut x,
+            &h,
+            &block.ffn_out.weight,
+            n,
+            block.ffn_out.input,
+            d,
+            true,
+        );
+    }
+    let mut input = vec![0.0f32; n * 2 * d];
+    for r in 0..n {
+        input[r * 2 * d..r * 2 * d + d].copy_from_slice(&pe[r * d..(r + 1) * d]);
+        input[r * 2 * d + d..(r + 1) * 2 * d].copy_from_slice(&x[r * d..(r + 1) * d]);
+    }
+    let mut current = input.clone();
+    let mut next = Vec::new();
+    let last = decoder.head.len() - 1;
+    for (i, layer) in decoder.head.iter().enumerate() {
+        if decoder.head_skip == Some(i) {
+            current = join_columns(&current, &input, n);
+        }
+        layer.forward(&current, n, &mut next);
+        if i < last {
+            relu_in_place(&mut next);
+        }
+        std::mem::swap(&mut current, &mut next);
+    }
+    Pass {
+        logits: current,
+        attention: totals,
     }
 }
 
 #[cfg(test)]
 mod tests {
+    use super::Output;
     use crate::model::config::tiny_for_tests as config;
     use crate::model::layers::{BlendSource, OccupancyDecoder};
     use burn::tensor::{Device, Distribution, Tensor};
@@ -455,9 +456,18 @@ mod tests {
                 fast.forward_with_attention(&folded, &p),
                 (out_logits.clone(), out_attention)
             );
-            // The portable build gives the same bits as the one this CPU dispatched to.
-            let portable = fast.forward_block_portable(&folded, &p[..256], super::Output::Logit);
-            assert_eq!(portable.logits, out_logits[..256]);
+            // The portable and AVX2 builds give the same bits as the one this CPU dispatched
+            // to (AVX-512 where it has it).
+            let (block, dispatched) = (&p[..256], &out_logits[..256]);
+            let portable = super::forward_block_portable(&fast, &folded, block, Output::Logit);
+            assert_eq!(portable.logits, dispatched);
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU runs AVX2, checked on the line above.
+                let avx2 =
+                    unsafe { super::forward_block_avx2(&fast, &folded, block, Output::Logit) };
+                assert_eq!(avx2.logits, dispatched);
+            }
         }
     }
 }

@@ -1050,7 +1050,7 @@ mod tests {
     );
 
     #[test]
-    fn the_portable_build_gives_the_same_bits_as_the_dispatched_one() {
+    fn every_build_gives_the_same_bits_as_the_dispatched_one() {
         let layout = DecoderLayout {
             d: 16,
             dim_h: 8,
@@ -1082,7 +1082,13 @@ mod tests {
             params: Some(vec![0.0; off.total]),
             folded: vec![0.0; folded],
         };
-        let (mut dispatched, mut portable) = (zero(), zero());
+        // The AVX2 clones, called directly where the CPU has AVX2 (the dispatcher prefers
+        // AVX-512 where it has that too).
+        #[cfg(target_arch = "x86_64")]
+        let avx2 = std::arch::is_x86_feature_detected!("avx2");
+        #[cfg(not(target_arch = "x86_64"))]
+        let avx2 = false;
+        let (mut dispatched, mut portable, mut avx2_built) = (zero(), zero(), zero());
         for (task, chunk) in saved.tasks.iter().zip(&saved.chunks) {
             let fold = &saved.folds[task.shape];
             let (a, _) = forward_chunk(&layout, &off, &inputs, fold, *task, false);
@@ -1094,10 +1100,26 @@ mod tests {
             ] {
                 build(&layout, &off, &inputs, &saved, *task, chunk, &dlogits, acc);
             }
+            #[cfg(target_arch = "x86_64")]
+            if avx2 {
+                // SAFETY: the CPU runs AVX2, checked where `avx2` is set.
+                let (c, _) =
+                    unsafe { forward_chunk_avx2(&layout, &off, &inputs, fold, *task, false) };
+                assert_eq!(a, c);
+                let acc = &mut avx2_built;
+                // SAFETY: as above.
+                unsafe {
+                    backward_chunk_avx2(&layout, &off, &inputs, &saved, *task, chunk, &dlogits, acc)
+                };
+            }
         }
         assert!(logits.iter().all(|v| v.is_finite()));
         assert_eq!(dispatched.params, portable.params);
         assert_eq!(dispatched.folded, portable.folded);
+        if avx2 {
+            assert_eq!(avx2_built.params, portable.params);
+            assert_eq!(avx2_built.folded, portable.folded);
+        }
         assert!(dispatched.folded.iter().any(|&g| g != 0.0));
     }
 

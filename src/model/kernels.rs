@@ -7,8 +7,6 @@
 /// element-wise loops run 16 and 8 lanes wide instead of 4; the operations and their order
 /// stay the same (Rust never fuses or reorders float arithmetic), so every build gives the
 /// same bits, and a model trained on one reproduces on the others.
-///
-/// The `&self` form defines a method calling `self.$portable`.
 macro_rules! dispatch_simd {
     ($(#[$attr:meta])* fn $name:ident / $avx512:ident, $avx2:ident => $portable:ident
         ($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)?) => {
@@ -40,38 +38,6 @@ macro_rules! dispatch_simd {
         $(#[$attr])*
         fn $avx2($($arg: $ty),*) $(-> $ret)? {
             $portable($($arg),*)
-        }
-    };
-    ($(#[$attr:meta])* fn $name:ident / $avx512:ident, $avx2:ident => $portable:ident
-        (&self, $($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)?) => {
-        $(#[$attr])*
-        fn $name(&self, $($arg: $ty),*) $(-> $ret)? {
-            #[cfg(target_arch = "x86_64")]
-            {
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU runs AVX-512F, checked on the line above.
-                    return unsafe { self.$avx512($($arg),*) };
-                }
-                if std::arch::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU runs AVX2, checked on the line above.
-                    return unsafe { self.$avx2($($arg),*) };
-                }
-            }
-            self.$portable($($arg),*)
-        }
-
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx512f")]
-        $(#[$attr])*
-        fn $avx512(&self, $($arg: $ty),*) $(-> $ret)? {
-            self.$portable($($arg),*)
-        }
-
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx2")]
-        $(#[$attr])*
-        fn $avx2(&self, $($arg: $ty),*) $(-> $ret)? {
-            self.$portable($($arg),*)
         }
     };
 }
