@@ -8,7 +8,8 @@
 //! optionally dilated by a margin, are split in eight for the next level. At the target
 //! resolution the crossing cells go to the sparse marching cubes, so the mesh is identical to
 //! dense marching cubes at the same resolution whenever every piece of surface is seen by a
-//! split or crossing cell; a piece far from any sample within the band can be missed.
+//! split or crossing cell; a piece far from any sample within the band can be missed. The
+//! grid's outer samples count as outside, so the mesh is closed even where the shape is not.
 
 use super::marching_cubes::{GridSpec, VertexSources, extract_anchored_cells};
 use super::mesh::TriMesh;
@@ -280,7 +281,12 @@ impl<F: FnMut(&[[f32; 3]]) -> (Vec<f32>, Vec<u16>)> Samples<F> {
             "one label per point, or none when unlabelled"
         );
         self.queries += missing.len();
+        let last = self.grid.dims.map(|d| d - 1);
         for (i, (p, v)) in missing.into_iter().zip(values).enumerate() {
+            // The grid's outer samples count as outside (the level itself is outside), so a
+            // surface that reaches the bounds is closed there, cut flat by the box.
+            let on_bounds = (0..3).any(|a| p[a] == 0 || p[a] == last[a]);
+            let v = if on_bounds { v.min(self.level) } else { v };
             self.store.set(p, v, labels.get(i).copied());
         }
     }
@@ -360,7 +366,9 @@ impl<F: FnMut(&[[f32; 3]]) -> (Vec<f32>, Vec<u16>)> Samples<F> {
 }
 
 /// Extracts the surface `value = level` of a function evaluated in batches by `eval` (one value
-/// per point, in order). Faces are oriented outward, as [`extract_cells`].
+/// per point, in order). Faces are oriented outward, as [`extract_cells`]. The mesh is always
+/// closed: samples on the grid's outer faces count as outside, so a shape reaching past
+/// `[-half, half]^3` is cut flat at the box (its vertices there lie on the box faces).
 pub fn extract_coarse_to_fine(
     options: &RefineOptions,
     mut eval: impl FnMut(&[[f32; 3]]) -> Vec<f32>,
@@ -802,5 +810,33 @@ mod tests {
         let ((mesh, stats), dense) = both(&options);
         assert_eq!(stats.queries, stats.dense_queries);
         assert_eq!(mesh, dense);
+    }
+
+    #[test]
+    fn a_shape_reaching_past_the_grid_is_closed_flat_at_its_bounds() {
+        // A bar along x through the whole box, and the sphere of `shape` beside it.
+        let bar = |p: [f32; 3]| 0.3 - p[1].abs().max(p[2].abs());
+        let options = RefineOptions {
+            coarse: 16,
+            resolution: 64,
+            ..RefineOptions::default()
+        };
+        let (mesh, _) = extract_coarse_to_fine(&options, |pts| {
+            pts.iter().map(|&p| bar(p).max(shape(p))).collect()
+        })
+        .unwrap();
+        assert!(mesh.is_watertight());
+        let (low, high) = mesh.bounds().unwrap();
+        let on_box = |c: f32| (c.abs() - 1.0).abs() < 1e-6;
+        assert!(
+            on_box(low[0]) && on_box(high[0]),
+            "cut at the x faces: {low:?} {high:?}"
+        );
+        assert!(low.iter().chain(&high).all(|c| c.abs() < 1.0 + 1e-6));
+        // The bar's 2 x 0.6 x 0.6 = 0.72 (less a little where the cells cut its edges), plus
+        // at most the sphere's.
+        let volume = mesh.signed_volume();
+        let sphere = 4.0 / 3.0 * std::f64::consts::PI * 0.125;
+        assert!(volume > 0.70 && volume < 0.72 + sphere, "volume {volume}");
     }
 }
