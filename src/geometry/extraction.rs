@@ -778,8 +778,13 @@ mod tests {
     #[test]
     fn a_thin_steep_plate_between_16_cubed_samples_is_found_from_the_default_grid() {
         // Half-thickness 0.02 midway between two 16^3 sample planes (y = 0 and 0.125), with a
-        // logit slope of 50: every 16^3 sample is below -2, outside the default band.
-        let plate = |p: [f32; 3]| 50.0 * (0.02 - (p[1] - 0.0625).abs());
+        // logit slope of 50: every 16^3 sample is below -2, outside the default band. It ends
+        // at |x|, |z| = 0.8, inside the grid, as dense marching cubes needs to be closed.
+        let plate = |p: [f32; 3]| {
+            50.0 * (0.02 - (p[1] - 0.0625).abs())
+                .min(0.8 - p[0].abs())
+                .min(0.8 - p[2].abs())
+        };
         let run = |coarse: u32| {
             let options = RefineOptions {
                 coarse,
