@@ -9,6 +9,7 @@
 pub mod checkpoint;
 pub mod data;
 pub mod edit;
+pub mod eval;
 pub mod geometry;
 pub mod jobs;
 pub mod mesh_io;

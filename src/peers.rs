@@ -1,9 +1,9 @@
-//! Side-by-side runs with peer implementations (libigl, scikit-image) for benchmarks and
-//! comparison tests. The peers live in a Python venv that `tools/setup-peers` creates; their
-//! scripts are under `benches/peers/`. Data crosses as raw little-endian arrays in a temporary
+//! Side-by-side runs with peer implementations (libigl, scikit-image, SciPy, trimesh) for
+//! benchmarks and comparison tests. The peers live in a Python venv that `tools/setup-peers`
+//! creates; their scripts are under `benches/peers/`. Data crosses as raw little-endian arrays in a temporary
 //! folder and results come back as one JSON line.
 
-use crate::geometry::{GridSpec, TriMesh, marching_cubes};
+use crate::geometry::{GridSpec, OrientedPoints, TriMesh, marching_cubes};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -166,6 +166,70 @@ pub fn igl_winding_numbers(
         .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
         .collect();
     Ok((v["seconds"].as_f64().unwrap_or(f64::NAN), values))
+}
+
+/// What SciPy and trimesh computed for one comparison (`surface_distance.py`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PeerDistances {
+    /// Chamfer distance (both ways' mean squared nearest distance, summed).
+    pub chamfer: f64,
+    /// Distance within which 90% of the result's points lie of the reference.
+    pub accuracy: f64,
+    /// Per threshold: threshold, precision, recall, F-score.
+    pub f_scores: Vec<[f64; 4]>,
+    /// Mean absolute cosine with the nearest neighbour's normal, both ways.
+    pub normal_consistency: f64,
+    /// Mean matched distance under `linear_sum_assignment`.
+    pub emd: f64,
+    /// Pieces of the mesh (connected by shared vertices), by trimesh.
+    pub pieces: usize,
+    /// Whether trimesh finds the mesh watertight with consistent windings.
+    pub closed: bool,
+    /// Seconds of SciPy's distance computations (trees, queries, assignment).
+    pub seconds: f64,
+}
+
+/// SciPy's k-d tree and assignment and trimesh's mesh checks on our point sets and mesh.
+pub fn scipy_surface_distances(
+    result: &OrientedPoints,
+    reference: &OrientedPoints,
+    emd: (&[[f32; 3]], &[[f32; 3]]),
+    mesh: &TriMesh,
+    thresholds: &[f64],
+) -> Result<PeerDistances, PeerError> {
+    let dir = tempfile_dir()?;
+    write_raw(&dir.join("result.f32"), &result.points)?;
+    write_raw(&dir.join("reference.f32"), &reference.points)?;
+    write_raw(&dir.join("result_normals.f32"), &result.normals)?;
+    write_raw(&dir.join("reference_normals.f32"), &reference.normals)?;
+    write_raw(&dir.join("emd_a.f32"), emd.0)?;
+    write_raw(&dir.join("emd_b.f32"), emd.1)?;
+    write_raw(&dir.join("mesh_vertices.f32"), &mesh.positions)?;
+    write_raw(&dir.join("mesh_faces.u32"), &mesh.faces)?;
+    let mut args = vec![dir.display().to_string()];
+    args.extend(thresholds.iter().map(|t| t.to_string()));
+    let v = run_peer("surface_distance.py", &args);
+    let _ = std::fs::remove_dir_all(&dir);
+    let v = v?;
+    let num = |x: &serde_json::Value| x.as_f64().unwrap_or(f64::NAN);
+    let f_scores = v["f_scores"]
+        .as_array()
+        .map(|rows| {
+            rows.iter()
+                .map(|r| [0, 1, 2, 3].map(|k| num(&r[k])))
+                .collect()
+        })
+        .unwrap_or_default();
+    Ok(PeerDistances {
+        chamfer: num(&v["chamfer"]),
+        accuracy: num(&v["accuracy"]),
+        f_scores,
+        normal_consistency: num(&v["normal_consistency"]),
+        emd: num(&v["emd"]),
+        pieces: v["pieces"].as_u64().unwrap_or(0) as usize,
+        closed: v["closed"].as_bool().unwrap_or(false),
+        seconds: num(&v["seconds"]),
+    })
 }
 
 /// A fresh, uniquely named folder under the system temp dir.

@@ -49,22 +49,14 @@ fn synth(category: &str, count: u32, seed: u32, out: &str) -> String {
     ])
 }
 
+/// The small sample counts these tests prepare with.
+const SMALL_COUNTS: [&str; 6] = ["--interior", "2000", "--uniform", "4000", "--near", "4000"];
+
 /// `data prepare` with the small sample counts these tests use.
 fn prepare(input: &str, out: &str) -> String {
-    ok(&[
-        "data",
-        "prepare",
-        "--in",
-        input,
-        "--out",
-        out,
-        "--interior",
-        "2000",
-        "--uniform",
-        "4000",
-        "--near",
-        "4000",
-    ])
+    let mut args = vec!["data", "prepare", "--in", input, "--out", out];
+    args.extend(SMALL_COUNTS);
+    ok(&args)
 }
 
 #[test]
@@ -202,7 +194,7 @@ fn prepare_agrees_with_exact_occupancy_resumes_and_skips_broken_meshes() {
     assert_eq!(report.lines().count(), 1 + 13);
     let broken = report
         .lines()
-        .find(|l| l.starts_with("broken.obj"))
+        .find(|l| l.starts_with("broken\tbroken.obj\t"))
         .unwrap();
     assert!(
         broken.contains("failed") && broken.contains(":5:"),
@@ -591,5 +583,324 @@ fn generate_invert_and_edit_write_meshes_and_previews() {
     fails(
         &["invert", &d("broken.obj"), "--out", &d("bad")],
         "broken.obj",
+    );
+}
+
+/// Chairs 9000.. of data set 7, which the bundled model (trained on 0..256) has not seen.
+fn unseen_chairs(count: u32, out: &str) {
+    let count = count.to_string();
+    ok(&[
+        "data",
+        "synth",
+        "--category",
+        "chair",
+        "--seed",
+        "7",
+        "--first",
+        "9000",
+        "--count",
+        &count,
+        "--out",
+        out,
+        "--sheet",
+        "0",
+    ]);
+}
+
+/// The `--json` summary of `data prepare` with the small sample counts.
+fn prepare_json(input: &str, out: &str, extra: &[&str]) -> serde_json::Value {
+    let mut args = vec!["data", "prepare", "--in", input, "--out", out, "--json"];
+    args.extend(SMALL_COUNTS);
+    args.extend(extra);
+    serde_json::from_str(&ok(&args)).expect("prepare --json prints JSON")
+}
+
+#[test]
+fn every_kind_of_damage_prepares_to_the_exact_occupancy() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |s: &str| dir.path().join(s).to_str().unwrap().to_string();
+    synth("chair", 3, 7, &d("chairs"));
+    let stdout = ok(&[
+        "data",
+        "degrade",
+        "--in",
+        &d("chairs"),
+        "--out",
+        &d("broken"),
+    ]);
+    assert!(stdout.contains("3 shapes x 10 kinds"), "{stdout}");
+    let summary = prepare_json(&d("broken"), &d("samples"), &["--up", "z"]);
+    assert_eq!(summary["prepared"], 30, "{summary}");
+    let per_kind = summary["exact_agreement_per_folder"].as_object().unwrap();
+    assert_eq!(per_kind.len(), 10, "{per_kind:?}");
+    for (kind, agreement) in per_kind {
+        let a = agreement.as_f64().unwrap();
+        assert!(a >= 0.99, "{kind}: {a}");
+    }
+    // Each shape says which path it took: holes always need repair; a closed file needs
+    // none (some files weld where two primitives share a corner, and are repaired too).
+    let shapes = summary["shapes"].as_array().unwrap();
+    let paths = |kind: &str| -> Vec<String> {
+        shapes
+            .iter()
+            .filter(|s| s["shape"].as_str().unwrap().starts_with(kind))
+            .map(|s| s["path"].as_str().unwrap().to_string())
+            .collect()
+    };
+    assert!(paths("units-").iter().any(|p| p == "closed"), "{summary}");
+    assert!(paths("holes-").iter().all(|p| p == "repaired"), "{summary}");
+    // The files are z-up: with --up z the chairs stand (height along y, the turn recorded),
+    // without it they lie on their backs. Labels match the truth either way.
+    let extent = |path: std::path::PathBuf, axis: usize| {
+        let s = ShapeSamples::read(&path).unwrap();
+        let (lo, hi) = s.interior.iter().fold((f32::MAX, f32::MIN), |(lo, hi), p| {
+            (lo.min(p[axis]), hi.max(p[axis]))
+        });
+        (hi - lo, s.header.orientation)
+    };
+    let standing = dir.path().join("samples/units-chair_00000.spgs");
+    let (height, orientation) = extent(standing.clone(), 1);
+    assert_eq!(
+        orientation,
+        [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
+    );
+    assert!(height > extent(standing, 2).0);
+    let tilted = prepare_json(&d("broken/units"), &d("tilted"), &[]);
+    assert!(
+        tilted["exact_agreement"].as_f64().unwrap() > 0.99,
+        "{tilted}"
+    );
+    let lying = dir.path().join("tilted/chair_00000.spgs");
+    assert!(extent(lying.clone(), 1).0 < extent(lying, 2).0);
+}
+
+#[test]
+fn nested_catalogs_give_one_named_shape_per_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |s: &str| dir.path().join(s);
+    // A ShapeNet-style layout: CATEGORY/ID/models/model_normalized.obj. The second model is a
+    // scene of two loose objects (a chair and a separate cushion): one shape.
+    let chair = spaghetti::data::synth::ProceduralShape::generate(
+        spaghetti::data::synth::Category::Chair,
+        7,
+        1,
+    )
+    .mesh();
+    let mut with_cushion = chair.clone();
+    let mut cushion = chair.clone();
+    for p in &mut cushion.positions {
+        *p = [p[0] * 0.3, p[1] * 0.05 + 0.1, p[2] * 0.3];
+    }
+    with_cushion.append(&cushion);
+    for (id, mesh) in [("1a2b", &chair), ("3c4d", &with_cushion)] {
+        let folder = d(&format!("catalog/03001627/{id}/models"));
+        std::fs::create_dir_all(&folder).unwrap();
+        spaghetti::mesh_io::write_mesh(&folder.join("model_normalized.obj"), mesh).unwrap();
+    }
+    let catalog = d("catalog");
+    let summary = prepare_json(
+        catalog.to_str().unwrap(),
+        d("samples").to_str().unwrap(),
+        &[],
+    );
+    assert_eq!(summary["prepared"], 2, "{summary}");
+    for id in ["1a2b", "3c4d"] {
+        let s = ShapeSamples::read(&d(&format!("samples/{id}.spgs"))).unwrap();
+        assert!(
+            s.header.inside_fraction > 0.005,
+            "{id}: {}",
+            s.header.inside_fraction
+        );
+    }
+    // Two files that would be one shape are refused, naming both.
+    let twin = d("catalog/other/1a2b/models");
+    std::fs::create_dir_all(&twin).unwrap();
+    spaghetti::mesh_io::write_mesh(&twin.join("model_normalized.obj"), &chair).unwrap();
+    fails(
+        &[
+            "data",
+            "prepare",
+            "--in",
+            catalog.to_str().unwrap(),
+            "--out",
+            d("again").to_str().unwrap(),
+        ],
+        "would both be shape '1a2b'",
+    );
+}
+
+#[test]
+fn eval_inversion_reports_the_papers_measures_and_rereads_its_part_sets() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |s: &str| dir.path().join(s).to_str().unwrap().to_string();
+    unseen_chairs(2, &d("unseen"));
+    std::fs::copy(
+        "tests/corpus/face_out_of_range.obj",
+        dir.path().join("unseen/broken.obj"),
+    )
+    .unwrap();
+    let small = [
+        "--resolution",
+        "64",
+        "--surface-points",
+        "3000",
+        "--emd-points",
+        "128",
+    ];
+    let (unseen, eval_dir, again_dir) = (d("unseen"), d("eval"), d("again"));
+    let mut args = vec![
+        "eval",
+        "inversion",
+        "--meshes",
+        &unseen,
+        "--out",
+        &eval_dir,
+        "--json",
+    ];
+    args.extend(small);
+    let report: serde_json::Value = serde_json::from_str(&ok(&args)).unwrap();
+    let shapes = report["shapes"].as_array().unwrap();
+    assert_eq!(shapes.len(), 2, "{report}");
+    assert_eq!(report["failed"].as_array().unwrap().len(), 1);
+    for s in shapes {
+        let cd = s["chamfer_x1e3"].as_f64().unwrap();
+        let floor = s["chamfer_floor_x1e3"].as_f64().unwrap();
+        assert!(cd > floor && cd < 20.0, "{s}");
+        assert!(s["emd_x1e3"].as_f64().unwrap() > 0.0);
+        let f = s["f_scores"].as_array().unwrap();
+        assert!(
+            f.iter().all(|f| (0.0..=1.0).contains(&f.as_f64().unwrap())),
+            "{s}"
+        );
+        assert!(s["iou"].as_f64().unwrap() > 0.3, "{s}");
+        assert!(s["pieces"].as_u64().unwrap() >= 1);
+    }
+    let csv = std::fs::read_to_string(dir.path().join("eval/inversion.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 3);
+    assert!(is_png(&dir.path().join("eval/inversion.png")));
+    // The same part sets measured again give the same figures.
+    let (first, second) = (d("unseen/chair_09000.ply"), d("unseen/chair_09001.ply"));
+    let mut args = vec![
+        "eval",
+        "inversion",
+        "--meshes",
+        &first,
+        &second,
+        "--part-sets",
+        &eval_dir,
+        "--out",
+        &again_dir,
+        "--json",
+    ];
+    args.extend(small);
+    let again: serde_json::Value = serde_json::from_str(&ok(&args)).unwrap();
+    assert_eq!(again["from_part_sets"], true);
+    for (a, b) in shapes.iter().zip(again["shapes"].as_array().unwrap()) {
+        assert_eq!(a["chamfer_x1e3"], b["chamfer_x1e3"]);
+        assert_eq!(a["iou"], b["iou"]);
+    }
+    fails(
+        &[
+            "eval",
+            "inversion",
+            "--meshes",
+            &d("nothing-here/*.obj"),
+            "--out",
+            &d("x"),
+        ],
+        "no such file, folder or matching mesh",
+    );
+}
+
+#[test]
+fn eval_generation_reports_set_measures_in_range() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |s: &str| dir.path().join(s).to_str().unwrap().to_string();
+    unseen_chairs(4, &d("reference"));
+    let report: serde_json::Value = serde_json::from_str(&ok(&[
+        "eval",
+        "generation",
+        "--reference",
+        &d("reference"),
+        "--count",
+        "4",
+        "--points",
+        "512",
+        "--emd-points",
+        "64",
+        "--resolution",
+        "32",
+        "--json",
+    ]))
+    .unwrap();
+    assert_eq!(
+        report["references"].as_array().unwrap().len(),
+        4,
+        "{report}"
+    );
+    for measures in [&report["cd"], &report["emd"]] {
+        for key in ["cov", "nna"] {
+            let x = measures[key].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&x), "{key} {x}");
+        }
+        assert!(measures["mmd"].as_f64().unwrap() > 0.0);
+    }
+    assert!(report["jsd_x1e2"].as_f64().unwrap() >= 0.0);
+    fails(
+        &[
+            "eval",
+            "generation",
+            "--reference",
+            &d("reference"),
+            "--count",
+            "1",
+        ],
+        "count: at least 2",
+    );
+}
+
+#[test]
+fn eval_edits_measures_the_battery_and_part_consistency() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |s: &str| dir.path().join(s).to_str().unwrap().to_string();
+    // The bundled model's first training shapes: chairs 0..4 of data set 7.
+    synth("chair", 4, 7, &d("chairs"));
+    prepare(&d("chairs"), &d("samples"));
+    let report: serde_json::Value = serde_json::from_str(&ok(&[
+        "eval",
+        "edits",
+        "--data",
+        &d("samples"),
+        "--shapes",
+        "4",
+        "--resolution",
+        "32",
+        "--json",
+    ]))
+    .unwrap();
+    let edits: Vec<&str> = report["summary"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["edit"].as_str().unwrap())
+        .collect();
+    for edit in ["swap legs", "stretch legs", "interpolate 0.5", "generate"] {
+        assert!(edits.contains(&edit), "{edit} missing from {edits:?}");
+    }
+    for s in report["shapes"].as_array().unwrap() {
+        assert!(s["pieces"].as_u64().unwrap() >= 1, "{s}");
+        assert!(s["symmetry_x1e3"].as_f64().unwrap() >= 0.0, "{s}");
+        if s["edit"] == "swap legs" {
+            assert!(s["seg_x1e2"].as_f64().unwrap() >= 0.0, "{s}");
+            assert!(s["area_error_percent"].as_f64().unwrap() < 100.0, "{s}");
+        }
+    }
+    let consistency = &report["consistency"];
+    assert_eq!(consistency["per_index"].as_array().unwrap().len(), 16);
+    let mean = consistency["mean"].as_f64().unwrap();
+    assert!(mean > 0.25 && mean <= 1.0, "{consistency}");
+    fails(
+        &["eval", "edits", "--data", &d("nowhere"), "--shapes", "2"],
+        "data: ",
     );
 }

@@ -15,7 +15,7 @@ use std::path::Path;
 
 fn tiny_samples(count: u64) -> Vec<ShapeSamples> {
     let dir = tempfile::tempdir().unwrap();
-    write_dataset(Category::Chair, count, 3, dir.path(), 0).unwrap();
+    write_dataset(Category::Chair, 0, count, 3, dir.path(), 0).unwrap();
     let options = PrepareOptions {
         interior: 2000,
         uniform: 3000,

@@ -27,6 +27,19 @@ pub enum BenchCommand {
     Network(super::bench_network::NetworkArgs),
     /// The job system's cost: mesh exports direct, as jobs one at a time, and concurrently.
     Jobs(super::bench_jobs::JobsArgs),
+    /// Shape distances (Chamfer, accuracy, F-score, normal consistency, EMD) against SciPy's
+    /// k-d tree and `linear_sum_assignment` on the same points: agreement and speed.
+    Metrics {
+        /// Surface points per shape (the paper's 30,000).
+        #[arg(long, default_value_t = 30_000)]
+        points: usize,
+        /// Points per shape for the earth mover's distance (the paper's 1,024).
+        #[arg(long, default_value_t = 1024)]
+        emd_points: usize,
+        /// Repeats of ours; the best time counts.
+        #[arg(long, default_value_t = 3)]
+        repeats: u32,
+    },
     /// Marching cubes against scikit-image's `marching_cubes`.
     Mcubes {
         /// Grid resolutions to run.
@@ -129,6 +142,11 @@ pub fn run(command: BenchCommand) -> Result<()> {
                 100.0 * label_agree
             );
         }
+        BenchCommand::Metrics {
+            points,
+            emd_points,
+            repeats,
+        } => metrics(points, emd_points, repeats)?,
         BenchCommand::Extract(a) => super::bench_extract::run(a)?,
         BenchCommand::Invert(a) => super::bench_invert::run(a)?,
         BenchCommand::Network(a) => super::bench_network::run(a)?,
@@ -158,5 +176,67 @@ pub fn run(command: BenchCommand) -> Result<()> {
             }
         }
     }
+    Ok(())
+}
+
+fn metrics(points: usize, emd_points: usize, repeats: u32) -> Result<()> {
+    use spaghetti::geometry::{OrientedPoints, earth_movers, surface_distances};
+    anyhow::ensure!(
+        emd_points <= points && emd_points > 0,
+        "--emd-points: between 1 and --points"
+    );
+    let reference = peers::bumpy_sphere_mesh(104);
+    let mut result = reference.clone();
+    for p in &mut result.positions {
+        *p = [p[0] * 1.03 + 0.005, p[1], p[2] - 0.01];
+    }
+    let a = OrientedPoints::sample(&result, points, &mut SeededRng::new(1));
+    let b = OrientedPoints::sample(&reference, points, &mut SeededRng::new(2));
+    let (ea, eb) = (&a.points[..emd_points], &b.points[..emd_points]);
+    let thresholds = [0.01, 0.02];
+    let (ours_s, (ours, emd)) = best_of(repeats, || {
+        (
+            surface_distances(&a, &b, &thresholds),
+            earth_movers(ea, eb).expect("equal sizes"),
+        )
+    });
+    let peer = peers::scipy_surface_distances(&a, &b, (ea, eb), &result, &thresholds)?;
+    println!(
+        "shape distances: {points} surface points per side, EMD on {emd_points}, bumpy sphere moved"
+    );
+    let rel = |x: f64, y: f64| (x - y).abs() / y.abs().max(1e-300);
+    println!(
+        "  Chamfer x1e3   ours {:.6}  SciPy {:.6}  relative difference {:.1e}",
+        1e3 * ours.chamfer,
+        1e3 * peer.chamfer,
+        rel(ours.chamfer, peer.chamfer)
+    );
+    println!(
+        "  accuracy x1e3  ours {:.6}  SciPy {:.6}  relative difference {:.1e}",
+        1e3 * ours.accuracy,
+        1e3 * peer.accuracy,
+        rel(ours.accuracy, peer.accuracy)
+    );
+    for (f, p) in ours.f_scores.iter().zip(&peer.f_scores) {
+        println!(
+            "  F@{}        ours {:.6}  SciPy {:.6}",
+            f.threshold, f.f_score, p[3]
+        );
+    }
+    println!(
+        "  normals        ours {:.6}  SciPy {:.6}",
+        ours.normal_consistency, peer.normal_consistency
+    );
+    println!(
+        "  EMD x1e3       ours {:.6}  SciPy {:.6}  relative difference {:.1e}",
+        1e3 * emd,
+        1e3 * peer.emd,
+        rel(emd, peer.emd)
+    );
+    println!(
+        "  seconds        ours {ours_s:.4}  SciPy {:.4}  ratio ours/SciPy (speed): {:.2}x",
+        peer.seconds,
+        peer.seconds / ours_s
+    );
     Ok(())
 }

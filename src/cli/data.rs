@@ -4,8 +4,13 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use spaghetti::data::dataset::write_dataset;
-use spaghetti::data::prepare::{PrepareOptions, ShapeOutcome, list_meshes, prepare_all};
+use spaghetti::data::degrade::{Damage, write_degraded};
+use spaghetti::data::prepare::{
+    Front, PrepareOptions, ShapeOutcome, UpAxis, find_meshes, prepare_all,
+};
 use spaghetti::data::synth::Category;
+use spaghetti::geometry::SolidifyOptions;
+use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -15,6 +20,25 @@ pub enum DataCommand {
     Synth(SynthArgs),
     /// Draw labelled training samples for every mesh in a folder.
     Prepare(PrepareArgs),
+    /// Break procedural shapes the ways real files are broken (one folder per kind, each
+    /// file in centimetres and z-up, with its exact occupancy), to check `data prepare --up z`.
+    Degrade(DegradeArgs),
+}
+
+#[derive(Args)]
+pub struct DegradeArgs {
+    /// A `data synth` folder.
+    #[arg(long = "in")]
+    input: PathBuf,
+    /// Output folder (one subfolder per kind).
+    #[arg(long)]
+    out: PathBuf,
+    /// Kinds of damage, comma-separated (default: all).
+    #[arg(long, value_enum, value_delimiter = ',')]
+    kinds: Vec<Damage>,
+    /// Seed of the random damage (which faces, which primitives).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
 }
 
 #[derive(Args)]
@@ -25,6 +49,10 @@ pub struct SynthArgs {
     /// Number of shapes.
     #[arg(long, default_value_t = 64)]
     count: u64,
+    /// Index of the first shape (shapes `first..first + count`: a model trained on 0..256
+    /// has not seen 9000 onwards).
+    #[arg(long, default_value_t = 0)]
+    first: u64,
     /// Data-set seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -38,7 +66,8 @@ pub struct SynthArgs {
 
 #[derive(Args)]
 pub struct PrepareArgs {
-    /// Folder of meshes (.obj, .ply, .off, .glb, .gltf).
+    /// Folder of meshes (.obj, .ply, .off, .glb, .gltf), searched at any depth; a ShapeNet
+    /// layout (`ID/models/model_normalized.obj`) gives one shape per folder, named `ID`.
     #[arg(long = "in")]
     input: PathBuf,
     /// Output folder for `.spgs` sample files and `report.tsv`.
@@ -60,11 +89,41 @@ pub struct PrepareArgs {
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// The files' up axis (turned to y).
+    #[arg(long, value_enum, default_value = "y")]
+    up: UpAxis,
+    /// The direction the files' shapes face once up is y (turned to +z).
+    #[arg(long, value_enum, default_value = "+z", allow_hyphen_values = true)]
+    front: Front,
+    /// Thickness given to open sheets (single-sided seats, loose panels), in the normalised
+    /// frame where the shape fits the sphere of radius 0.9.
+    #[arg(long, default_value_t = SolidifyOptions::default().sheet_thickness)]
+    sheet_thickness: f32,
+    /// Print the summary and every shape as JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 pub fn run(command: DataCommand) -> Result<()> {
     match command {
         DataCommand::Synth(a) => synth(&a),
+        DataCommand::Degrade(a) => {
+            let kinds = if a.kinds.is_empty() {
+                Damage::ALL.to_vec()
+            } else {
+                a.kinds
+            };
+            let n = write_degraded(&a.input, &a.out, &kinds, a.seed)?;
+            let names: Vec<&str> = kinds.iter().map(|k| k.name()).collect();
+            println!(
+                "wrote {n} shapes x {} kinds ({}) to {}, in centimetres with z up: prepare with `data prepare --in {} --out DIR --up z`",
+                kinds.len(),
+                names.join(", "),
+                a.out.display(),
+                a.out.display()
+            );
+            Ok(())
+        }
         DataCommand::Prepare(a) => {
             let options = PrepareOptions {
                 interior: a.interior,
@@ -72,15 +131,21 @@ pub fn run(command: DataCommand) -> Result<()> {
                 near: a.near,
                 sigmas: a.sigmas,
                 seed: a.seed,
+                up: a.up,
+                front: a.front,
+                solidify: SolidifyOptions {
+                    sheet_thickness: a.sheet_thickness,
+                    ..SolidifyOptions::default()
+                },
             };
             options.check().map_err(|e| anyhow::anyhow!("--{e}"))?;
-            prepare(&a.input, &a.out, &options)
+            prepare(&a.input, &a.out, &options, a.json)
         }
     }
 }
 
 fn synth(a: &SynthArgs) -> Result<()> {
-    let manifest = write_dataset(a.category, a.count, a.seed, &a.out, a.sheet)?;
+    let manifest = write_dataset(a.category, a.first, a.count, a.seed, &a.out, a.sheet)?;
     let distinct: std::collections::BTreeSet<&String> = manifest.styles.iter().collect();
     println!(
         "wrote {} {} shapes ({} distinct styles) to {}",
@@ -98,11 +163,11 @@ fn synth(a: &SynthArgs) -> Result<()> {
     Ok(())
 }
 
-fn prepare(input: &Path, out: &Path, options: &PrepareOptions) -> Result<()> {
-    let inputs = list_meshes(input).with_context(|| format!("reading {}", input.display()))?;
+fn prepare(input: &Path, out: &Path, options: &PrepareOptions, json: bool) -> Result<()> {
+    let inputs = find_meshes(input).with_context(|| format!("reading {}", input.display()))?;
     if inputs.is_empty() {
         bail!(
-            "{}: no mesh files (.obj, .ply, .off, .glb, .gltf)",
+            "{}: no mesh files (.obj, .ply, .off, .glb, .gltf) at any depth",
             input.display()
         );
     }
@@ -112,8 +177,8 @@ fn prepare(input: &Path, out: &Path, options: &PrepareOptions) -> Result<()> {
         ProgressStyle::with_template("{bar:40} {pos}/{len} shapes {elapsed} eta {eta} {msg}")
             .expect("valid template"),
     );
-    let outcomes = prepare_all(&inputs, out, options, |path, outcome| {
-        let name = path.file_name().unwrap_or_default().to_string_lossy();
+    let outcomes = prepare_all(&inputs, out, options, |input, outcome| {
+        let name = &input.name;
         match outcome {
             ShapeOutcome::Prepared(h) => {
                 tracing::debug!(shape = %name, seconds = h.seconds, "prepared")
@@ -126,12 +191,14 @@ fn prepare(input: &Path, out: &Path, options: &PrepareOptions) -> Result<()> {
     bar.finish_and_clear();
     // The report: one line per input, rebuilt on every run from the sample headers.
     let mut report = String::from(
-        "shape\tstatus\tfaces\twatertight\tinside_fraction\texact_agreement\tseconds\tproblem\n",
+        "shape\tfile\tstatus\tfaces\twatertight\tpath\trepairs\tinside_fraction\texact_agreement\tseconds\tproblem\n",
     );
     let (mut prepared, mut skipped, mut failed) = (0, 0, 0);
-    let (mut agree_sum, mut agree_n) = (0.0, 0usize);
-    for (path, outcome) in inputs.iter().zip(&outcomes) {
-        let name = path.file_name().unwrap_or_default().to_string_lossy();
+    // Agreement with exact occupancy, weighted by points: over all, and per top folder.
+    let mut agreement: BTreeMap<String, (f64, usize)> = BTreeMap::new();
+    let mut shapes = Vec::new();
+    for (input, outcome) in inputs.iter().zip(&outcomes) {
+        let (name, file) = (&input.name, &input.relative);
         match outcome {
             ShapeOutcome::Prepared(h) | ShapeOutcome::Skipped(h) => {
                 let status = if matches!(outcome, ShapeOutcome::Prepared(_)) {
@@ -141,24 +208,40 @@ fn prepare(input: &Path, out: &Path, options: &PrepareOptions) -> Result<()> {
                     skipped += 1;
                     "done-before"
                 };
-                let agreement = h
+                let exact = h
                     .exact_agreement
                     .map_or(String::from("-"), |a| format!("{a:.5}"));
                 if let Some(a) = h.exact_agreement {
-                    agree_sum += a * h.points_total() as f64;
-                    agree_n += h.points_total();
+                    let folder = file.split_once('/').map_or("", |(f, _)| f).to_string();
+                    for key in [String::new(), folder] {
+                        let e = agreement.entry(key).or_default();
+                        e.0 += a * h.points_total() as f64;
+                        e.1 += h.points_total();
+                    }
                 }
+                let (path, repairs) = match &h.repairs {
+                    None => ("closed", String::from("-")),
+                    Some(r) => ("repaired", r.to_string()),
+                };
                 report.push_str(&format!(
-                    "{name}\t{status}\t{}\t{}\t{:.4}\t{agreement}\t{:.2}\t\n",
+                    "{name}\t{file}\t{status}\t{}\t{}\t{path}\t{repairs}\t{:.4}\t{exact}\t{:.2}\t\n",
                     h.faces, h.watertight, h.inside_fraction, h.seconds
                 ));
+                shapes.push(serde_json::json!({
+                    "shape": name, "file": file, "status": status, "faces": h.faces,
+                    "watertight": h.watertight, "path": path, "repairs": h.repairs,
+                    "inside_fraction": h.inside_fraction, "exact_agreement": h.exact_agreement,
+                }));
             }
             ShapeOutcome::Failed(e) => {
                 failed += 1;
                 report.push_str(&format!(
-                    "{name}\tfailed\t\t\t\t\t\t{}\n",
+                    "{name}\t{file}\tfailed\t\t\t\t\t\t\t\t{}\n",
                     e.replace(['\t', '\n'], " ")
                 ));
+                shapes.push(serde_json::json!({
+                    "shape": name, "file": file, "status": "failed", "problem": e,
+                }));
             }
         }
     }
@@ -166,15 +249,34 @@ fn prepare(input: &Path, out: &Path, options: &PrepareOptions) -> Result<()> {
     std::fs::File::create(&report_path)
         .and_then(|mut f| f.write_all(report.as_bytes()))
         .with_context(|| format!("writing {}", report_path.display()))?;
+    let share = |(sum, n): &(f64, usize)| sum / (*n).max(1) as f64;
+    if json {
+        let folders: BTreeMap<&String, f64> = agreement
+            .iter()
+            .filter(|(k, _)| !k.is_empty())
+            .map(|(k, v)| (k, share(v)))
+            .collect();
+        let summary = serde_json::json!({
+            "prepared": prepared, "done_before": skipped, "failed": failed,
+            "report": report_path, "exact_agreement": agreement.get("").map(share),
+            "exact_agreement_per_folder": folders, "shapes": shapes,
+        });
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+        return Ok(());
+    }
     println!(
         "{prepared} prepared, {skipped} already done, {failed} skipped as unusable; report: {}",
         report_path.display()
     );
-    if agree_n > 0 {
+    if let Some(all) = agreement.get("") {
         println!(
-            "winding-number labels agree with exact primitive occupancy on {:.3}% of {agree_n} occupancy samples",
-            100.0 * agree_sum / agree_n as f64
+            "labels agree with exact primitive occupancy on {:.3}% of {} occupancy samples",
+            100.0 * share(all),
+            all.1
         );
+    }
+    for (folder, v) in agreement.iter().filter(|(k, _)| !k.is_empty()) {
+        println!("  {folder}: {:.3}% of {}", 100.0 * share(v), v.1);
     }
     Ok(())
 }

@@ -23,6 +23,14 @@ pub enum EvalCommand {
     /// How closely a part's region follows its Gaussian moved on its own (sideways and
     /// forward), on training shapes: the largest leg part and the largest part of each.
     Moves(MovesArgs),
+    /// Meshes inverted and measured against themselves (the paper's Table 2: Chamfer, EMD,
+    /// accuracy, F-score, IoU, normal consistency, pieces, closedness).
+    Inversion(super::eval_quality::InversionArgs),
+    /// Generated shapes against reference meshes (the paper's Table 3: JSD, MMD, COV, 1-NNA).
+    Generation(super::eval_quality::GenerationArgs),
+    /// A fixed battery of edits on training shapes: pieces, closedness, symmetry, the mixing
+    /// measures of the paper's Table 5, and part consistency across shapes.
+    Edits(super::eval_quality::EditsArgs),
 }
 
 #[derive(Args)]
@@ -42,6 +50,9 @@ pub struct MovesArgs {
     /// Also print every move.
     #[arg(long)]
     each: bool,
+    /// Print the table as JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -55,6 +66,9 @@ pub struct TransformsArgs {
     /// Grid points per axis over `[-1, 1]^3`.
     #[arg(long, default_value_t = 48)]
     resolution: u32,
+    /// Print the table as JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -73,6 +87,9 @@ pub struct PartsArgs {
     /// much of it the full decode and the decode from its Gaussians alone put inside.
     #[arg(long)]
     per_part: bool,
+    /// Print the table (and the per-part breakdown) as JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 /// Means of [`PartDetail`] fields over the shapes that have one part name.
@@ -122,6 +139,9 @@ pub fn run(command: EvalCommand) -> Result<()> {
         EvalCommand::Parts(a) => parts(a),
         EvalCommand::Transforms(a) => transforms(a),
         EvalCommand::Moves(a) => moves(a),
+        EvalCommand::Inversion(a) => super::eval_quality::inversion(a),
+        EvalCommand::Generation(a) => super::eval_quality::generation(a),
+        EvalCommand::Edits(a) => super::eval_quality::edits(a),
     }
 }
 
@@ -142,8 +162,11 @@ fn similarity_maps() -> Vec<(&'static str, Affine)> {
 fn transforms(a: TransformsArgs) -> Result<()> {
     let maps = similarity_maps();
     let names: Vec<&str> = maps.iter().map(|(n, _)| *n).collect();
-    println!("| model | shapes | {} |", names.join(" | "));
-    println!("|---|---|{}", "---|".repeat(maps.len()));
+    if !a.json {
+        println!("| model | shapes | {} |", names.join(" | "));
+        println!("|---|---|{}", "---|".repeat(maps.len()));
+    }
+    let mut rows = Vec::new();
     for dir in &a.models {
         let model = ShapeModel::load(dir)?;
         let shapes = (0..a.shapes.min(model.training_shapes().len()))
@@ -155,8 +178,16 @@ fn transforms(a: TransformsArgs) -> Result<()> {
             for set in &shapes {
                 sum += model.transform_agreement(set, map, a.resolution)?;
             }
-            means.push(format!("{:.3}", sum / shapes.len().max(1) as f64));
+            means.push(sum / shapes.len().max(1) as f64);
         }
+        if a.json {
+            let agreement: BTreeMap<&str, f64> = names.iter().copied().zip(means).collect();
+            rows.push(serde_json::json!({
+                "model": dir, "shapes": shapes.len(), "agreement": agreement,
+            }));
+            continue;
+        }
+        let means: Vec<String> = means.iter().map(|m| format!("{m:.3}")).collect();
         println!(
             "| {} | {} | {} |",
             dir.display(),
@@ -164,14 +195,20 @@ fn transforms(a: TransformsArgs) -> Result<()> {
             means.join(" | ")
         );
     }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    }
     Ok(())
 }
 
 fn parts(a: PartsArgs) -> Result<()> {
     let device = Device::flex();
-    println!("| model | shapes | IoU | Cor. | Cov. | IoU (cube) |");
-    println!("|---|---|---|---|---|---|");
+    if !a.json {
+        println!("| model | shapes | IoU | Cor. | Cov. | IoU (cube) |");
+        println!("|---|---|---|---|---|---|");
+    }
     let mut breakdowns = Vec::new();
+    let mut rows = Vec::new();
     for dir in &a.models {
         let ckpt = load_checkpoint(dir, &device)?;
         let mut scores = Vec::new();
@@ -200,6 +237,26 @@ fn parts(a: PartsArgs) -> Result<()> {
             }
         }
         let m = mean_scores(&scores);
+        if a.json {
+            let per_part: BTreeMap<&String, serde_json::Value> = parts
+                .iter()
+                .map(|(name, p)| {
+                    let n = p.shapes.max(1) as f64;
+                    (name, serde_json::json!({
+                        "shapes": p.shapes, "gaussians": p.gaussians / n,
+                        "attributed": p.attributed / n, "inside_full": p.inside_full / n,
+                        "inside_alone": p.inside_alone / n, "correspondence": p.correspondence / n,
+                    }))
+                })
+                .collect();
+            rows.push(serde_json::json!({
+                "model": dir, "shapes": scores.len(), "iou": m.reconstruction,
+                "correspondence": m.correspondence, "coverage": m.coverage,
+                "iou_cube": m.cube_reconstruction,
+                "per_part": if a.per_part { serde_json::to_value(per_part)? } else { serde_json::Value::Null },
+            }));
+            continue;
+        }
         println!(
             "| {} | {} | {:.3} | {:.3} | {:.3} | {:.3} |",
             dir.display(),
@@ -211,7 +268,9 @@ fn parts(a: PartsArgs) -> Result<()> {
         );
         breakdowns.push((dir, parts));
     }
-    if a.per_part {
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    } else if a.per_part {
         for (dir, parts) in &breakdowns {
             print_parts(dir, parts);
         }
@@ -264,7 +323,7 @@ fn moves(a: MovesArgs) -> Result<()> {
                 let Some(part) = part else { continue };
                 let moves = model.part_moves(&set, part, &shifts.map(|(_, s)| s), a.resolution)?;
                 for ((axis, _), m) in shifts.iter().zip(&moves) {
-                    if a.each {
+                    if a.each && !a.json {
                         println!(
                             "shape {i} {kind} part {part} {axis} + {}: along {:.3}, across {:.3}, size {:.2}, rest {:.3}{}",
                             a.distance,
@@ -284,6 +343,21 @@ fn moves(a: MovesArgs) -> Result<()> {
             }
         }
         rows.push((dir.clone(), legs, largest));
+    }
+    if a.json {
+        let mut out = Vec::new();
+        for (dir, legs, largest) in &rows {
+            for (kind, s) in [("largest leg", legs), ("largest", largest)] {
+                let n = s.moves.max(1) as f64;
+                out.push(serde_json::json!({
+                    "model": dir, "part": kind, "moves": s.moves,
+                    "followed": s.followed as f64 / n, "along": s.along / n,
+                    "across": s.across / n, "size_kept": s.kept / n, "rest_iou": s.rest / n,
+                }));
+            }
+        }
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
     }
     println!(
         "| model | part | moves | followed | along / distance | across / distance | size kept | rest IoU |"

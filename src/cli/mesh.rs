@@ -13,6 +13,9 @@ pub enum MeshCommand {
     Info {
         /// Mesh file.
         file: PathBuf,
+        /// Print the statistics as JSON.
+        #[arg(long)]
+        json: bool,
     },
     /// Convert between formats (the output extension picks .obj, .ply or .glb).
     Convert {
@@ -40,9 +43,25 @@ pub enum MeshCommand {
 
 pub fn run(command: MeshCommand) -> Result<()> {
     match command {
-        MeshCommand::Info { file } => {
+        MeshCommand::Info { file, json } => {
             let m = read_mesh(&file)?;
             let (lo, hi) = m.bounds().unwrap_or_default();
+            if json {
+                let info = serde_json::json!({
+                    "file": file,
+                    "vertices": m.positions.len(),
+                    "faces": m.faces.len(),
+                    "watertight": m.is_watertight(),
+                    "components": m.component_count(),
+                    "area": m.area(),
+                    "volume": m.signed_volume(),
+                    "bounds": [lo, hi],
+                    "colours": m.colors.is_some(),
+                    "parts": m.face_parts.as_ref().map(|_| &m.part_names),
+                });
+                println!("{}", serde_json::to_string_pretty(&info)?);
+                return Ok(());
+            }
             println!("{}", file.display());
             println!("  vertices    {}", m.positions.len());
             println!("  faces       {}", m.faces.len());

@@ -8,6 +8,7 @@ mod bench_jobs;
 mod bench_network;
 mod data;
 mod eval;
+mod eval_quality;
 mod jobs;
 mod mesh;
 mod shape;

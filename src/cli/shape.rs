@@ -10,6 +10,7 @@ use spaghetti::edit::{
     self, Affine, BUNDLED_MODEL, Coloring, PartSet, PreparedShape, ShapeModel, select_labelled,
     select_where,
 };
+use spaghetti::eval::inversion::occupancy_iou;
 use spaghetti::geometry::{MAX_VERTEX_STEPS, RefineOptions};
 use spaghetti::mesh_io::{MeshFormat, write_atomically, write_mesh};
 use spaghetti::model::InversionConfig;
@@ -47,6 +48,9 @@ pub struct OutputArgs {
     /// Pixels of the PNG previews.
     #[arg(long, default_value_t = 512)]
     pub preview: u32,
+    /// Print what was written as JSON (one object with a `shapes` list) instead of lines.
+    #[arg(long)]
+    pub json: bool,
 }
 
 impl OutputArgs {
@@ -70,7 +74,8 @@ impl OutputArgs {
     }
 }
 
-/// Writes `NAME.spgp`, `NAME.<format>` and `NAME.png` for one shape and prints a summary line.
+/// Writes `NAME.spgp`, `NAME.<format>` and `NAME.png` for one shape, prints a summary line
+/// (unless `--json`) and returns what it wrote.
 fn export(
     model: &ShapeModel,
     set: &PartSet,
@@ -78,7 +83,7 @@ fn export(
     name: &str,
     o: &OutputArgs,
     coloring: Coloring,
-) -> Result<()> {
+) -> Result<serde_json::Value> {
     let start = Instant::now();
     let (mesh, stats) = model.mesh(prepared, &o.refine(), coloring)?;
     if mesh.faces.is_empty() {
@@ -90,14 +95,35 @@ fn export(
     let png = o.out.join(format!("{name}.png"));
     let image = render::render(&mesh, &render::Camera::default(), o.preview);
     write_atomically(&png, &image.to_png())?;
-    println!(
-        "{}: {} faces, {} parts, {:.1}% of dense queries, {:.2} s",
-        mesh_path.display(),
-        mesh.faces.len(),
-        set.len(),
-        100.0 * (stats.queries + stats.vertex_queries) as f64 / stats.dense_queries as f64,
-        start.elapsed().as_secs_f64()
-    );
+    let share = (stats.queries + stats.vertex_queries) as f64 / stats.dense_queries as f64;
+    let seconds = start.elapsed().as_secs_f64();
+    if !o.json {
+        println!(
+            "{}: {} faces, {} parts, {:.1}% of dense queries, {seconds:.2} s",
+            mesh_path.display(),
+            mesh.faces.len(),
+            set.len(),
+            100.0 * share,
+        );
+    }
+    Ok(serde_json::json!({
+        "name": name,
+        "part_set": o.out.join(format!("{name}.spgp")),
+        "mesh": mesh_path,
+        "preview": png,
+        "faces": mesh.faces.len(),
+        "parts": set.len(),
+        "pieces": mesh.component_count(),
+        "closed": mesh.is_watertight(),
+        "dense_query_share": share,
+        "seconds": seconds,
+    }))
+}
+
+/// Prints `--json` output: `fields` with the exported shapes under `shapes`.
+fn print_json(mut fields: serde_json::Value, shapes: Vec<serde_json::Value>) -> Result<()> {
+    fields["shapes"] = serde_json::Value::Array(shapes);
+    println!("{}", serde_json::to_string_pretty(&fields)?);
     Ok(())
 }
 
@@ -123,15 +149,22 @@ pub struct GenerateArgs {
 /// Samples new shapes from the fitted latent distribution.
 pub fn generate(a: GenerateArgs) -> Result<()> {
     let model = load_model(&a.output)?;
+    let mut shapes = Vec::new();
     for set in model.generate(a.count, a.seed) {
         let name = set.parts[0].origin.shape.clone();
-        export(
+        shapes.push(export(
             &model,
             &set,
             &model.prepare(&set)?,
             &name,
             &a.output,
             Coloring::Parts,
+        )?);
+    }
+    if a.output.json {
+        print_json(
+            serde_json::json!({"model": model.id(), "seed": a.seed}),
+            shapes,
         )?;
     }
     Ok(())
@@ -199,37 +232,48 @@ pub fn invert(a: InvertArgs) -> Result<()> {
         std::ops::ControlFlow::Continue(())
     })?;
     bar.finish_and_clear();
-    println!(
-        "inverted {} shapes in {:.1} s ({})",
-        sets.len(),
-        start.elapsed().as_secs_f64(),
-        (0..3)
-            .map(|i| format!(
-                "stage {}: {} steps, loss {:.4}",
-                i + 1,
-                result.steps[i],
-                result.losses[i]
-            ))
-            .collect::<Vec<_>>()
-            .join("; ")
-    );
+    let seconds = start.elapsed().as_secs_f64();
+    if !a.output.json {
+        println!(
+            "inverted {} shapes in {:.1} s ({})",
+            sets.len(),
+            seconds,
+            (0..3)
+                .map(|i| format!(
+                    "stage {}: {} steps, loss {:.4}",
+                    i + 1,
+                    result.steps[i],
+                    result.losses[i]
+                ))
+                .collect::<Vec<_>>()
+                .join("; ")
+        );
+    }
+    let mut shapes = Vec::new();
     for ((set, name), s) in sets.iter().zip(&names).zip(&samples) {
         let prepared = model.prepare(set)?;
-        // Fit on the mesh's own uniform cube samples (winding-number labels).
-        let uniform = &s.points[..s.header.uniform];
-        let truth = &s.labels[..s.header.uniform];
-        let fit = model.occupancy(&prepared, uniform);
-        let (mut inter, mut union) = (0usize, 0usize);
-        for (&l, &t) in fit.iter().zip(truth) {
-            inter += usize::from(l > 0.0 && t == 1);
-            union += usize::from(l > 0.0 || t == 1);
+        let iou = occupancy_iou(&model, &prepared, s);
+        if !a.output.json {
+            println!(
+                "{name}: IoU {iou:.3} against the mesh's occupancy at {} cube points",
+                s.header.uniform
+            );
         }
-        println!(
-            "{name}: IoU {:.3} against the mesh's occupancy at {} cube points",
-            inter as f64 / union.max(1) as f64,
-            uniform.len()
-        );
-        export(&model, set, &prepared, name, &a.output, Coloring::Parts)?;
+        let mut shape = export(&model, set, &prepared, name, &a.output, Coloring::Parts)?;
+        shape["iou"] = iou.into();
+        shape["repairs"] = serde_json::to_value(s.header.repairs)?;
+        shapes.push(shape);
+    }
+    if a.output.json {
+        print_json(
+            serde_json::json!({
+                "model": model.id(),
+                "seconds": seconds,
+                "steps": result.steps,
+                "losses": result.losses,
+            }),
+            shapes,
+        )?;
     }
     Ok(())
 }
@@ -276,14 +320,23 @@ fn load_shape(model: &ShapeModel, spec: &str) -> Result<PartSet> {
     Ok(PartSet::read(Path::new(spec))?)
 }
 
-/// Replaces the parts `own` of `set` by the parts `taken` of `donor` and says so.
-fn swap(set: &mut PartSet, own: &[usize], donor: &PartSet, taken: &[usize]) -> Result<()> {
+/// Replaces the parts `own` of `set` by the parts `taken` of `donor` and says so (unless
+/// `quiet`).
+fn swap(
+    set: &mut PartSet,
+    own: &[usize],
+    donor: &PartSet,
+    taken: &[usize],
+    quiet: bool,
+) -> Result<()> {
     edit::replace(set, own, donor, taken)?;
-    println!(
-        "swapped {} parts for {} of the donor",
-        own.len(),
-        taken.len()
-    );
+    if !quiet {
+        println!(
+            "swapped {} parts for {} of the donor",
+            own.len(),
+            taken.len()
+        );
+    }
     Ok(())
 }
 
@@ -310,7 +363,7 @@ pub fn edit(a: EditArgs) -> Result<()> {
         if taken.is_empty() {
             bail!("--swap-below {y}: the donor has no parts centred below {y}");
         }
-        swap(&mut set, &own, d, &taken)?;
+        swap(&mut set, &own, d, &taken, o.json)?;
     }
     if let (Some(label), Some(d)) = (&a.swap_label, &donor) {
         let labelled = |s: &PartSet, who: &str| {
@@ -321,14 +374,16 @@ pub fn edit(a: EditArgs) -> Result<()> {
             Ok(chosen)
         };
         let (own, taken) = (labelled(&set, "base")?, labelled(d, "donor")?);
-        swap(&mut set, &own, d, &taken)?;
+        swap(&mut set, &own, d, &taken, o.json)?;
     }
     if let Some(y) = a.stretch_below {
         let chosen = select_where(&set, |g| g.mu[1] < y);
         let pivot = Vec3::new(0.0, y, 0.0);
         let map = Affine::scale(Vec3::new(1.0, a.factor, 1.0), pivot);
         edit::transform(&mut set, &chosen, &map, false)?;
-        println!("stretched {} parts by {}", chosen.len(), a.factor);
+        if !o.json {
+            println!("stretched {} parts by {}", chosen.len(), a.factor);
+        }
     }
     let prepared = match (a.interpolate, &donor) {
         (Some(alpha), Some(d)) => {
@@ -341,25 +396,40 @@ pub fn edit(a: EditArgs) -> Result<()> {
         }
         _ => model.prepare(&set)?,
     };
-    export(
+    let mut shapes = vec![export(
         &model,
         &base,
         &model.prepare(&base)?,
         "base",
         o,
         Coloring::Parts,
-    )?;
+    )?];
     if let Some(d) = &donor {
-        export(&model, d, &model.prepare(d)?, "donor", o, Coloring::Parts)?;
+        shapes.push(export(
+            &model,
+            d,
+            &model.prepare(d)?,
+            "donor",
+            o,
+            Coloring::Parts,
+        )?);
     }
-    export(
+    shapes.push(export(
         &model,
         &set,
         &prepared,
         &a.name,
         o,
         Coloring::HighlightEdited,
-    )
+    )?);
+    if o.json {
+        let edited: Vec<usize> = (0..set.len()).filter(|&j| set.parts[j].edited).collect();
+        print_json(
+            serde_json::json!({"model": model.id(), "edited_parts": edited}),
+            shapes,
+        )?;
+    }
+    Ok(())
 }
 
 /// `spaghetti model`.
@@ -368,12 +438,32 @@ pub struct ModelArgs {
     /// Checkpoint folder (default: the bundled model).
     #[arg(long, default_value = BUNDLED_MODEL)]
     model: PathBuf,
+    /// Print the description as JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 /// Loads a model for editing and prints what it is.
 pub fn model_info(a: ModelArgs) -> Result<()> {
     let model = ShapeModel::load(&a.model)?;
     let c = model.config();
+    if a.json {
+        let info = serde_json::json!({
+            "model": a.model,
+            "id": model.id(),
+            "parameters": burn::module::Module::num_params(model.network()),
+            "parts": c.model.parts,
+            "symmetric": c.model.symmetric,
+            "dim_h": c.model.dim_h,
+            "dim_z": c.model.dim_z,
+            "training_shapes": model.training_shapes().len(),
+            "mixing": c.model.mixing,
+            "disentangle": c.loss.disentangle,
+            "part_move_shift": c.loss.part_move_shift(),
+        });
+        println!("{}", serde_json::to_string_pretty(&info)?);
+        return Ok(());
+    }
     println!("{}", a.model.display());
     println!("  id               {}", model.id());
     println!(

@@ -31,6 +31,9 @@ pub struct Manifest {
     pub category: Category,
     /// Data-set seed.
     pub seed: u64,
+    /// Index of the first shape.
+    #[serde(default)]
+    pub first: u64,
     /// Number of shapes.
     pub count: u64,
     /// Part names by label.
@@ -51,10 +54,11 @@ pub fn record_path(mesh: &Path) -> PathBuf {
     mesh.with_extension("parts.json")
 }
 
-/// Generates `count` shapes of `category` with `seed` into `out` (created if missing), with a
-/// contact sheet of the first `sheet` shapes. Returns the manifest.
+/// Generates shapes `first..first + count` of `category` with `seed` into `out` (created if
+/// missing), with a contact sheet of the first `sheet` of them. Returns the manifest.
 pub fn write_dataset(
     category: Category,
+    first: u64,
     count: u64,
     seed: u64,
     out: &Path,
@@ -65,7 +69,7 @@ pub fn write_dataset(
         move |source| DatasetError::Io { path, source }
     };
     std::fs::create_dir_all(out).map_err(io(out))?;
-    let shapes: Vec<(String, String)> = (0..count)
+    let shapes: Vec<(String, String)> = (first..first + count)
         .into_par_iter()
         .map(|index| {
             let shape = ProceduralShape::generate(category, seed, index);
@@ -81,6 +85,7 @@ pub fn write_dataset(
     let manifest = Manifest {
         category,
         seed,
+        first,
         count,
         part_names: category
             .part_names()
@@ -97,7 +102,7 @@ pub fn write_dataset(
     )
     .map_err(io(&path))?;
     if sheet > 0 && count > 0 {
-        let meshes: Vec<_> = (0..count.min(sheet as u64))
+        let meshes: Vec<_> = (first..first + count.min(sheet as u64))
             .map(|i| ProceduralShape::generate(category, seed, i).mesh())
             .collect();
         let columns = (meshes.len() as f64).sqrt().ceil() as u32;

@@ -1,6 +1,8 @@
-//! Data: procedural part-labelled shapes, data-set folders and training-sample preparation.
+//! Data: procedural part-labelled shapes, data-set folders, broken copies of them with known
+//! truth, and training-sample preparation.
 
 pub mod dataset;
+pub mod degrade;
 pub mod prepare;
 pub mod samples;
 pub mod synth;

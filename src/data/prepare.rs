@@ -1,14 +1,17 @@
-//! Sample preparation for any folder of meshes: normalise, draw interior, uniform and
-//! near-surface points, label them by the fast winding number, and store one `.spgs` file per
-//! shape. Parallel over shapes, resumable (finished shapes are skipped), and a mesh that cannot
-//! be used is reported and skipped.
+//! Sample preparation for any folder of meshes (nested folders too, ShapeNet's layout among
+//! them): turn to y-up and front +z, normalise, make solid ([`Solid`]: closed meshes by the fast
+//! winding number, open ones repaired and their sheets thickened), draw interior, uniform and
+//! near-surface points, label them, and store one `.spgs` file per shape. Parallel over
+//! shapes, resumable (finished shapes are skipped), and a mesh that cannot be used is reported
+//! and skipped.
 
 use super::dataset::record_path;
 use super::samples::{SampleHeader, ShapeSamples, UNKNOWN_PART};
 use super::synth::PrimitiveRecord;
 use crate::geometry::sampling::{SurfaceSampler, perturb, rejection_interior, uniform_cube};
-use crate::geometry::{SeededRng, TriMesh, WindingNumberTree};
+use crate::geometry::{SeededRng, Solid, SolidifyOptions, TriMesh, WindingNumberTree};
 use crate::mesh_io::{self, MeshFormat};
+use glam::{Mat3, Vec3};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -26,6 +29,59 @@ pub struct PrepareOptions {
     pub sigmas: Vec<f32>,
     /// Seed; each shape's stream is derived from it and the file name.
     pub seed: u64,
+    /// The files' up axis (turned to y).
+    pub up: UpAxis,
+    /// The direction the files' shapes face (turned to +z about the up axis).
+    pub front: Front,
+    /// How open meshes are made solid.
+    pub solidify: SolidifyOptions,
+}
+
+/// A mesh file's up axis.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum UpAxis {
+    /// y up (ours, ShapeNet's).
+    #[default]
+    Y,
+    /// z up (most CAD and DCC exports).
+    Z,
+}
+
+/// The direction a mesh file's shapes face, after the up axis is turned to y.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum Front {
+    /// +z (ours).
+    #[default]
+    #[value(name = "+z")]
+    PlusZ,
+    /// -z.
+    #[value(name = "-z")]
+    MinusZ,
+    /// +x.
+    #[value(name = "+x")]
+    PlusX,
+    /// -x.
+    #[value(name = "-x")]
+    MinusX,
+}
+
+impl PrepareOptions {
+    /// The rotation from file coordinates to ours: up to y, then front to +z about y.
+    pub fn orientation(&self) -> Mat3 {
+        let up = match self.up {
+            UpAxis::Y => Mat3::IDENTITY,
+            // (x, y, z) -> (x, z, -y): z up becomes y up, and y (depth) becomes -z.
+            UpAxis::Z => Mat3::from_cols(Vec3::X, -Vec3::Z, Vec3::Y),
+        };
+        let quarter = std::f32::consts::FRAC_PI_2;
+        let turn = match self.front {
+            Front::PlusZ => Mat3::IDENTITY,
+            Front::MinusZ => Mat3::from_rotation_y(2.0 * quarter),
+            Front::PlusX => Mat3::from_rotation_y(-quarter),
+            Front::MinusX => Mat3::from_rotation_y(quarter),
+        };
+        turn * up
+    }
 }
 
 impl Default for PrepareOptions {
@@ -37,6 +93,9 @@ impl Default for PrepareOptions {
             near: 8192,
             sigmas: vec![0.01, 0.02],
             seed: 0,
+            up: UpAxis::Y,
+            front: Front::PlusZ,
+            solidify: SolidifyOptions::default(),
         }
     }
 }
@@ -49,6 +108,12 @@ impl PrepareOptions {
             return Err(
                 "interior: at least one interior point is needed (for the GMM loss)".into(),
             );
+        }
+        let thickness = self.solidify.sheet_thickness;
+        if !(thickness.is_finite() && thickness > 0.0 && thickness < 0.5) {
+            return Err(format!(
+                "sheet-thickness: {thickness} is not a thickness between 0 and 0.5"
+            ));
         }
         match self.sigmas.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
             Some(bad) => Err(format!(
@@ -70,23 +135,120 @@ pub enum ShapeOutcome {
     Failed(String),
 }
 
-/// Input meshes in a folder (sorted; sidecar files and unknown extensions ignored).
-pub fn list_meshes(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_file() && MeshFormat::from_path(p).is_some())
-        .collect();
-    files.sort();
-    Ok(files)
+/// A mesh file found under an input folder, with the shape's name.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct MeshInput {
+    /// The file.
+    pub path: PathBuf,
+    /// Path relative to the input folder (what the shape's random stream derives from).
+    pub relative: String,
+    /// The shape's name: the file stem for a file directly in the folder; in a ShapeNet
+    /// layout (`ID/models/model_normalized.obj`, or `ID/model.obj`) the folder `ID`;
+    /// otherwise the relative path without extension, folders joined by `-`.
+    pub name: String,
 }
 
-/// Path of the sample file for an input mesh.
-pub fn sample_path(out: &Path, mesh: &Path) -> PathBuf {
-    let stem = mesh
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    out.join(format!("{stem}.spgs"))
+/// Why a folder of meshes cannot be listed.
+#[derive(Debug, thiserror::Error)]
+pub enum ListError {
+    /// A folder could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The folder.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// Two files would give shapes of one name.
+    #[error("{first} and {second} would both be shape '{name}'")]
+    SameName {
+        /// The name.
+        name: String,
+        /// One file.
+        first: PathBuf,
+        /// The other.
+        second: PathBuf,
+    },
+}
+
+/// Mesh files under `root`, at any depth (sorted by relative path; sidecar files, unknown
+/// extensions, hidden entries and links to folders ignored), named as [`MeshInput::name`].
+pub fn find_meshes(root: &Path) -> Result<Vec<MeshInput>, ListError> {
+    let mut found = Vec::new();
+    let mut folders = vec![root.to_path_buf()];
+    while let Some(dir) = folders.pop() {
+        let entries = std::fs::read_dir(&dir).map_err(|source| ListError::Io {
+            path: dir.clone(),
+            source,
+        })?;
+        for entry in entries.filter_map(|e| e.ok()) {
+            let path = entry.path();
+            let hidden = entry.file_name().to_string_lossy().starts_with('.');
+            let Ok(kind) = entry.file_type() else {
+                continue;
+            };
+            if hidden {
+                continue;
+            }
+            if kind.is_dir() {
+                folders.push(path);
+            } else if path.is_file() && MeshFormat::from_path(&path).is_some() {
+                found.push(path);
+            }
+        }
+    }
+    let mut inputs: Vec<MeshInput> = found
+        .into_iter()
+        .map(|path| {
+            let relative: Vec<String> = path
+                .strip_prefix(root)
+                .unwrap_or(&path)
+                .components()
+                .map(|c| c.as_os_str().to_string_lossy().into_owned())
+                .collect();
+            let stem = path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let n = relative.len();
+            let name = if n >= 3 && relative[n - 2] == "models" && stem == "model_normalized" {
+                relative[n - 3].clone()
+            } else if n >= 2 && stem == "model" {
+                relative[n - 2].clone()
+            } else {
+                let mut parts = relative[..n - 1].to_vec();
+                parts.push(stem);
+                parts.join("-")
+            };
+            MeshInput {
+                path,
+                relative: relative.join("/"),
+                name,
+            }
+        })
+        .collect();
+    inputs.sort_by(|a, b| a.relative.cmp(&b.relative));
+    let mut seen: std::collections::HashMap<String, PathBuf> = Default::default();
+    for input in &inputs {
+        if let Some(first) = seen.insert(input.name.clone(), input.path.clone()) {
+            return Err(ListError::SameName {
+                name: input.name.clone(),
+                first,
+                second: input.path.clone(),
+            });
+        }
+    }
+    Ok(inputs)
+}
+
+/// Mesh files under `root` at any depth, sorted ([`find_meshes`] without the names).
+pub fn list_meshes(root: &Path) -> Result<Vec<PathBuf>, ListError> {
+    Ok(find_meshes(root)?.into_iter().map(|m| m.path).collect())
+}
+
+/// Path of the sample file for a shape name.
+pub fn sample_path(out: &Path, name: &str) -> PathBuf {
+    out.join(format!("{name}.spgs"))
 }
 
 /// Stable 64-bit hash of a name (FNV-1a), to derive per-shape seeds independent of order.
@@ -98,19 +260,19 @@ fn name_hash(name: &str) -> u64 {
 
 /// Prepares every mesh in `inputs` into `out`, calling `progress` after each shape.
 pub fn prepare_all(
-    inputs: &[PathBuf],
+    inputs: &[MeshInput],
     out: &Path,
     options: &PrepareOptions,
-    progress: impl Fn(&Path, &ShapeOutcome) + Sync,
+    progress: impl Fn(&MeshInput, &ShapeOutcome) + Sync,
 ) -> Vec<ShapeOutcome> {
     inputs
         .par_iter()
         .with_max_len(1)
-        .map(|path| {
-            let target = sample_path(out, path);
+        .map(|input| {
+            let target = sample_path(out, &input.name);
             let outcome = match ShapeSamples::read_header(&target) {
                 Ok(header) => ShapeOutcome::Skipped(header),
-                Err(_) => match prepare_one(path, options) {
+                Err(_) => match prepare_shape(&input.path, &input.relative, options) {
                     Ok(samples) => match mesh_io::write_atomically(&target, &samples.to_bytes()) {
                         Ok(()) => ShapeOutcome::Prepared(samples.header),
                         Err(e) => ShapeOutcome::Failed(format!("{}: {e}", target.display())),
@@ -118,7 +280,7 @@ pub fn prepare_all(
                     Err(message) => ShapeOutcome::Failed(message),
                 },
             };
-            progress(path, &outcome);
+            progress(input, &outcome);
             outcome
         })
         .collect()
@@ -144,12 +306,32 @@ fn interior_parts_from_faces(mesh: &TriMesh, points: &[[f32; 3]]) -> Vec<u8> {
         .collect()
 }
 
-/// Prepares one mesh; the error message names the file and the problem (or the option, when
-/// [`PrepareOptions::check`] fails).
+/// Prepares one mesh, its random stream derived from its file name; the error message names
+/// the file and the problem (or the option, when [`PrepareOptions::check`] fails).
 pub fn prepare_one(path: &Path, options: &PrepareOptions) -> Result<ShapeSamples, String> {
+    let name = path
+        .file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    prepare_shape(path, &name, options)
+}
+
+/// Prepares one mesh whose random stream derives from `key` (its path relative to the input
+/// folder; for a file directly in it, the file name).
+pub fn prepare_shape(
+    path: &Path,
+    key: &str,
+    options: &PrepareOptions,
+) -> Result<ShapeSamples, String> {
     options.check()?;
     let start = Instant::now();
     let mut mesh = mesh_io::read_mesh(path).map_err(|e| e.to_string())?;
+    let orientation = options.orientation();
+    if orientation != Mat3::IDENTITY {
+        for p in &mut mesh.positions {
+            *p = (orientation * Vec3::from(*p)).to_array();
+        }
+    }
     let record: Option<PrimitiveRecord> = match std::fs::read(record_path(path)) {
         Ok(bytes) => Some(
             serde_json::from_slice(&bytes)
@@ -163,9 +345,12 @@ pub fn prepare_one(path: &Path, options: &PrepareOptions) -> Result<ShapeSamples
         .file_name()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_default();
-    let seed = options.seed ^ name_hash(&name);
+    let seed = options.seed ^ name_hash(key);
     let mut rng = SeededRng::new(seed);
-    let tree = WindingNumberTree::new(&mesh);
+    let solid = Solid::new(&mesh, &options.solidify);
+    // Sample coordinates back to the file's: undo the normalisation, then the turn.
+    let to_source =
+        |p: [f32; 3]| (orientation.transpose() * Vec3::from(normalization.invert(p))).to_array();
 
     let mut points = uniform_cube(options.uniform, 1.0, &mut rng);
     let sampler = SurfaceSampler::new(&mesh);
@@ -174,7 +359,7 @@ pub fn prepare_one(path: &Path, options: &PrepareOptions) -> Result<ShapeSamples
         perturb(&mut near, sigma, &mut rng);
         points.extend(near);
     }
-    let labels: Vec<u8> = tree.inside(&points).into_iter().map(u8::from).collect();
+    let labels: Vec<u8> = solid.inside(&points).into_iter().map(u8::from).collect();
 
     let (lo, hi) = mesh.bounds().expect("a validated mesh has vertices");
     let interior = rejection_interior(
@@ -183,7 +368,7 @@ pub fn prepare_one(path: &Path, options: &PrepareOptions) -> Result<ShapeSamples
         hi,
         &mut rng,
         options.interior.max(1000) * 2000,
-        |c| tree.inside(c),
+        |c| solid.inside(c),
     )
     .ok_or_else(|| {
         format!(
@@ -195,10 +380,7 @@ pub fn prepare_one(path: &Path, options: &PrepareOptions) -> Result<ShapeSamples
         (Some(r), _) => (
             interior
                 .iter()
-                .map(|&p| {
-                    r.part_at(normalization.invert(p))
-                        .map_or(UNKNOWN_PART, |l| l as u8)
-                })
+                .map(|&p| r.part_at(to_source(p)).map_or(UNKNOWN_PART, |l| l as u8))
                 .collect(),
             r.part_names.clone(),
         ),
@@ -212,7 +394,7 @@ pub fn prepare_one(path: &Path, options: &PrepareOptions) -> Result<ShapeSamples
         let agree = points
             .par_iter()
             .zip(&labels)
-            .filter(|(p, l)| r.contains(normalization.invert(**p)) == (**l == 1))
+            .filter(|(p, l)| r.contains(to_source(**p)) == (**l == 1))
             .count();
         agree as f64 / points.len().max(1) as f64
     });
@@ -225,6 +407,8 @@ pub fn prepare_one(path: &Path, options: &PrepareOptions) -> Result<ShapeSamples
         version: 1,
         source: name,
         normalization,
+        orientation: orientation.transpose().to_cols_array_2d(),
+        repairs: solid.repairs,
         interior: interior.len(),
         uniform: options.uniform,
         near: vec![options.near; options.sigmas.len()],

@@ -7,7 +7,7 @@
 //! occupancy points are the uniform cube points, then the surface points perturbed with the
 //! first sigma, then those with the second. Each array is padded to a multiple of 4 bytes.
 
-use crate::geometry::Normalization;
+use crate::geometry::{Normalization, Repairs};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -24,8 +24,16 @@ pub struct SampleHeader {
     pub version: u32,
     /// Source mesh file name.
     pub source: String,
-    /// The similarity that maps source coordinates to sample coordinates.
+    /// The similarity that maps source coordinates, turned by `orientation`, to sample
+    /// coordinates.
     pub normalization: Normalization,
+    /// Rows of the rotation applied to the source coordinates before the normalisation (up
+    /// axis to y, front to +z); the identity for files already in our frame.
+    #[serde(default = "identity")]
+    pub orientation: [[f32; 3]; 3],
+    /// What was repaired to make the mesh solid; `None` when it was closed and outward.
+    #[serde(default)]
+    pub repairs: Option<Repairs>,
     /// Number of interior points.
     pub interior: usize,
     /// Number of uniform cube points (first in the occupancy arrays).
@@ -49,6 +57,10 @@ pub struct SampleHeader {
     pub exact_agreement: Option<f64>,
     /// Seconds spent preparing.
     pub seconds: f64,
+}
+
+fn identity() -> [[f32; 3]; 3] {
+    [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
 }
 
 impl SampleHeader {
@@ -187,6 +199,11 @@ mod tests {
                     center: [0.0; 3],
                     scale: 1.0,
                 },
+                orientation: identity(),
+                repairs: Some(Repairs {
+                    welded: 3,
+                    ..Repairs::default()
+                }),
                 interior: 2,
                 uniform: 1,
                 near: vec![1, 1],

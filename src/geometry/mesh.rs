@@ -354,6 +354,29 @@ impl TriMesh {
     }
 }
 
+/// An axis-aligned box `lo..hi` as 12 outward triangles, for tests.
+#[cfg(test)]
+pub(crate) fn cuboid(lo: [f32; 3], hi: [f32; 3]) -> TriMesh {
+    let positions = (0..8u32)
+        .map(|i| [0, 1, 2].map(|k| if (i >> k) & 1 == 1 { hi[k] } else { lo[k] }))
+        .collect();
+    let faces = vec![
+        [0, 2, 1],
+        [1, 2, 3],
+        [4, 5, 6],
+        [5, 7, 6],
+        [0, 1, 4],
+        [1, 5, 4],
+        [2, 6, 3],
+        [3, 6, 7],
+        [0, 4, 2],
+        [2, 4, 6],
+        [1, 3, 5],
+        [3, 7, 5],
+    ];
+    TriMesh::new(positions, faces)
+}
+
 /// Colour of part `label` in exported meshes and previews: a fixed, well-separated palette.
 pub fn part_color(label: u16) -> [f32; 3] {
     const PALETTE: [[f32; 3]; 16] = [

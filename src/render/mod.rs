@@ -5,6 +5,8 @@ use crate::geometry::{TriMesh, part_color};
 use glam::Vec3;
 use std::path::Path;
 
+pub mod text;
+
 /// An RGB8 image.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Image {
@@ -149,12 +151,32 @@ pub fn render(mesh: &TriMesh, camera: &Camera, size: u32) -> Image {
 
 /// A grid of thumbnails, `columns` wide, each `tile` pixels square, with a thin grey gap.
 pub fn contact_sheet(meshes: &[TriMesh], columns: u32, tile: u32) -> Image {
+    captioned_contact_sheet(meshes, &[], columns, tile)
+}
+
+/// A contact sheet with lines of text under each thumbnail (`captions[i]` under mesh `i`;
+/// missing captions leave no room), in the [`text`] font at scale 2 when the tile is at least
+/// 256 pixels, else 1.
+pub fn captioned_contact_sheet(
+    meshes: &[TriMesh],
+    captions: &[Vec<String>],
+    columns: u32,
+    tile: u32,
+) -> Image {
     let columns = columns.max(1);
     let rows = (meshes.len() as u32).div_ceil(columns).max(1);
     let gap = 4;
+    let scale = if tile >= 256 { 2 } else { 1 };
+    let lines = captions.iter().map(Vec::len).max().unwrap_or(0) as u32;
+    let caption_height = if lines > 0 {
+        lines * text::LINE_HEIGHT * scale + gap
+    } else {
+        0
+    };
+    let cell_height = tile + caption_height;
     let mut sheet = Image::filled(
         columns * (tile + gap) + gap,
-        rows * (tile + gap) + gap,
+        rows * (cell_height + gap) + gap,
         [200, 200, 200],
     );
     let camera = Camera::default();
@@ -167,7 +189,19 @@ pub fn contact_sheet(meshes: &[TriMesh], columns: u32, tile: u32) -> Image {
     };
     for (i, t) in tiles.iter().enumerate() {
         let (col, row) = (i as u32 % columns, i as u32 / columns);
-        sheet.blit(t, gap + col * (tile + gap), gap + row * (tile + gap));
+        let (x, y) = (gap + col * (tile + gap), gap + row * (cell_height + gap));
+        sheet.blit(t, x, y);
+        if caption_height > 0 {
+            sheet.blit(
+                &Image::filled(tile, caption_height, [255, 255, 255]),
+                x,
+                y + tile,
+            );
+        }
+        for (l, line) in captions.get(i).into_iter().flatten().enumerate() {
+            let top = y + tile + gap / 2 + l as u32 * text::LINE_HEIGHT * scale;
+            text::draw_text(&mut sheet, x + gap, top, scale, [0, 0, 0], line);
+        }
     }
     sheet
 }

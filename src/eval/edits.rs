@@ -1,0 +1,431 @@
+//! `eval edits`: a fixed, seeded battery of edits on a model's training shapes (legs swapped
+//! between pairs, legs stretched, the back moved, halfway attention interpolation, generated
+//! shapes), each decoded to a mesh and measured: pieces, closedness, mirror-symmetry error,
+//! and for the swaps the paper's mixing measures (Table 5): the Jensen-Shannon divergence of
+//! the area shares of the ground-truth parts against the input parts', and the area error.
+//! Also the consistency of the part indices across the training shapes.
+
+use super::EvalError;
+use super::generation::jensen_shannon;
+use crate::data::samples::ShapeSamples;
+use crate::edit::{
+    Affine, Coloring, PartSet, PreparedShape, ShapeModel, interpolation_target, replace,
+    select_labelled, transform,
+};
+use crate::geometry::{OrientedPoints, RefineOptions, SeededRng, TriMesh, chamfer};
+use glam::Vec3;
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::Instant;
+
+/// What `eval edits` runs.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct EditEvalOptions {
+    /// Training shapes used (the first ones; pairs are (0, 1), (2, 3), ...).
+    pub shapes: usize,
+    /// Cells per axis of the decoded meshes.
+    pub resolution: u32,
+    /// Surface points per mesh for the mirror-symmetry error.
+    pub symmetry_points: usize,
+    /// Vertical factor of the leg stretch.
+    pub stretch: f32,
+    /// How far the back moves backwards (-z).
+    pub back_shift: f32,
+    /// Seed of the generated shapes and the point draws.
+    pub seed: u64,
+}
+
+impl Default for EditEvalOptions {
+    fn default() -> Self {
+        Self {
+            shapes: 8,
+            resolution: 128,
+            symmetry_points: 10_000,
+            stretch: 1.3,
+            back_shift: 0.1,
+            seed: 0,
+        }
+    }
+}
+
+/// One edited shape's figures.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct EditedShape {
+    /// The edit (`swap legs`, `stretch legs`, `move back`, `interpolate 0.5`, `generate`).
+    pub edit: String,
+    /// The shapes it started from.
+    pub inputs: Vec<String>,
+    /// Connected pieces of the mesh.
+    pub pieces: usize,
+    /// Whether the mesh is closed.
+    pub closed: bool,
+    /// Chamfer distance x 1e3 between the mesh and its mirror image under `x -> -x`.
+    pub symmetry_x1e3: f64,
+    /// Swaps: JSD x 1e2 of the area shares per ground-truth part against the input parts'.
+    pub seg_x1e2: Option<f64>,
+    /// Swaps: |area - input parts' area| / input parts' area, in percent.
+    pub area_error_percent: Option<f64>,
+}
+
+/// Means over the shapes of one edit.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct EditSummary {
+    /// The edit.
+    pub edit: String,
+    /// Shapes.
+    pub count: usize,
+    /// Mean pieces.
+    pub pieces: f64,
+    /// Share in one piece.
+    pub single_piece: f64,
+    /// Share closed.
+    pub closed: f64,
+    /// Mean mirror-symmetry error x 1e3.
+    pub symmetry_x1e3: f64,
+    /// Mean Seg. x 1e2 (swaps).
+    pub seg_x1e2: Option<f64>,
+    /// Mean area error in percent (swaps).
+    pub area_error_percent: Option<f64>,
+}
+
+/// Part index consistency across training shapes.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct PartConsistency {
+    /// Per part index: its most common ground-truth label and the share of shapes where it
+    /// has that label (parts explaining no labelled point count as disagreeing).
+    pub per_index: Vec<(Option<String>, f64)>,
+    /// Mean share over the indices.
+    pub mean: f64,
+    /// Shapes counted.
+    pub shapes: usize,
+}
+
+/// The whole evaluation.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct EditReport {
+    /// The model's id.
+    pub model: String,
+    /// Options used.
+    pub options: EditEvalOptions,
+    /// Every edited shape.
+    pub shapes: Vec<EditedShape>,
+    /// Per edit, in battery order.
+    pub summary: Vec<EditSummary>,
+    /// Part index consistency over the training shapes that have samples.
+    pub consistency: PartConsistency,
+    /// Wall-clock seconds.
+    pub seconds: f64,
+}
+
+/// Area of a mesh's faces per ground-truth label of the part each face belongs to (faces of
+/// unlabelled parts under `None`).
+fn area_by_label(mesh: &TriMesh, set: &PartSet) -> BTreeMap<Option<String>, f64> {
+    let mut areas = BTreeMap::new();
+    let Some(parts) = &mesh.face_parts else {
+        return areas;
+    };
+    for (f, &p) in parts.iter().enumerate() {
+        let label = set
+            .parts
+            .get(usize::from(p))
+            .and_then(|p| p.origin.label.clone());
+        *areas.entry(label).or_insert(0.0) += f64::from(mesh.face_area(f));
+    }
+    areas
+}
+
+/// Seg. (JSD x 1e2 over labels) and area error (%) of `result` against `expected` areas.
+fn mixing_measures(
+    result: &BTreeMap<Option<String>, f64>,
+    expected: &BTreeMap<Option<String>, f64>,
+) -> (f64, f64) {
+    let labels: Vec<&Option<String>> = result.keys().chain(expected.keys()).collect();
+    let mut labels = labels;
+    labels.sort();
+    labels.dedup();
+    let p: Vec<f64> = labels
+        .iter()
+        .map(|l| *result.get(*l).unwrap_or(&0.0))
+        .collect();
+    let q: Vec<f64> = labels
+        .iter()
+        .map(|l| *expected.get(*l).unwrap_or(&0.0))
+        .collect();
+    let (a, b) = (p.iter().sum::<f64>(), q.iter().sum::<f64>());
+    (
+        1e2 * jensen_shannon(&p, &q),
+        100.0 * (a - b).abs() / b.max(f64::MIN_POSITIVE),
+    )
+}
+
+/// Chamfer distance x 1e3 between a mesh and its mirror image under `x -> -x`.
+pub fn mirror_error(mesh: &TriMesh, points: usize, seed: u64) -> f64 {
+    let drawn = OrientedPoints::sample(mesh, points, &mut SeededRng::new(seed)).points;
+    if drawn.is_empty() {
+        return f64::NAN;
+    }
+    let mirrored: Vec<[f32; 3]> = drawn.iter().map(|p| [-p[0], p[1], p[2]]).collect();
+    1e3 * chamfer(&drawn, &mirrored)
+}
+
+/// The part consistency of `sets` (labelled): per index, the share of sets where it carries
+/// its most common label.
+pub fn part_consistency(sets: &[PartSet]) -> PartConsistency {
+    let parts = sets.iter().map(PartSet::len).max().unwrap_or(0);
+    let per_index: Vec<(Option<String>, f64)> = (0..parts)
+        .map(|j| {
+            let mut counts: BTreeMap<&str, usize> = BTreeMap::new();
+            for s in sets {
+                if let Some(l) = s.parts.get(j).and_then(|p| p.origin.label.as_deref()) {
+                    *counts.entry(l).or_default() += 1;
+                }
+            }
+            let top = counts.into_iter().max_by_key(|&(_, c)| c);
+            match top {
+                Some((label, c)) => (Some(label.to_string()), c as f64 / sets.len() as f64),
+                None => (None, 0.0),
+            }
+        })
+        .collect();
+    let mean = per_index.iter().map(|(_, s)| s).sum::<f64>() / per_index.len().max(1) as f64;
+    PartConsistency {
+        per_index,
+        mean,
+        shapes: sets.len(),
+    }
+}
+
+/// Runs the battery on the model's first `options.shapes` training shapes, labelled from
+/// their sample files in `data` (as `data prepare` wrote them for training).
+pub fn evaluate_edits(
+    model: &ShapeModel,
+    data: &Path,
+    options: &EditEvalOptions,
+    mut progress: impl FnMut(&str),
+) -> Result<EditReport, EvalError> {
+    let count = options.shapes.min(model.training_shapes().len());
+    if count < 2 {
+        return Err(EvalError::Options(format!(
+            "shapes: at least 2 training shapes for the swaps (the model has {})",
+            model.training_shapes().len()
+        )));
+    }
+    let refine = RefineOptions {
+        resolution: options.resolution,
+        ..RefineOptions::default()
+    };
+    refine.doublings().map_err(crate::edit::EditError::from)?;
+    let start = Instant::now();
+    let mut sets = Vec::with_capacity(count);
+    for i in 0..count {
+        let mut set = model.training_shape(i)?;
+        let path = data.join(&model.training_shapes()[i]);
+        let samples = ShapeSamples::read(&path)
+            .map_err(|e| EvalError::Options(format!("data: {}: {e}", path.display())))?;
+        set.assign_labels(&samples);
+        sets.push(set);
+    }
+    let decode = |shape: &PreparedShape| -> Result<TriMesh, EvalError> {
+        Ok(model.mesh(shape, &refine, Coloring::None)?.0)
+    };
+    let measure = |edit: &str, inputs: Vec<String>, mesh: &TriMesh| EditedShape {
+        edit: edit.to_string(),
+        inputs,
+        pieces: mesh.component_count(),
+        closed: mesh.is_watertight(),
+        symmetry_x1e3: mirror_error(mesh, options.symmetry_points, options.seed),
+        seg_x1e2: None,
+        area_error_percent: None,
+    };
+    let name = |s: &PartSet| s.parts[0].origin.shape.clone();
+    let mut shapes = Vec::new();
+    let originals: Vec<TriMesh> = sets
+        .iter()
+        .map(|s| decode(&model.prepare(s)?))
+        .collect::<Result<_, _>>()?;
+    progress("swaps");
+    for pair in (0..count - 1).step_by(2) {
+        for (a, b) in [(pair, pair + 1), (pair + 1, pair)] {
+            let (base, donor) = (&sets[a], &sets[b]);
+            let (own, taken) = (
+                select_labelled(base, "legs"),
+                select_labelled(donor, "legs"),
+            );
+            if own.is_empty() || taken.is_empty() {
+                continue;
+            }
+            let mut mixed = base.clone();
+            replace(&mut mixed, &own, donor, &taken)?;
+            let mesh = decode(&model.prepare(&mixed)?)?;
+            // The input parts: the base's decode without its legs, the donor's legs.
+            let mut expected = area_by_label(&originals[a], base);
+            expected.remove(&Some("legs".to_string()));
+            let donor_areas = area_by_label(&originals[b], donor);
+            if let Some(legs) = donor_areas.get(&Some("legs".to_string())) {
+                expected.insert(Some("legs".to_string()), *legs);
+            }
+            let (seg, area) = mixing_measures(&area_by_label(&mesh, &mixed), &expected);
+            shapes.push(EditedShape {
+                seg_x1e2: Some(seg),
+                area_error_percent: Some(area),
+                ..measure("swap legs", vec![name(base), name(donor)], &mesh)
+            });
+        }
+    }
+    progress("stretches and moves");
+    for set in &sets {
+        let legs = select_labelled(set, "legs");
+        if !legs.is_empty() {
+            let top = legs
+                .iter()
+                .map(|&j| set.parts[j].gaussian.mu[1])
+                .fold(f32::MIN, f32::max);
+            let mut stretched = set.clone();
+            let map = Affine::scale(
+                Vec3::new(1.0, options.stretch, 1.0),
+                Vec3::new(0.0, top, 0.0),
+            );
+            transform(&mut stretched, &legs, &map, false)?;
+            let mesh = decode(&model.prepare(&stretched)?)?;
+            shapes.push(measure("stretch legs", vec![name(set)], &mesh));
+        }
+        let back = select_labelled(set, "back");
+        if !back.is_empty() {
+            let mut moved = set.clone();
+            let map = Affine::translate(Vec3::new(0.0, 0.0, -options.back_shift));
+            transform(&mut moved, &back, &map, false)?;
+            let mesh = decode(&model.prepare(&moved)?)?;
+            shapes.push(measure("move back", vec![name(set)], &mesh));
+        }
+    }
+    progress("interpolations");
+    for pair in (0..count - 1).step_by(2) {
+        let (a, b) = (&sets[pair], &sets[pair + 1]);
+        let all: Vec<usize> = (0..a.len()).collect();
+        let target = interpolation_target(a, b, &all)?;
+        let mesh = decode(&model.prepare_blend(&[(a, 0.5), (&target, 0.5)])?)?;
+        shapes.push(measure("interpolate 0.5", vec![name(a), name(b)], &mesh));
+    }
+    progress("generation");
+    for set in model.generate(count, options.seed) {
+        let mesh = decode(&model.prepare(&set)?)?;
+        shapes.push(measure("generate", vec![name(&set)], &mesh));
+    }
+    let summary = [
+        "swap legs",
+        "stretch legs",
+        "move back",
+        "interpolate 0.5",
+        "generate",
+    ]
+    .into_iter()
+    .map(|edit| summarise(edit, &shapes))
+    .filter(|s| s.count > 0)
+    .collect();
+    Ok(EditReport {
+        model: model.id().to_string(),
+        options: options.clone(),
+        shapes,
+        summary,
+        consistency: part_consistency(&sets),
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+fn summarise(edit: &str, shapes: &[EditedShape]) -> EditSummary {
+    let of: Vec<&EditedShape> = shapes.iter().filter(|s| s.edit == edit).collect();
+    let n = of.len().max(1) as f64;
+    let mean = |f: &dyn Fn(&EditedShape) -> f64| of.iter().map(|s| f(s)).sum::<f64>() / n;
+    let optional = |f: &dyn Fn(&EditedShape) -> Option<f64>| {
+        let v: Vec<f64> = of.iter().filter_map(|s| f(s)).collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    };
+    EditSummary {
+        edit: edit.to_string(),
+        count: of.len(),
+        pieces: mean(&|s| s.pieces as f64),
+        single_piece: mean(&|s| f64::from(u8::from(s.pieces == 1))),
+        closed: mean(&|s| f64::from(u8::from(s.closed))),
+        symmetry_x1e3: mean(&|s| s.symmetry_x1e3),
+        seg_x1e2: optional(&|s| s.seg_x1e2),
+        area_error_percent: optional(&|s| s.area_error_percent),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::edit::{Part, PartOrigin};
+    use crate::geometry::Gaussian;
+
+    fn labelled(labels: &[Option<&str>]) -> PartSet {
+        PartSet {
+            model: "m".into(),
+            dim_h: 1,
+            parts: labels
+                .iter()
+                .enumerate()
+                .map(|(j, l)| Part {
+                    code: vec![0.0],
+                    gaussian: Gaussian::from_canonical(&[0.0; 16]),
+                    origin: PartOrigin {
+                        shape: "s".into(),
+                        index: j,
+                        label: l.map(str::to_string),
+                    },
+                    edited: false,
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn consistency_counts_the_most_common_label_per_index() {
+        let sets = [
+            labelled(&[Some("legs"), Some("seat")]),
+            labelled(&[Some("legs"), Some("back")]),
+            labelled(&[Some("seat"), None]),
+            labelled(&[Some("legs"), Some("back")]),
+        ];
+        let c = part_consistency(&sets);
+        assert_eq!(c.per_index[0], (Some("legs".into()), 0.75));
+        assert_eq!(c.per_index[1], (Some("back".into()), 0.5));
+        assert_eq!(c.mean, 0.625);
+    }
+
+    #[test]
+    fn mixing_measures_are_zero_for_equal_areas_and_grow_with_difference() {
+        let areas = |legs: f64, seat: f64| {
+            BTreeMap::from([
+                (Some("legs".to_string()), legs),
+                (Some("seat".to_string()), seat),
+            ])
+        };
+        assert_eq!(
+            mixing_measures(&areas(1.0, 2.0), &areas(1.0, 2.0)),
+            (0.0, 0.0)
+        );
+        let (seg, area) = mixing_measures(&areas(2.0, 2.0), &areas(1.0, 2.0));
+        assert!(seg > 0.0);
+        assert!((area - 100.0 / 3.0).abs() < 1e-9, "{area}");
+    }
+
+    #[test]
+    fn a_symmetric_mesh_mirrors_onto_itself_and_a_shifted_one_does_not() {
+        let square = |x0: f32| {
+            TriMesh::new(
+                vec![
+                    [x0, 0.0, 0.0],
+                    [x0 + 1.0, 0.0, 0.0],
+                    [x0 + 1.0, 1.0, 0.0],
+                    [x0, 1.0, 0.0],
+                ],
+                vec![[0, 1, 2], [0, 2, 3]],
+            )
+        };
+        let centred = mirror_error(&square(-0.5), 4000, 1);
+        let shifted = mirror_error(&square(0.0), 4000, 1);
+        assert!(centred < 1.0, "{centred}");
+        assert!(shifted > 100.0, "{shifted} against {centred}");
+    }
+}
