@@ -115,6 +115,39 @@ fn inversion_weighs_the_gmm_term_as_training_did_unless_told() {
 }
 
 #[test]
+fn a_shapes_inversion_does_not_depend_on_its_batch() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, samples) = unseen_chairs(dir.path(), 4);
+    let short = InversionConfig::new()
+        .with_latent_steps(20)
+        .with_part_steps(40)
+        .with_code_steps(40)
+        .with_min_steps(10)
+        .with_patience(5);
+    let invert = |picked: &[usize]| {
+        let batch: Vec<ShapeSamples> = picked.iter().map(|&i| samples[i].clone()).collect();
+        let names: Vec<String> = picked.iter().map(|i| format!("unseen_{i}")).collect();
+        model()
+            .invert(&batch, &names, &short, |_| {
+                std::ops::ControlFlow::Continue(())
+            })
+            .unwrap()
+    };
+    let (alone, _) = invert(&[1]);
+    let (pair, _) = invert(&[1, 0]);
+    let (three, results) = invert(&[2, 3, 1]);
+    // Bit for bit: the same chair alone, second of two and last of three.
+    assert_eq!(alone[0], pair[0]);
+    assert_eq!(alone[0], three[2]);
+    assert_eq!(three[2].parts[0].origin.shape, "unseen_1");
+    assert_eq!(results.len(), 3);
+    assert!(
+        results.iter().all(|r| r.steps[1] >= 10),
+        "min_steps holds per shape"
+    );
+}
+
+#[test]
 fn unseen_chairs_invert_to_their_exact_occupancy() {
     // Sixteen held-out chairs in one batch with the default settings, as `spaghetti invert`
     // runs them; the settings were chosen on other chairs (`bench invert`'s 9000..9016).
@@ -122,12 +155,14 @@ fn unseen_chairs_invert_to_their_exact_occupancy() {
     let dir = tempfile::tempdir().unwrap();
     let (shapes, samples) = unseen_chairs(dir.path(), count);
     let names: Vec<String> = (0..count).map(|i| format!("unseen_{i}")).collect();
-    let (sets, result) = model()
+    let (sets, results) = model()
         .invert(&samples, &names, &InversionConfig::new(), |_| {
             std::ops::ControlFlow::Continue(())
         })
         .unwrap();
-    assert!(result.steps.iter().all(|&n| n > 0), "{:?}", result.steps);
+    for r in &results {
+        assert!(r.steps.iter().all(|&n| n > 0), "{:?}", r.steps);
+    }
     let mut rng = SeededRng::new(11);
     let mut scores = Vec::new();
     for ((set, shape), s) in sets.iter().zip(&shapes).zip(&samples) {

@@ -1,5 +1,5 @@
 //! `spaghetti bench invert`: seconds per shape and IoU against the exact occupancy for the
-//! inversion of procedural chairs, in one batch.
+//! inversion of procedural chairs (each on its own, two at a time).
 
 use anyhow::Result;
 use clap::Args;
@@ -22,7 +22,7 @@ pub struct InvertArgs {
     /// Index of the first chair; the bundled model was trained on 0..256.
     #[arg(long, default_value_t = 9000)]
     first: u64,
-    /// Chairs inverted together.
+    /// Chairs inverted (each on its own, side by side).
     #[arg(long, default_value_t = 4)]
     count: usize,
     /// Most steps of stage 1.
@@ -104,7 +104,7 @@ pub fn run(a: InvertArgs) -> Result<()> {
         super::bench::prepared_chairs(a.data_seed, a.first, a.count, &PrepareOptions::default())?;
     let names: Vec<String> = (0..a.count).map(|i| format!("chair_{i}")).collect();
     println!(
-        "inversion of chairs {}..{} of data set {} in one batch, {}",
+        "inversion of chairs {}..{} of data set {}, each on its own, {}",
         a.first,
         a.first + a.count as u64,
         a.data_seed,
@@ -113,21 +113,24 @@ pub fn run(a: InvertArgs) -> Result<()> {
     let t = Instant::now();
     // When each stage reported its first step.
     let mut first_step: [Option<f64>; 3] = [None; 3];
-    let (sets, result) = model.invert(&samples, &names, &config, |p| {
+    let (sets, results) = model.invert(&samples, &names, &config, |p| {
         first_step[usize::from(p.stage - 1)].get_or_insert_with(|| t.elapsed().as_secs_f64());
         std::ops::ControlFlow::Continue(())
     })?;
     let s = t.elapsed().as_secs_f64();
+    let mean_steps = |stage: usize| {
+        results.iter().map(|r| r.steps[stage]).sum::<usize>() as f64 / results.len().max(1) as f64
+    };
     println!(
-        "  seconds          {s:.1} in all, {:.2} per shape (steps {} + {} + {})",
+        "  seconds          {s:.1} in all, {:.2} per shape (mean steps {:.0} + {:.0} + {:.0})",
         s / a.count as f64,
-        result.steps[0],
-        result.steps[1],
-        result.steps[2]
+        mean_steps(0),
+        mean_steps(1),
+        mean_steps(2)
     );
     if let [Some(one), Some(two), Some(three)] = first_step {
         println!(
-            "  of which         {one:.1} to stage 1's first step (starting codes), {:.1} stage 1, {:.1} stage 2, {:.1} stage 3",
+            "  of which         {one:.1} to the first shape's stage 1 (starting codes), then {:.1} to its stage 2 and {:.1} to its stage 3, {:.1} to the end of the last shape",
             two - one,
             three - two,
             s - three

@@ -173,7 +173,7 @@ pub fn generate(a: GenerateArgs) -> Result<()> {
 /// `spaghetti invert`.
 #[derive(Args)]
 pub struct InvertArgs {
-    /// Meshes to fit (OBJ, PLY, OFF, GLB); inverted together as one batch.
+    /// Meshes to fit (OBJ, PLY, OFF, GLB); each is fitted on its own, two at a time.
     #[arg(required = true)]
     meshes: Vec<PathBuf>,
     #[command(flatten)]
@@ -220,58 +220,58 @@ pub fn invert(a: InvertArgs) -> Result<()> {
         a.part_steps,
         a.code_steps,
     ]);
-    let bar = ProgressBar::new(config.total_steps() as u64);
+    let bar = ProgressBar::new((config.total_steps() * samples.len()) as u64);
     bar.set_style(
         ProgressStyle::with_template("{bar:30} {pos}/{len} {elapsed} {msg}")
             .expect("valid template"),
     );
     let start = Instant::now();
-    let (sets, result) = model.invert(&samples, &names, &config, |p| {
+    let (sets, results) = model.invert(&samples, &names, &config, |p| {
         bar.set_position(config.position(&p) as u64);
-        bar.set_message(format!("stage {} loss {:.4}", p.stage, p.loss));
+        bar.set_message(format!(
+            "shape {} stage {} loss {:.4}",
+            p.shape + 1,
+            p.stage,
+            p.loss
+        ));
         std::ops::ControlFlow::Continue(())
     })?;
     bar.finish_and_clear();
     let seconds = start.elapsed().as_secs_f64();
     if !a.output.json {
-        println!(
-            "inverted {} shapes in {:.1} s ({})",
-            sets.len(),
-            seconds,
-            (0..3)
-                .map(|i| format!(
-                    "stage {}: {} steps, loss {:.4}",
-                    i + 1,
-                    result.steps[i],
-                    result.losses[i]
-                ))
-                .collect::<Vec<_>>()
-                .join("; ")
-        );
+        println!("inverted {} shapes in {seconds:.1} s", sets.len());
     }
     let mut shapes = Vec::new();
-    for ((set, name), s) in sets.iter().zip(&names).zip(&samples) {
+    for (((set, name), s), result) in sets.iter().zip(&names).zip(&samples).zip(&results) {
         let prepared = model.prepare(set)?;
         let iou = occupancy_iou(&model, &prepared, s);
         if !a.output.json {
+            let stages: Vec<String> = (0..3)
+                .map(|i| {
+                    format!(
+                        "stage {}: {} steps, loss {:.4}",
+                        i + 1,
+                        result.steps[i],
+                        result.losses[i]
+                    )
+                })
+                .collect();
             println!(
-                "{name}: IoU {iou:.3} against the mesh's occupancy at {} cube points",
+                "{name}: {}; IoU {iou:.3} against the mesh's occupancy at {} cube points",
+                stages.join("; "),
                 s.header.uniform
             );
         }
         let mut shape = export(&model, set, &prepared, name, &a.output, Coloring::Parts)?;
         shape["iou"] = iou.into();
+        shape["steps"] = serde_json::to_value(result.steps)?;
+        shape["losses"] = serde_json::to_value(result.losses)?;
         shape["repairs"] = serde_json::to_value(s.header.repairs)?;
         shapes.push(shape);
     }
     if a.output.json {
         print_json(
-            serde_json::json!({
-                "model": model.id(),
-                "seconds": seconds,
-                "steps": result.steps,
-                "losses": result.losses,
-            }),
+            serde_json::json!({"model": model.id(), "seconds": seconds}),
             shapes,
         )?;
     }

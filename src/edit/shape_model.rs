@@ -252,18 +252,25 @@ impl ShapeModel {
         self.from_shape_codes(&codes, &names)
     }
 
-    /// Inverts prepared samples of unseen shapes (one batch), named by `names`, each starting
-    /// from the training code that explains it best ([`InversionConfig::candidates`]) or from
-    /// the mean of the fitted latent distribution; the GMM loss weighs what it weighed in
-    /// training unless `config` says otherwise. Parts get ground-truth labels where the
-    /// samples have them ([`PartSet::assign_labels`]).
+    /// Inverts prepared samples of unseen shapes, named by `names`, one shape at a time, so
+    /// each result depends only on its samples, the model, `config` and the seed, never on the
+    /// other shapes of the call: each shape draws its points from its own stream (`config.seed`
+    /// mixed with the samples' seed, which derives from the mesh's name) and stops on its own
+    /// plateau. Each starts from the training code that explains it best
+    /// ([`InversionConfig::candidates`]) or from the mean of the fitted latent distribution;
+    /// the GMM loss weighs what it weighed in training unless `config` says otherwise. Parts
+    /// get ground-truth labels where the samples have them ([`PartSet::assign_labels`]).
+    /// Shapes run two or more at a time (as many as rayon has threads); `progress` hears
+    /// every step with [`InversionProgress::shape`] set, from whichever shape took it; when
+    /// it breaks, the running shapes end early and the rest are not inverted (callers that
+    /// cancel discard the result).
     pub fn invert(
         &self,
         samples: &[ShapeSamples],
         names: &[String],
         config: &InversionConfig,
-        progress: impl FnMut(InversionProgress) -> ControlFlow<()>,
-    ) -> Result<(Vec<PartSet>, Inversion), CheckpointError> {
+        progress: impl FnMut(InversionProgress) -> ControlFlow<()> + Send,
+    ) -> Result<(Vec<PartSet>, Vec<Inversion>), CheckpointError> {
         let device = Device::flex().autodiff();
         let network = match self.trainable.get() {
             Some(n) => n,
@@ -275,12 +282,48 @@ impl ShapeModel {
         let mut config = config.clone();
         config.gmm_weight.get_or_insert(self.config.loss.gmm_weight);
         let starts = self.inversion_starts(samples, &config);
-        let result = invert(network, &starts, samples, &config, &device, progress);
-        let mut sets = self.part_sets(&result.parts, names);
-        for (set, s) in sets.iter_mut().zip(samples) {
-            set.assign_labels(s);
-        }
-        Ok((sets, result))
+        let d = self.dim_z();
+        // Shapes run side by side, two at a time on two cores: each inversion's steps are too
+        // small to keep every core busy alone. Which core runs a shape changes no bit of it.
+        let progress = std::sync::Mutex::new(progress);
+        let stopped = std::sync::atomic::AtomicBool::new(false);
+        let inverted: Vec<Option<(PartSet, Inversion)>> = samples
+            .par_iter()
+            .zip(names)
+            .enumerate()
+            .with_max_len(1)
+            .map(|(k, (s, name))| {
+                if stopped.load(std::sync::atomic::Ordering::Relaxed) {
+                    return None;
+                }
+                let own = config.clone().with_seed(config.seed ^ s.header.seed);
+                let result = invert(
+                    network,
+                    &starts[k * d..(k + 1) * d],
+                    std::slice::from_ref(s),
+                    &own,
+                    &device,
+                    |p| {
+                        let mut report = progress.lock().unwrap_or_else(|e| e.into_inner());
+                        if report(InversionProgress { shape: k, ..p }).is_break() {
+                            stopped.store(true, std::sync::atomic::Ordering::Relaxed);
+                        }
+                        if stopped.load(std::sync::atomic::Ordering::Relaxed) {
+                            ControlFlow::Break(())
+                        } else {
+                            ControlFlow::Continue(())
+                        }
+                    },
+                );
+                let mut set = self
+                    .part_sets(&result.parts, std::slice::from_ref(name))
+                    .remove(0);
+                set.assign_labels(s);
+                Some((set, result))
+            })
+            .collect();
+        let (sets, results) = inverted.into_iter().flatten().unzip();
+        Ok((sets, results))
     }
 
     /// One starting shape code per sample (row-major): the training code whose Gaussians give

@@ -214,8 +214,8 @@ impl ModelWorker {
         names: &[String],
         config: &InversionConfig,
         cancel: &CancelToken,
-        mut progress: impl FnMut(InversionProgress),
-    ) -> Result<(Vec<PartSet>, Inversion), WorkerError> {
+        mut progress: impl FnMut(InversionProgress) + Send,
+    ) -> Result<(Vec<PartSet>, Vec<Inversion>), WorkerError> {
         let _turn = self.inversions.lock().unwrap_or_else(|e| e.into_inner());
         let result = self.model.invert(samples, names, config, |p| {
             progress(p);

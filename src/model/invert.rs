@@ -119,11 +119,11 @@ impl InversionConfig {
         self.latent_steps + self.part_steps + self.code_steps
     }
 
-    /// Where `p` stands among [`total_steps`](Self::total_steps): the most steps of the
-    /// stages before it plus its own steps taken (for progress bars).
+    /// Where `p` stands among `total_steps` times the shapes before it: the most steps of
+    /// the shapes and stages before it plus its own steps taken (for progress bars).
     pub fn position(&self, p: &InversionProgress) -> usize {
         let before = [0, self.latent_steps, self.latent_steps + self.part_steps];
-        before[usize::from(p.stage.clamp(1, 3) - 1)] + p.step + 1
+        p.shape * self.total_steps() + before[usize::from(p.stage.clamp(1, 3) - 1)] + p.step + 1
     }
 }
 
@@ -138,6 +138,9 @@ pub struct InversionProgress {
     pub steps: usize,
     /// Loss of this step (mean over the batch).
     pub loss: f32,
+    /// Which shape of a list inverted one at a time (`edit::ShapeModel::invert`); 0 for a
+    /// batch inverted together.
+    pub shape: usize,
 }
 
 /// What an inversion produced.
@@ -235,6 +238,7 @@ fn optimise<M: Module>(
             step,
             steps,
             loss: value,
+            shape: 0,
         });
         if flow.is_break() {
             break;
@@ -404,23 +408,31 @@ mod tests {
     }
 
     #[test]
-    fn positions_run_through_all_three_stages() {
+    fn positions_run_through_all_three_stages_of_every_shape() {
         let c = InversionConfig::new()
             .with_latent_steps(2)
             .with_part_steps(3)
             .with_code_steps(4);
-        let at = |stage, step| {
+        let at = |shape, stage, step| {
             c.position(&InversionProgress {
                 stage,
                 step,
                 steps: 0,
                 loss: 0.0,
+                shape,
             })
         };
         assert_eq!(c.total_steps(), 9);
         assert_eq!(
-            [at(1, 0), at(1, 1), at(2, 0), at(3, 0), at(3, 3)],
+            [
+                at(0, 1, 0),
+                at(0, 1, 1),
+                at(0, 2, 0),
+                at(0, 3, 0),
+                at(0, 3, 3)
+            ],
             [1, 2, 3, 6, 9]
         );
+        assert_eq!([at(1, 1, 0), at(2, 3, 3)], [10, 27]);
     }
 }

@@ -311,7 +311,7 @@ impl Api {
             samples.push(prepare_one(&real, &prepare).map_err(|e| fail(format!("{p}: {e}")))?);
         }
         let names: Vec<String> = paths.iter().map(|p| stem(p)).collect();
-        let total = config.total_steps().max(1) as f64;
+        let total = (config.total_steps() * samples.len()).max(1) as f64;
         let mut last = Instant::now();
         let (sets, _) = worker(
             self.worker
