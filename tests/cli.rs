@@ -799,6 +799,45 @@ fn eval_inversion_reports_the_papers_measures_and_rereads_its_part_sets() {
         assert_eq!(a["chamfer_x1e3"], b["chamfer_x1e3"]);
         assert_eq!(a["iou"], b["iou"]);
     }
+    // The same chair in centimetres and z-up (`data degrade --kinds units`), measured with
+    // --up z against the same part set: the same figures, up to the rounding of the turn and
+    // IoU's other points (their stream derives from the file name).
+    ok(&[
+        "data",
+        "degrade",
+        "--in",
+        &unseen,
+        "--out",
+        &d("cm"),
+        "--kinds",
+        "units",
+    ]);
+    let (cm, cm_eval) = (d("cm/units/chair_09000.obj"), d("cm-eval"));
+    let mut args = vec![
+        "eval",
+        "inversion",
+        "--meshes",
+        &cm,
+        "--part-sets",
+        &eval_dir,
+        "--out",
+        &cm_eval,
+        "--up",
+        "z",
+        "--json",
+    ];
+    args.extend(small);
+    let turned: serde_json::Value = serde_json::from_str(&ok(&args)).unwrap();
+    let (a, b) = (&shapes[0], &turned["shapes"][0]);
+    let close = |key: &str, tolerance: f64| {
+        let (x, y) = (a[key].as_f64().unwrap(), b[key].as_f64().unwrap());
+        assert!(
+            (x - y).abs() <= tolerance * x.abs(),
+            "{key}: {x} against {y}"
+        );
+    };
+    close("chamfer_x1e3", 0.05);
+    close("iou", 0.05);
     fails(
         &[
             "eval",

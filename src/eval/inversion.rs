@@ -48,7 +48,8 @@ pub struct InvertedShape {
     pub f_scores: Vec<f64>,
     /// Mean absolute cosine between nearest neighbours' normals, both ways.
     pub normal_consistency: f64,
-    /// IoU of the decoded occupancy against the mesh's at its uniform cube samples.
+    /// IoU of the decoded occupancy against the mesh's at uniform cube points of a draw the
+    /// inversion did not see.
     pub iou: f64,
     /// Connected pieces of the result mesh.
     pub pieces: usize,
@@ -124,6 +125,9 @@ pub struct InversionReport {
     pub seconds: f64,
 }
 
+/// Mixed into the preparation seed for the held-out draw that IoU is measured on.
+const HELD_OUT_STREAM: u64 = 0x4e1d_0017;
+
 /// A reference mesh beside its result and the part set it decoded from.
 pub struct ShapePair {
     /// The part set (inverted, or read).
@@ -185,13 +189,25 @@ pub fn evaluate_inversions(
     for batch in meshes.chunks(options.batch) {
         let mut ready = Vec::new();
         for path in batch {
-            match prepare_one(path, &options.prepare) {
-                Ok(samples) => {
+            // IoU is measured at points of a second draw: the inversion fits the first.
+            let held_out = PrepareOptions {
+                seed: options.prepare.seed ^ HELD_OUT_STREAM,
+                ..options.prepare.clone()
+            };
+            match prepare_one(path, &options.prepare).and_then(|s| {
+                let h = prepare_one(path, &held_out)?;
+                Ok((s, h))
+            }) {
+                Ok((samples, held_out)) => {
+                    // The mesh in the samples' frame: turned as prepared, then normalised.
                     let mut reference = read_mesh(path)?;
+                    let turn =
+                        glam::Mat3::from_cols_array_2d(&samples.header.orientation).transpose();
                     for p in &mut reference.positions {
-                        *p = samples.header.normalization.apply(*p);
+                        let turned = (turn * glam::Vec3::from(*p)).to_array();
+                        *p = samples.header.normalization.apply(turned);
                     }
-                    ready.push((path, samples, reference));
+                    ready.push((path, samples, held_out, reference));
                 }
                 Err(problem) => failed.push(FailedShape {
                     mesh: path.clone(),
@@ -202,14 +218,14 @@ pub fn evaluate_inversions(
         if ready.is_empty() {
             continue;
         }
-        let names: Vec<String> = ready.iter().map(|(p, _, _)| stem(p)).collect();
+        let names: Vec<String> = ready.iter().map(|(p, ..)| stem(p)).collect();
         let sets: Vec<PartSet> = match &options.part_sets {
             Some(dir) => names
                 .iter()
                 .map(|n| PartSet::read(&dir.join(format!("{n}.spgp"))))
                 .collect::<Result<_, _>>()?,
             None => {
-                let samples: Vec<ShapeSamples> = ready.iter().map(|(_, s, _)| s.clone()).collect();
+                let samples: Vec<ShapeSamples> = ready.iter().map(|(_, s, ..)| s.clone()).collect();
                 model
                     .invert(&samples, &names, &options.inversion, |_| {
                         std::ops::ControlFlow::Continue(())
@@ -217,9 +233,9 @@ pub fn evaluate_inversions(
                     .0
             }
         };
-        for ((name, set), (path, samples, reference)) in names.iter().zip(sets).zip(ready) {
+        for ((name, set), (path, _, held_out, reference)) in names.iter().zip(sets).zip(ready) {
             let shape = model.prepare(&set)?;
-            let iou = occupancy_iou(model, &shape, &samples);
+            let iou = occupancy_iou(model, &shape, &held_out);
             let (result, _) = model.mesh(&shape, &options.refine, Coloring::Parts)?;
             let comparisons = compare_meshes(&result, &reference, &options.comparison)
                 .zip(compare_meshes(&reference, &reference, &options.comparison));
