@@ -14,6 +14,17 @@ use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+/// How mesh files are turned into our frame (`data prepare`, `eval inversion`).
+#[derive(Args)]
+pub struct OrientationArgs {
+    /// The files' up axis (turned to y).
+    #[arg(long, value_enum, default_value = "y")]
+    pub up: UpAxis,
+    /// The direction the files' shapes face once up is y (turned to +z).
+    #[arg(long, value_enum, default_value = "+z", allow_hyphen_values = true)]
+    pub front: Front,
+}
+
 #[derive(Subcommand)]
 pub enum DataCommand {
     /// Generate procedural part-labelled shapes (PLY + primitive records + contact sheet).
@@ -89,12 +100,8 @@ pub struct PrepareArgs {
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// The files' up axis (turned to y).
-    #[arg(long, value_enum, default_value = "y")]
-    up: UpAxis,
-    /// The direction the files' shapes face once up is y (turned to +z).
-    #[arg(long, value_enum, default_value = "+z", allow_hyphen_values = true)]
-    front: Front,
+    #[command(flatten)]
+    orientation: OrientationArgs,
     /// Thickness given to open sheets (single-sided seats, loose panels), in the normalised
     /// frame where the shape fits the sphere of radius 0.9.
     #[arg(long, default_value_t = SolidifyOptions::default().sheet_thickness)]
@@ -131,8 +138,8 @@ pub fn run(command: DataCommand) -> Result<()> {
                 near: a.near,
                 sigmas: a.sigmas,
                 seed: a.seed,
-                up: a.up,
-                front: a.front,
+                up: a.orientation.up,
+                front: a.orientation.front,
                 solidify: SolidifyOptions {
                     sheet_thickness: a.sheet_thickness,
                     ..SolidifyOptions::default()

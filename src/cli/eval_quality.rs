@@ -3,7 +3,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use spaghetti::data::prepare::{Front, PrepareOptions, UpAxis, list_meshes};
+use spaghetti::data::prepare::{PrepareOptions, list_meshes};
 use spaghetti::edit::{BUNDLED_MODEL, ShapeModel};
 use spaghetti::eval::edits::{EditEvalOptions, evaluate_edits};
 use spaghetti::eval::generation::{GenerationEvalOptions, evaluate_generation};
@@ -47,12 +47,8 @@ pub struct InversionArgs {
     /// Seed of the samples, the inversion and the point draws.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// The meshes' up axis, as for `data prepare`.
-    #[arg(long, value_enum, default_value = "y")]
-    up: UpAxis,
-    /// The direction the meshes face once up is y, as for `data prepare`.
-    #[arg(long, value_enum, default_value = "+z", allow_hyphen_values = true)]
-    front: Front,
+    #[command(flatten)]
+    orientation: super::data::OrientationArgs,
     /// Print the report as JSON instead of tables.
     #[arg(long)]
     json: bool,
@@ -214,8 +210,8 @@ pub fn inversion(a: InversionArgs) -> Result<()> {
         inversion: InversionConfig::new().with_seed(a.seed),
         prepare: PrepareOptions {
             seed: a.seed,
-            up: a.up,
-            front: a.front,
+            up: a.orientation.up,
+            front: a.orientation.front,
             ..PrepareOptions::default()
         },
         batch: a.batch,
