@@ -124,6 +124,133 @@ fn failures_exit_non_zero_with_one_line() {
     assert!(!never.exists(), "a rejected option writes nothing");
 }
 
+/// Issue 32's failures through the CLI: each used to abort, segfault, panic or be accepted;
+/// each is now a one-line error that names the flag, and nothing is written.
+#[test]
+fn out_of_range_flags_are_refused_before_anything_is_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let o = out.to_str().unwrap();
+    let no_panic = |args: &[&str], needle: &str| {
+        let run = spaghetti(args);
+        let stderr = String::from_utf8_lossy(&run.stderr);
+        // 1: our one-line error; 2: clap's usage error. Never a signal.
+        assert!(
+            matches!(run.status.code(), Some(1 | 2)),
+            "{args:?}: {:?} {stderr}",
+            run.status
+        );
+        assert!(stderr.contains(needle), "{args:?}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+    };
+    // Segfaulted (rc 139) in the network on an empty batch.
+    no_panic(&["generate", "--count", "0", "--out", o], "--count");
+    // Aborted on a 275 GB allocation.
+    no_panic(
+        &[
+            "generate",
+            "--count",
+            "1",
+            "--resolution",
+            "32768",
+            "--out",
+            o,
+        ],
+        "--max-resolution",
+    );
+    no_panic(&["generate", "--count", "2000", "--out", o], "--max-shapes");
+    // Panicked after the part set and mesh were written.
+    for size in ["0", "100000"] {
+        no_panic(&["generate", "--preview", size, "--out", o], "--preview");
+        no_panic(
+            &[
+                "mesh",
+                "preview",
+                "examples/chairs",
+                "--size",
+                size,
+                "--out",
+                "x.png",
+            ],
+            "--size",
+        );
+    }
+    no_panic(&["generate", "--band", "NaN", "--out", o], "--band");
+    no_panic(
+        &["edit", "train:0", "--stretch-below", "inf", "--out", o],
+        "--stretch-below",
+    );
+    assert!(
+        !out.exists(),
+        "a refused command wrote {:?}",
+        std::fs::read_dir(&out).map(|d| d.count())
+    );
+    // Aborted on allocation.
+    no_panic(
+        &[
+            "data",
+            "prepare",
+            "--in",
+            "examples/chairs",
+            "--out",
+            o,
+            "--interior",
+            "100000000000",
+        ],
+        "--max-memory-mb",
+    );
+    no_panic(
+        &["run", "scripts/demo.rhai", "-p", "x=NaN", "--data", o],
+        "not a finite number",
+    );
+    no_panic(&["serve", "--token", "", "--data", o], "--token");
+    no_panic(&["serve", "--jobs", "0", "--data", o], "--jobs");
+    no_panic(
+        &[
+            "submit",
+            "scripts/demo.rhai",
+            "--max-attempts=-5",
+            "--data",
+            o,
+        ],
+        "--max-attempts",
+    );
+    // A FIFO is refused at once instead of blocking the reader for ever.
+    let fifo = dir.path().join("fifo.off");
+    assert!(
+        Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success()
+    );
+    no_panic(
+        &["mesh", "info", fifo.to_str().unwrap()],
+        "not a regular file",
+    );
+}
+
+/// A closed stdout (`spaghetti ... | head -1`) ends the command quietly, without a panic.
+#[test]
+fn a_closed_stdout_is_not_a_panic() {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_spaghetti"))
+        .args(["mesh", "info", "--json", "examples/chairs/chair_00000.ply"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    use std::os::unix::process::ExitStatusExt;
+    assert!(
+        out.status.success() || out.status.signal() == Some(13),
+        "{:?}: {stderr}",
+        out.status
+    );
+}
+
 #[test]
 fn every_category_synthesises_with_a_contact_sheet() {
     let dir = tempfile::tempdir().unwrap();

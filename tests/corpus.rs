@@ -47,6 +47,8 @@ corpus! {
     obj_only_zero_area_faces: "zero_area_faces.obj" => ["zero area"];
     obj_not_utf8: "not_utf8.obj" => [":3:", "UTF-8"];
     obj_bad_vertex_line: "bad_vertex_line.obj" => [":2:", "zero"];
+    obj_face_with_two_corners: "two_corner_face.obj" => [":5:", "at least 3 corners", "has 2"];
+    obj_face_with_one_corner: "one_corner_face.obj" => [":5:", "has 1"];
     ply_infinite_coordinate: "infinite_coordinate.ply" => [":11:", "inf"];
     ply_absurd_vertex_count: "absurd_vertex_count.ply" => ["4000000000", "end of file"];
     ply_truncated_body: "truncated_body.ply" => ["end of file", "vertex"];
@@ -55,4 +57,31 @@ corpus! {
     off_wrong_magic: "bad_magic.off" => [":1:", "OFX"];
     off_face_index_out_of_range: "face_out_of_range.off" => [":6:", "vertex 7"];
     unsupported_extension: "wrong_extension.stl" => ["unsupported mesh format"];
+}
+
+/// Files that are not regular files are refused before they are opened: a FIFO would block the
+/// reader for ever, `/dev/zero` would be read until memory runs out.
+#[test]
+fn fifos_devices_and_folders_are_refused_without_reading() {
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("fifo.off");
+    let made = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap();
+    assert!(made.success());
+    let zero = dir.path().join("zero.obj");
+    std::os::unix::fs::symlink("/dev/zero", &zero).unwrap();
+    let folder = dir.path().join("folder.ply");
+    std::fs::create_dir(&folder).unwrap();
+    for (path, kind) in [
+        (&fifo, "a FIFO"),
+        (&zero, "a device"),
+        (&folder, "a folder"),
+    ] {
+        let message = read_mesh(path).unwrap_err().to_string();
+        assert!(message.contains("not a regular file"), "{message}");
+        assert!(message.contains(kind), "{message}");
+        assert!(message.contains(&path.display().to_string()), "{message}");
+    }
 }

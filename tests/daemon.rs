@@ -85,10 +85,13 @@ fn http(
     for (k, v) in headers {
         req.push_str(&format!("{k}: {v}\r\n"));
     }
-    req.push_str(&format!(
-        "Content-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
-        body.len()
-    ));
+    if !headers
+        .iter()
+        .any(|(k, _)| k.eq_ignore_ascii_case("content-type"))
+    {
+        req.push_str("Content-Type: application/json\r\n");
+    }
+    req.push_str(&format!("Content-Length: {}\r\n\r\n{body}", body.len()));
     s.write_all(req.as_bytes()).unwrap();
     let mut raw = Vec::new();
     s.read_to_end(&mut raw).unwrap();
@@ -223,10 +226,16 @@ fn concurrent_http_submissions_are_neither_lost_nor_doubled() {
         .map(|i| {
             let addr = addr.clone();
             std::thread::spawn(move || {
-                let body = json!({ "recipe_text": format!("log(\"{i}\");"), "params": { "i": i } })
-                    .to_string();
-                // Even submissions carry a key shared by pairs: 50 keys, 100 requests.
+                // Even submissions carry a key shared by pairs (with the same request, as a
+                // client's retry would): 50 keys, 100 requests.
                 let key = format!("key-{}", i / 4);
+                let n = if i % 2 == 0 {
+                    key.clone()
+                } else {
+                    i.to_string()
+                };
+                let body = json!({ "recipe_text": format!("log(\"{n}\");"), "params": { "n": n } })
+                    .to_string();
                 let headers: Vec<(&str, &str)> = if i % 2 == 0 {
                     vec![("Idempotency-Key", key.as_str())]
                 } else {
@@ -441,6 +450,12 @@ fn pipelines_run_resume_and_report_yaml_errors_with_positions() {
             "recipe: x.rhai\ninputs:\n  glob: '*.ply'\noutput: o\nconcurrency: many\n",
             "line 5",
         ),
+        (
+            "recipe: x.rhai\ninputs:\n  glob: '*.ply'\noutput: o\nretries: -1\n",
+            "line 5",
+        ),
+        ("recipe: x.rhai\noutput: o\n", "inputs"),
+        ("\tnot: yaml\n", "line 1"),
     ] {
         std::fs::write(&bad, text).unwrap();
         let o = cli(&["pipeline", "run", bad.to_str().unwrap(), "--data", d]);
@@ -452,6 +467,21 @@ fn pipelines_run_resume_and_report_yaml_errors_with_positions() {
         );
         assert!(
             err.contains("line") && err.contains("column"),
+            "{text}: {err}"
+        );
+    } // Values in range for YAML but not for a job.
+    for (text, needle) in [
+        ("concurrency: 0", "concurrency 0 must lie in 1..=64"),
+        ("concurrency: 1000", "concurrency 1000"),
+        ("retries: 50", "retries 50 must be at most 9"),
+    ] {
+        let text = format!("recipe: x.rhai\ninputs:\n  glob: '*.ply'\noutput: o\n{text}\n");
+        std::fs::write(&bad, &text).unwrap();
+        let o = cli(&["pipeline", "run", bad.to_str().unwrap(), "--data", d]);
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains("bad.yaml") && err.contains(needle),
             "{text}: {err}"
         );
     }
@@ -562,4 +592,439 @@ fn sigterm_stops_taking_work_and_hands_running_jobs_back() {
         job(&daemon.addr, id)["state"] == "succeeded"
     });
     assert_eq!(job(&daemon.addr, id)["attempts"], 1);
+}
+
+/// Submits `recipe` and waits for it to end; returns the job.
+fn run_to_end(addr: &str, recipe: &str, timeout: Duration) -> Value {
+    let body = json!({ "recipe_text": recipe, "recipe_name": "hostile.rhai" }).to_string();
+    let (status, reply) = http(addr, "POST", "/jobs", &[], &body);
+    assert_eq!(status, 201, "{reply}");
+    let id = json_of(&reply)["id"].as_i64().unwrap();
+    let mut last = Value::Null;
+    wait_for(&format!("job {id} to end"), timeout, || {
+        last = job(addr, id);
+        matches!(last["state"].as_str(), Some("succeeded" | "failed"))
+    });
+    last
+}
+
+/// Issue 32's hostile recipes: each used to abort the daemon, hang a worker, flood the store
+/// or be accepted; now each fails its own job with a message that names the limit, fast, and
+/// the daemon goes on serving. Jobs that wrote nothing leave no folder.
+#[test]
+fn hostile_recipes_fail_their_own_job_and_the_daemon_keeps_serving() {
+    let dir = tempfile::tempdir().unwrap();
+    let inputs = dir.path().join("inputs");
+    std::fs::create_dir(&inputs).unwrap();
+    let made = Command::new("mkfifo")
+        .arg(inputs.join("fifo.off"))
+        .status()
+        .unwrap();
+    assert!(made.success());
+    std::os::unix::fs::symlink(dir.path().join("outside.obj"), inputs.join("link.obj")).unwrap();
+    std::fs::write(dir.path().join("outside.obj"), "v 0 0 0").unwrap();
+    let data = dir.path().join("data");
+    let daemon = Daemon::start(
+        &data,
+        &[
+            "--input-root",
+            inputs.to_str().unwrap(),
+            "--time-limit",
+            "20",
+            "--max-events",
+            "1000",
+        ],
+    );
+    let a = daemon.addr.as_str();
+    let cases: &[(&str, &[&str])] = &[
+        // Aborted the daemon (275 GB), again after every restart.
+        (
+            r#"export_mesh(training_shape(0), "p", #{ resolution: 32768 });"#,
+            &["32768", "--max-resolution"],
+        ),
+        // Ran 65 s past a 20 s limit, asking for 12 GB.
+        (
+            r#"export_mesh(training_shape(0), "p", #{ resolution: 4096 });"#,
+            &["4096", "--max-resolution"],
+        ),
+        // Blocked a worker for ever.
+        (
+            r#"invert("fifo.off");"#,
+            &["fifo.off", "not a regular file", "a FIFO"],
+        ),
+        (
+            r#"invert("link.obj");"#,
+            &["link.obj", "symbolic link to", "outside.obj"],
+        ),
+        // 200,000 rows in 40 s.
+        (
+            r#"for i in 0..200000 { log("x"); }"#,
+            &["--max-events", "1000"],
+        ),
+        (
+            r#"let big = "x"; while big.len() < 1000000 { big += big; } for i in 0..100 { log(big); }"#,
+            &["--max-log-bytes"],
+        ),
+        // Reached an internal assertion whose text the user saw.
+        (
+            r#"invert_all([], #{});"#,
+            &["invert_all: the list of paths is empty"],
+        ),
+        (
+            r#"let c = training_shape(0); c.twin(99);"#,
+            &["twin: index 99 is out of range"],
+        ),
+        (r#"progress(parse_float("NaN"));"#, &["progress", "finite"]),
+        (
+            r#"let c = training_shape(0); c.rotate([0], [0.0, 1.0, 0.0], parse_float("inf"));"#,
+            &["rotate", "finite"],
+        ),
+        (
+            r#"let c = training_shape(0); c.scale([0], 1e30);"#,
+            &["scale: factors must lie in"],
+        ),
+        (
+            r#"export_mesh(training_shape(0), "p", #{ resolution: 64, preview_size: 0 });"#,
+            &["preview_size 0"],
+        ),
+        (r#"generate(0, 1);"#, &["generate: count 0"]),
+        (r#"generate(5000, 1);"#, &["--max-shapes"]),
+    ];
+    for (recipe, needles) in cases {
+        let start = Instant::now();
+        let j = run_to_end(a, recipe, Duration::from_secs(60));
+        assert_eq!(j["state"], "failed", "{recipe}: {j}");
+        let message = j["error"]["message"].as_str().unwrap_or_default();
+        for needle in *needles {
+            assert!(message.contains(needle), "{recipe}: {message}");
+        }
+        assert!(!message.contains("assert"), "{recipe}: {message}");
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "{recipe}: {:?}",
+            start.elapsed()
+        );
+        assert!(
+            !PathBuf::from(j["output_dir"].as_str().unwrap()).exists(),
+            "{recipe}: a job that wrote nothing left a folder"
+        );
+    }
+    let (status, body) = http(a, "GET", "/health", &[], "");
+    assert_eq!(status, 200, "{body}");
+    let fine = run_to_end(
+        a,
+        r#"export_mesh(training_shape(1), "ok", #{ resolution: 64, preview: false });"#,
+        Duration::from_secs(60),
+    );
+    assert_eq!(fine["state"], "succeeded", "{fine}");
+}
+
+/// Issue 32's HTTP findings: fields are rejected, not clamped; a key reused with another
+/// request is a 422; bodies must be declared JSON and fit the limit.
+#[test]
+fn the_api_rejects_bad_fields_reused_keys_and_undeclared_bodies() {
+    let dir = tempfile::tempdir().unwrap();
+    let daemon = Daemon::start(&dir.path().join("data"), &[]);
+    let a = daemon.addr.as_str();
+    let submit = |body: Value, headers: &[(&str, &str)]| {
+        let (status, reply) = http(a, "POST", "/jobs", headers, &body.to_string());
+        (status, json_of(&reply))
+    };
+    let (status, reply) = submit(json!({ "recipe_text": "log(1);", "max_attempts": -5 }), &[]);
+    assert_eq!(status, 400, "{reply}");
+    assert!(
+        reply["error"].as_str().unwrap().contains("max_attempts -5"),
+        "{reply}"
+    );
+    let key = [("Idempotency-Key", "k1")];
+    let (status, first) = submit(json!({ "recipe_text": "log(1);" }), &key);
+    assert_eq!(status, 201, "{first}");
+    let (status, again) = submit(json!({ "recipe_text": "log(1);" }), &key);
+    assert_eq!((status, &again["id"]), (200, &first["id"]), "{again}");
+    let (status, other) = submit(json!({ "recipe_text": "log(2);" }), &key);
+    assert_eq!(status, 422, "{other}");
+    assert!(
+        other["error"]
+            .as_str()
+            .unwrap()
+            .contains("already belongs to job"),
+        "{other}"
+    );
+    let (status, body) = http(
+        a,
+        "POST",
+        "/jobs",
+        &[("Content-Type", "text/plain")],
+        r#"{"recipe_text": "log(1);"}"#,
+    );
+    assert_eq!(status, 415, "{body}");
+    // A 5 MiB body is refused from its declared length, before it is read (so the client
+    // sends only its start: the daemon answers and closes).
+    let mut sock = TcpStream::connect(a).unwrap();
+    sock.set_read_timeout(Some(Duration::from_secs(30)))
+        .unwrap();
+    let head = format!(
+        "POST /jobs HTTP/1.1\r\nHost: {a}\r\nConnection: close\r\n\
+         Content-Type: application/json\r\nContent-Length: {}\r\n\r\n{{\"recipe_text\": \"",
+        5 << 20
+    );
+    sock.write_all(head.as_bytes()).unwrap();
+    let mut reply = String::new();
+    let _ = sock.read_to_string(&mut reply);
+    assert!(reply.starts_with("HTTP/1.1 413"), "{reply}");
+    assert!(reply.contains("at most 4194304 bytes"), "{reply}");
+    let (status, _) = http(a, "GET", "/health", &[], "");
+    assert_eq!(status, 200);
+}
+
+/// A job whose attempts keep killing the daemon is quarantined after three crashes whatever
+/// its `max_attempts`; a job whose last attempt is killed leaves no staging folder behind.
+#[test]
+fn crashing_jobs_are_quarantined_and_leave_no_staging() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let args = ["--lease", "1", "--jobs", "1"];
+    let staged = |output: &Path| {
+        std::fs::read_dir(output)
+            .map(|d| {
+                d.flatten()
+                    .filter(|e| e.file_name().to_string_lossy().starts_with(".staging-"))
+                    .count()
+            })
+            .unwrap_or(0)
+    };
+    for (max_attempts, crashes, expected) in
+        [(1, 1, "no attempts are left"), (10, 3, "quarantined")]
+    {
+        let body = json!({
+            "recipe_text": SLOW_RECIPE, "recipe_name": "slow.rhai", "max_attempts": max_attempts
+        })
+        .to_string();
+        let mut daemon = Daemon::start(&data, &args);
+        let (status, reply) = http(&daemon.addr, "POST", "/jobs", &[], &body);
+        assert_eq!(status, 201, "{reply}");
+        let id = json_of(&reply)["id"].as_i64().unwrap();
+        let output = PathBuf::from(json_of(&reply)["output_dir"].as_str().unwrap());
+        for crash in 0..crashes {
+            if crash > 0 {
+                daemon = Daemon::start(&data, &args);
+            }
+            // A file staged by this attempt (the stale folder of the last one does not count).
+            wait_for("a staged artifact", Duration::from_secs(120), || {
+                let j = job(&daemon.addr, id);
+                let mine = output.join(format!(".staging-{id}-{}", j["fence"]));
+                j["attempts"] == crash + 1 && !files_under(&mine).is_empty()
+            });
+            daemon.kill();
+        }
+        let daemon = Daemon::start(&data, &args);
+        wait_for("the store to end the job", Duration::from_secs(30), || {
+            job(&daemon.addr, id)["state"] == "failed"
+        });
+        let j = job(&daemon.addr, id);
+        assert!(
+            j["error"]["message"].as_str().unwrap().contains(expected),
+            "{j}"
+        );
+        assert_eq!(j["attempts"], crashes, "{j}");
+        assert_eq!(staged(&output), 0, "{:?}", files_under(&output));
+        assert!(
+            files_under(&output).is_empty(),
+            "{:?}",
+            files_under(&output)
+        );
+    }
+}
+
+/// `GET /metrics` speaks Prometheus' text format: jobs by state, attempts, durations, the
+/// model worker's batches and waits, limit refusals.
+#[test]
+fn metrics_count_jobs_attempts_batches_and_refusals() {
+    let dir = tempfile::tempdir().unwrap();
+    let daemon = Daemon::start(&dir.path().join("data"), &[]);
+    let a = daemon.addr.as_str();
+    let refused = run_to_end(
+        a,
+        r#"export_mesh(training_shape(0), "p", #{ resolution: 32768 });"#,
+        Duration::from_secs(60),
+    );
+    assert_eq!(refused["state"], "failed");
+    let fine = run_to_end(
+        a,
+        r#"export_mesh(training_shape(0), "p", #{ resolution: 64, preview: false });"#,
+        Duration::from_secs(60),
+    );
+    assert_eq!(fine["state"], "succeeded", "{fine}");
+    let (status, text) = http(a, "GET", "/metrics", &[], "");
+    assert_eq!(status, 200, "{text}");
+    let value = |series: &str| -> f64 {
+        text.lines()
+            .find_map(|l| l.strip_prefix(series)?.strip_prefix(' ')?.parse().ok())
+            .unwrap_or_else(|| panic!("{series} missing:\n{text}"))
+    };
+    assert_eq!(value("spaghetti_jobs{state=\"failed\"}"), 1.0);
+    assert_eq!(value("spaghetti_jobs{state=\"succeeded\"}"), 1.0);
+    assert_eq!(value("spaghetti_jobs{state=\"queued\"}"), 0.0);
+    assert_eq!(
+        value("spaghetti_attempts_total{outcome=\"succeeded\"}"),
+        1.0
+    );
+    assert_eq!(value("spaghetti_attempt_duration_seconds_count"), 2.0);
+    assert_eq!(
+        value("spaghetti_limit_refusals_total{limit=\"resolution\"}"),
+        1.0
+    );
+    assert!(value("spaghetti_model_batches_total") >= 1.0);
+    assert!(value("spaghetti_model_queue_wait_seconds_count") >= 1.0);
+    assert!(text.contains("# TYPE spaghetti_attempt_duration_seconds histogram"));
+}
+
+/// `spaghetti prune` removes old finished jobs with their events, folders and saved shapes,
+/// keeps what kept jobs depend on and the newest shape under each name, archives what it
+/// removed, and shrinks the database; events of the jobs that stay are still append-only.
+#[test]
+fn prune_removes_old_jobs_keeps_lineage_and_shrinks_the_store() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let d = data.to_str().unwrap();
+    let daemon = Daemon::start(&data, &["--jobs", "2"]);
+    let a = daemon.addr.as_str();
+    let saver = run_to_end(
+        a,
+        r#"save_shape(training_shape(0), "base"); save_shape(training_shape(1), "old");"#,
+        Duration::from_secs(60),
+    );
+    let replaced = run_to_end(
+        a,
+        r#"save_shape(training_shape(2), "old");"#,
+        Duration::from_secs(60),
+    );
+    let chatty = r#"let line = "x"; while line.len() < 1000 { line += line; } for i in 0..300 { log(line); }"#;
+    let mut chatters = Vec::new();
+    for _ in 0..20 {
+        chatters.push(run_to_end(a, chatty, Duration::from_secs(60)));
+    }
+    let user = run_to_end(
+        a,
+        r#"let b = load_shape("base"); export_mesh(b, "b", #{ resolution: 64, preview: false });"#,
+        Duration::from_secs(60),
+    );
+    for j in chatters.iter().chain([&saver, &replaced, &user]) {
+        assert_eq!(j["state"], "succeeded", "{j}");
+    }
+    for j in &chatters {
+        let folder = PathBuf::from(j["output_dir"].as_str().unwrap());
+        assert!(!folder.exists(), "a job that wrote nothing made {folder:?}");
+    }
+    let user_folder = PathBuf::from(user["output_dir"].as_str().unwrap());
+    assert!(user_folder.join("b.glb").exists());
+    drop(daemon);
+
+    let dry = json_of(&ok(&[
+        "prune",
+        "--keep",
+        "0",
+        "--dry-run",
+        "--json",
+        "--data",
+        d,
+    ]));
+    // Even with nothing kept by the rule, the newest "base" and "old" stay with their jobs.
+    assert_eq!(
+        (dry["matched"].as_u64(), dry["removed"].as_u64()),
+        (Some(23), Some(21)),
+        "{dry}"
+    );
+    let report = json_of(&ok(&["prune", "--keep", "1", "--json", "--data", d]));
+    // `user` is the newest; `saver` stays for it; `replaced` saved the newest "old".
+    assert_eq!(report["matched"], 22, "{report}");
+    assert_eq!(report["removed"], 20, "{report}");
+    assert_eq!(report["kept_for_lineage"], 2, "{report}");
+    assert!(report["events"].as_u64().unwrap() > 20 * 300, "{report}");
+    let [before, after] = [0, 1].map(|i| report["store_bytes"][i].as_u64().unwrap());
+    assert!(after * 2 < before, "{before} -> {after} bytes");
+    let archive = std::fs::read_to_string(report["archive"].as_str().unwrap()).unwrap();
+    assert_eq!(archive.lines().count(), 20);
+    assert!(
+        archive
+            .lines()
+            .all(|l| json_of(l)["events"].as_array().unwrap().len() > 300)
+    );
+    let left = json_of(&ok(&["jobs", "--json", "--data", d]));
+    let mut ids: Vec<i64> = left
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|j| j["id"].as_i64().unwrap())
+        .collect();
+    ids.sort();
+    let mut expected: Vec<i64> = [&saver, &replaced, &user]
+        .iter()
+        .map(|j| j["id"].as_i64().unwrap())
+        .collect();
+    expected.sort();
+    assert_eq!(ids, expected);
+    assert!(
+        user_folder.join("b.glb").exists(),
+        "a kept job's files stay"
+    );
+    let history = ok(&[
+        "history",
+        user_folder.join("b.glb").to_str().unwrap(),
+        "--data",
+        d,
+    ]);
+    assert!(
+        history.contains(&format!("job {}", saver["id"])),
+        "{history}"
+    );
+    // What stays is still append-only.
+    let db = data.join("spaghetti.db");
+    let refused = tokio::runtime::Runtime::new().unwrap().block_on(async {
+        let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", db.display()))
+            .await
+            .unwrap();
+        sqlx::query("DELETE FROM events WHERE job_id = ?")
+            .bind(user["id"].as_i64().unwrap())
+            .execute(&pool)
+            .await
+    });
+    assert!(refused.unwrap_err().to_string().contains("append-only"));
+    let again = json_of(&ok(&["prune", "--keep", "1", "--json", "--data", d]));
+    assert_eq!(again["removed"], 0, "{again}");
+}
+
+/// `--log-format json` writes one JSON object per log line, and a job's lines carry its span
+/// (the job's id and attempt).
+#[test]
+fn json_logs_carry_the_job_span() {
+    let dir = tempfile::tempdir().unwrap();
+    let recipe = dir.path().join("hello.rhai");
+    std::fs::write(&recipe, "log(\"hello\");").unwrap();
+    let out = bin()
+        .env("RUST_LOG", "info")
+        .args(["--log-format", "json", "run"])
+        .arg(&recipe)
+        .arg("--data")
+        .arg(dir.path().join("data"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<Value> = stderr
+        .lines()
+        .filter(|l| l.starts_with('{'))
+        .map(json_of)
+        .collect();
+    let running = lines
+        .iter()
+        .find(|l| l["fields"]["message"] == "running")
+        .unwrap_or_else(|| panic!("no 'running' line: {stderr}"));
+    assert_eq!(running["span"]["name"], "job", "{running}");
+    assert_eq!(running["span"]["id"], 1, "{running}");
+    assert_eq!(running["span"]["attempt"], 1, "{running}");
 }

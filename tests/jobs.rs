@@ -594,7 +594,7 @@ fn the_shared_worker_batches_concurrent_meshes_without_changing_them() {
             std::thread::spawn(move || {
                 let set = w.model().training_shape(i).unwrap();
                 let prepared = w.prepare(&set).unwrap();
-                let cancel = spaghetti::edit::CancelToken::new();
+                let cancel = spaghetti::limits::CancelToken::new();
                 w.mesh(
                     &prepared,
                     &options,

@@ -167,3 +167,116 @@ fn the_validator_check_can_fail() {
     assert!(report["errors"].as_u64().unwrap() > 0, "{report}");
     assert!(!out.status.success());
 }
+
+mod properties {
+    //! Whatever the bytes, a reader answers with a mesh that validates or an error; never a
+    //! panic, never a mesh with dangling indices or non-finite coordinates.
+
+    use proptest::prelude::*;
+    use spaghetti::mesh_io::{MeshFormat, read_mesh_bytes};
+    use std::path::Path;
+
+    fn check(bytes: &[u8], format: MeshFormat, name: &str) {
+        if let Ok(mesh) = read_mesh_bytes(bytes, format, Path::new(name)) {
+            assert!(mesh.validate().is_ok());
+            assert!(mesh.positions.iter().flatten().all(|c| c.is_finite()));
+            let n = mesh.positions.len() as u32;
+            assert!(mesh.faces.iter().flatten().all(|&i| i < n));
+        }
+    }
+
+    /// Words that real files are made of, and the ones that break readers.
+    const WORDS: &[&str] = &[
+        "v",
+        "f",
+        "vn",
+        "g",
+        "o",
+        "nan",
+        "inf",
+        "-1",
+        "0",
+        "4294967296",
+        "1e39",
+        "1//2",
+        "3/1/",
+    ];
+
+    fn word() -> impl Strategy<Value = String> {
+        prop_oneof![
+            prop::sample::select(WORDS).prop_map(str::to_string),
+            (-5i64..20).prop_map(|i| i.to_string()),
+            (-2.0f64..2.0).prop_map(|x| format!("{x:.3}")),
+        ]
+    }
+
+    fn text(header: &'static str) -> impl Strategy<Value = Vec<u8>> {
+        prop::collection::vec(prop::collection::vec(word(), 0..6), 0..30).prop_map(move |lines| {
+            let mut t = header.to_string();
+            for l in lines {
+                t.push_str(&l.join(" "));
+                t.push('\n');
+            }
+            t.into_bytes()
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(256))]
+
+        #[test]
+        fn any_bytes(bytes in prop::collection::vec(any::<u8>(), 0..2048)) {
+            for (format, name) in [
+                (MeshFormat::Obj, "x.obj"),
+                (MeshFormat::Ply, "x.ply"),
+                (MeshFormat::Off, "x.off"),
+                (MeshFormat::Glb, "x.glb"),
+                (MeshFormat::Gltf, "x.gltf"),
+            ] {
+                check(&bytes, format, name);
+            }
+        }
+
+        #[test]
+        fn obj_like_text(bytes in text("")) {
+            check(&bytes, MeshFormat::Obj, "x.obj");
+        }
+
+        #[test]
+        fn off_like_text(bytes in text("OFF\n")) {
+            check(&bytes, MeshFormat::Off, "x.off");
+        }
+
+        #[test]
+        fn ply_headers_with_any_body(
+            vertices in 0u64..5_000_000_000,
+            faces in 0u64..5_000_000_000,
+            binary in any::<bool>(),
+            body in prop::collection::vec(any::<u8>(), 0..512),
+        ) {
+            let format = if binary { "binary_little_endian" } else { "ascii" };
+            let mut bytes = format!(
+                "ply\nformat {format} 1.0\nelement vertex {vertices}\nproperty float x\n\
+                 property float y\nproperty float z\nelement face {faces}\n\
+                 property list uchar int vertex_indices\nend_header\n"
+            )
+            .into_bytes();
+            bytes.extend(body);
+            check(&bytes, MeshFormat::Ply, "x.ply");
+        }
+
+        #[test]
+        fn glb_with_a_valid_header_and_any_chunks(
+            declared in 0u32..100_000,
+            json in prop::collection::vec(any::<u8>(), 0..256),
+        ) {
+            let mut bytes = b"glTF".to_vec();
+            bytes.extend(2u32.to_le_bytes());
+            bytes.extend(declared.to_le_bytes());
+            bytes.extend((json.len() as u32).to_le_bytes());
+            bytes.extend(b"JSON");
+            bytes.extend(json);
+            check(&bytes, MeshFormat::Glb, "x.glb");
+        }
+    }
+}

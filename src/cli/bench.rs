@@ -27,6 +27,9 @@ pub enum BenchCommand {
     Network(super::bench_network::NetworkArgs),
     /// The job system's cost: mesh exports direct, as jobs one at a time, and concurrently.
     Jobs(super::bench_jobs::JobsArgs),
+    /// The daemon under load and kill -9: thousands of submissions, the process killed and
+    /// restarted during them; lost, doubled and leftover work, and the store around a prune.
+    Soak(super::bench_soak::SoakArgs),
     /// Shape distances (Chamfer, accuracy, F-score, normal consistency, EMD) against SciPy's
     /// k-d tree and `linear_sum_assignment` on the same points: agreement and speed.
     Metrics {
@@ -89,7 +92,7 @@ fn best_of<T>(repeats: u32, mut f: impl FnMut() -> T) -> (f64, T) {
 }
 
 pub fn run(command: BenchCommand) -> Result<()> {
-    println!("threads: {} (rayon)", rayon::current_num_threads());
+    eprintln!("threads: {} (rayon)", rayon::current_num_threads());
     match command {
         BenchCommand::Winding { queries, repeats } => {
             let mesh = peers::bumpy_sphere_mesh(104);
@@ -151,6 +154,7 @@ pub fn run(command: BenchCommand) -> Result<()> {
         BenchCommand::Invert(a) => super::bench_invert::run(a)?,
         BenchCommand::Network(a) => super::bench_network::run(a)?,
         BenchCommand::Jobs(a) => super::bench_jobs::run(a)?,
+        BenchCommand::Soak(a) => super::bench_soak::run(a)?,
         BenchCommand::Mcubes { sizes, repeats } => {
             for n in sizes {
                 let (grid, values) = peers::bumpy_sphere(n);

@@ -25,7 +25,8 @@ pub struct ExtractArgs {
     coarse: u32,
     /// Cells of the first grid with an occupancy logit within this distance of 0 are refined
     /// too (half that at each finer level).
-    #[arg(long, default_value_t = RefineOptions::default().band)]
+    #[arg(long, default_value_t = RefineOptions::default().band,
+          value_parser = crate::cli::limits::finite_non_negative_f32)]
     band: f32,
     /// Secant steps per vertex toward the surface (0: marching cubes' interpolation alone).
     #[arg(long, default_value_t = RefineOptions::default().vertex_steps,

@@ -1,5 +1,6 @@
 //! `spaghetti data ...`: procedural shapes and training samples.
 
+use crate::cli::limits::{BudgetArgs, finite_f32, finite_non_negative_f32};
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -95,16 +96,20 @@ pub struct PrepareArgs {
     near: usize,
     /// Standard deviations of the near-surface perturbations, comma-separated (the paper's
     /// 0.01 and 0.02 by default).
-    #[arg(long, value_delimiter = ',', default_values_t = PrepareOptions::default().sigmas)]
+    #[arg(long, value_delimiter = ',', default_values_t = PrepareOptions::default().sigmas,
+          value_parser = finite_f32)]
     sigmas: Vec<f32>,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     #[command(flatten)]
     orientation: OrientationArgs,
+    #[command(flatten)]
+    budget: BudgetArgs,
     /// Thickness given to open sheets (single-sided seats, loose panels), in the normalised
     /// frame where the shape fits the sphere of radius 0.9.
-    #[arg(long, default_value_t = SolidifyOptions::default().sheet_thickness)]
+    #[arg(long, default_value_t = SolidifyOptions::default().sheet_thickness,
+          value_parser = finite_non_negative_f32)]
     sheet_thickness: f32,
     /// Print the summary and every shape as JSON.
     #[arg(long)]
@@ -144,8 +149,10 @@ pub fn run(command: DataCommand) -> Result<()> {
                     sheet_thickness: a.sheet_thickness,
                     ..SolidifyOptions::default()
                 },
+                budget: a.budget.budget(),
+                ..PrepareOptions::default()
             };
-            options.check().map_err(|e| anyhow::anyhow!("--{e}"))?;
+            options.check().map_err(anyhow::Error::msg)?;
             prepare(&a.input, &a.out, &options, a.json)
         }
     }

@@ -45,7 +45,7 @@ pub struct MovesArgs {
     #[arg(long, default_value_t = 48)]
     resolution: u32,
     /// How far each part moves, along x and along z.
-    #[arg(long, default_value_t = 0.15)]
+    #[arg(long, default_value_t = 0.15, value_parser = crate::cli::limits::finite_f32)]
     distance: f32,
     /// Also print every move.
     #[arg(long)]

@@ -1,16 +1,19 @@
 //! `spaghetti run | submit | jobs | job | cancel | retry | events | history | replay | serve |
 //! pipeline run | demo`: recipes as jobs in the store under `--data`.
 
+use crate::cli::limits::BudgetArgs;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use serde_json::{Value, json};
 use spaghetti::edit::{BUNDLED_MODEL, ModelWorker, ShapeModel, model_id};
 use spaghetti::jobs::lineage::{self, Lineage};
+use spaghetti::jobs::prune::PruneRule;
 use spaghetti::jobs::submit::parse_param;
 use spaghetti::jobs::{
     Job, JobFilter, JobId, JobRequest, JobState, JobStore, Runner, RunnerConfig, SqliteStore,
     pipeline, prepare_job,
 };
+use spaghetti::limits::Budget;
 use spaghetti::recipe::{Limits, Recipe};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -35,21 +38,34 @@ pub struct RunArgs {
     #[arg(long, default_value = BUNDLED_MODEL)]
     pub model: PathBuf,
     /// Wall-clock limit per job, in seconds.
-    #[arg(long, default_value_t = 3600)]
+    #[arg(long, default_value_t = 3600, value_parser = clap::value_parser!(u64).range(1..))]
     pub time_limit: u64,
     /// Lease length in seconds (a crashed worker's job is taken over after this).
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..))]
     pub lease: u64,
+    #[command(flatten)]
+    pub budget: BudgetArgs,
+    /// Most bytes of log messages per job attempt.
+    #[arg(long, default_value_t = Budget::default().max_log_bytes)]
+    pub max_log_bytes: u64,
+    /// Most events (logs, progress reports, operations, artifacts) per job attempt.
+    #[arg(long, default_value_t = Budget::default().max_events)]
+    pub max_events: u64,
 }
 
 impl RunArgs {
     fn config(&self) -> RunnerConfig {
-        let lease = Duration::from_secs(self.lease.max(1));
+        let lease = Duration::from_secs(self.lease);
         RunnerConfig {
             lease,
             heartbeat: (lease / 3).max(Duration::from_millis(200)),
             limits: Limits {
-                wall_clock: Duration::from_secs(self.time_limit.max(1)),
+                wall_clock: Duration::from_secs(self.time_limit),
+                budget: Budget {
+                    max_log_bytes: self.max_log_bytes,
+                    max_events: self.max_events,
+                    ..self.budget.budget()
+                },
                 ..Limits::default()
             },
             ..RunnerConfig::default()
@@ -266,8 +282,9 @@ pub struct SubmitCommand {
     /// One job per key: submitting the same key again returns the first job.
     #[arg(long)]
     idempotency_key: Option<String>,
-    /// Most attempts.
-    #[arg(long, default_value_t = 3)]
+    /// Most attempts (1 to 10).
+    #[arg(long, default_value_t = 3,
+          value_parser = clap::value_parser!(i64).range(1..=spaghetti::jobs::MAX_ATTEMPTS))]
     max_attempts: i64,
 }
 
@@ -277,7 +294,7 @@ pub fn submit(a: SubmitCommand) -> Result<()> {
         let store = open(&a.store.data).await?;
         let mut request = a.recipe.request(&model_id(&a.model)?)?;
         request.idempotency_key = a.idempotency_key;
-        request.max_attempts = a.max_attempts.max(1);
+        request.max_attempts = a.max_attempts;
         let s = store.submit(&prepare_job(request)?).await?;
         if a.store.json {
             return print_json(&s);
@@ -450,6 +467,91 @@ pub fn history(a: HistoryCommand) -> Result<()> {
     })
 }
 
+/// `spaghetti prune`.
+#[derive(Args)]
+#[command(group(clap::ArgGroup::new("rule").required(true).multiple(true).args(["before", "keep"])))]
+pub struct PruneCommand {
+    /// Remove finished jobs that finished before this UTC time: `YYYY-MM-DD` or
+    /// `YYYY-MM-DDTHH:MM[:SS]`.
+    #[arg(long, value_parser = parse_utc_ms)]
+    before: Option<i64>,
+    /// Keep the newest N finished jobs.
+    #[arg(long)]
+    keep: Option<u64>,
+    /// Count what would go, remove nothing.
+    #[arg(long)]
+    dry_run: bool,
+    #[command(flatten)]
+    store: StoreArgs,
+}
+
+/// Milliseconds since the Unix epoch of a UTC date (`YYYY-MM-DD`) or time
+/// (`YYYY-MM-DDTHH:MM[:SS]`, optionally ending in `Z`).
+fn parse_utc_ms(s: &str) -> Result<i64, String> {
+    let bad = || format!("'{s}': expected YYYY-MM-DD or YYYY-MM-DDTHH:MM[:SS] (UTC)");
+    let (date, time) = s
+        .trim_end_matches('Z')
+        .split_once('T')
+        .unwrap_or((s, "00:00"));
+    let d: Vec<i64> = date
+        .split('-')
+        .map(|x| x.parse().map_err(|_| bad()))
+        .collect::<Result<_, _>>()?;
+    let t: Vec<i64> = time
+        .split(':')
+        .map(|x| x.parse().map_err(|_| bad()))
+        .collect::<Result<_, _>>()?;
+    let ([y, m, day], [hh, mm, ss]) = (
+        <[i64; 3]>::try_from(d).map_err(|_| bad())?,
+        match t.as_slice() {
+            [hh, mm] => [*hh, *mm, 0],
+            [hh, mm, ss] => [*hh, *mm, *ss],
+            _ => return Err(bad()),
+        },
+    );
+    if !(1..=12).contains(&m) || !(1..=31).contains(&day) || hh > 23 || mm > 59 || ss > 60 {
+        return Err(bad());
+    }
+    // Days from the civil date (Howard Hinnant's algorithm).
+    let y = if m <= 2 { y - 1 } else { y };
+    let era = y.div_euclid(400);
+    let yoe = y - era * 400;
+    let doy = (153 * ((m + 9) % 12) + 2) / 5 + day - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    let days = era * 146_097 + doe - 719_468;
+    Ok(((days * 24 + hh) * 60 + mm) * 60_000 + ss * 1000)
+}
+
+/// Removes finished jobs (and what only they need), archives them, reclaims space.
+pub fn prune(a: PruneCommand) -> Result<()> {
+    runtime()?.block_on(async {
+        let store = open(&a.store.data).await?;
+        let rule = PruneRule {
+            before_ms: a.before,
+            keep: a.keep,
+        };
+        let r = store.prune(rule, a.dry_run).await?;
+        if a.store.json {
+            return print_json(&r);
+        }
+        let verb = if a.dry_run { "would remove" } else { "removed" };
+        println!(
+            "{verb} {} of {} matching finished jobs ({} kept: jobs that remain depend on them), \
+             {} events, {} saved shapes, {} job folders",
+            r.removed, r.matched, r.kept_for_lineage, r.events, r.shapes, r.folders
+        );
+        if let Some(archive) = &r.archive {
+            println!(
+                "archived to {}; store {:.1} MB -> {:.1} MB",
+                archive.display(),
+                r.store_bytes[0] as f64 / 1e6,
+                r.store_bytes[1] as f64 / 1e6
+            );
+        }
+        Ok(())
+    })
+}
+
 /// `spaghetti replay`.
 #[derive(Args)]
 pub struct ReplayCommand {
@@ -511,9 +613,9 @@ pub struct ServeCommand {
     /// Address of the HTTP API (port 0 picks a free one; the address is printed).
     #[arg(long, default_value = "127.0.0.1:7878")]
     listen: SocketAddr,
-    /// Jobs run at once.
-    #[arg(long, default_value_t = 2)]
-    jobs: usize,
+    /// Jobs run at once (1 to 64).
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..=64))]
+    jobs: u64,
     /// Bearer token (required when listening on a non-loopback address).
     #[arg(long, env = "SPAGHETTI_TOKEN")]
     token: Option<String>,
@@ -540,6 +642,9 @@ async fn shutdown_signal() {
 
 /// Runs the daemon: the job runner and the HTTP API.
 pub fn serve(a: ServeCommand) -> Result<()> {
+    if a.token.as_deref().is_some_and(|t| t.trim().is_empty()) {
+        bail!("--token: an empty token would lock every client out; give a secret or no --token");
+    }
     if !a.listen.ip().is_loopback() && a.token.is_none() {
         bail!(
             "--listen {}: a bearer token (--token or SPAGHETTI_TOKEN) is required off loopback",
@@ -570,7 +675,7 @@ pub fn serve(a: ServeCommand) -> Result<()> {
             let _ = http_stopped.wait_for(|s| *s).await;
         }));
         let jobs = tokio::spawn(runner.clone().serve(
-            a.jobs,
+            a.jobs as usize,
             stopped,
             Duration::from_secs(a.grace),
         ));

@@ -35,8 +35,8 @@ pub enum MeshCommand {
         /// Output PNG.
         #[arg(long)]
         out: PathBuf,
-        /// Pixels per image (per tile on a contact sheet).
-        #[arg(long, default_value_t = 512)]
+        /// Pixels per image (per tile on a contact sheet), 16 to 4096.
+        #[arg(long, default_value_t = 512, value_parser = crate::cli::limits::preview_size)]
         size: u32,
     },
 }
@@ -113,6 +113,10 @@ pub fn run(command: MeshCommand) -> Result<()> {
                     paths.push(f);
                 }
             }
+            let columns = (paths.len() as f64).sqrt().ceil() as u64;
+            let pixels = (columns * u64::from(size)).pow(2);
+            // RGB and a depth value per pixel.
+            spaghetti::limits::Budget::default().check_buffer("the contact sheet", pixels, 7)?;
             let meshes = paths
                 .iter()
                 .map(|f| read_mesh(f))

@@ -6,10 +6,12 @@ mod bench_extract;
 mod bench_invert;
 mod bench_jobs;
 mod bench_network;
+mod bench_soak;
 mod data;
 mod eval;
 mod eval_quality;
 mod jobs;
+mod limits;
 mod mesh;
 mod shape;
 mod train;
@@ -23,6 +25,16 @@ use std::process::ExitCode;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// How log lines on stderr look: text for people, json (one object per line, with the
+    /// job span's id and attempt) for log collectors.
+    #[arg(long, global = true, value_enum, default_value_t = LogFormat::Text)]
+    log_format: LogFormat,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum LogFormat {
+    Text,
+    Json,
 }
 
 #[derive(Subcommand)]
@@ -69,6 +81,8 @@ enum Command {
     History(jobs::HistoryCommand),
     /// Re-run a job and check its artifacts are byte-identical.
     Replay(jobs::ReplayCommand),
+    /// Remove old finished jobs, their events, folders and saved shapes; reclaim space.
+    Prune(jobs::PruneCommand),
     /// The daemon: run queued jobs on one shared model and serve the HTTP API.
     Serve(jobs::ServeCommand),
     /// YAML pipelines: one job per input.
@@ -76,16 +90,33 @@ enum Command {
     Pipeline(jobs::PipelineCommand),
 }
 
+/// Lets a closed stdout end the process quietly, as it does every Unix filter
+/// (`spaghetti job 3 | head -1`): Rust ignores SIGPIPE, so `println!` would panic instead. The
+/// daemon keeps ignoring it (its sockets report a closed peer as an error).
+fn restore_default_sigpipe() {
+    // SAFETY: called once at start-up, before any thread is spawned; `signal` with `SIG_DFL`
+    // only resets the disposition.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 /// Parses arguments, runs the command and reports any error on one line.
 pub fn main() -> ExitCode {
-    tracing_subscriber::fmt()
+    let cli = Cli::parse();
+    let logs = tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
-        .with_writer(std::io::stderr)
-        .init();
-    let cli = Cli::parse();
+        .with_writer(std::io::stderr);
+    match cli.log_format {
+        LogFormat::Text => logs.init(),
+        LogFormat::Json => logs.json().init(),
+    }
+    if !matches!(cli.command, Command::Serve(_)) {
+        restore_default_sigpipe();
+    }
     let result = match cli.command {
         Command::Data(c) => data::run(c),
         Command::Mesh(c) => mesh::run(c),
@@ -106,6 +137,7 @@ pub fn main() -> ExitCode {
         Command::Events(a) => jobs::events(a),
         Command::History(a) => jobs::history(a),
         Command::Replay(a) => jobs::replay(a),
+        Command::Prune(a) => jobs::prune(a),
         Command::Serve(a) => jobs::serve(a),
         Command::Pipeline(c) => jobs::pipeline(c),
     };

@@ -1,6 +1,9 @@
 //! `spaghetti generate | invert | edit`: part sets from the model, written as a part-set file,
 //! a part-coloured mesh and a PNG preview each.
 
+use crate::cli::limits::{
+    BudgetArgs, finite_f32, finite_f64, finite_non_negative_f32, preview_size,
+};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use glam::Vec3;
@@ -38,16 +41,19 @@ pub struct OutputArgs {
     pub coarse: u32,
     /// Cells of the first grid with an occupancy logit within this distance of 0 are refined
     /// too (half that at each finer level).
-    #[arg(long, default_value_t = RefineOptions::default().band)]
+    #[arg(long, default_value_t = RefineOptions::default().band,
+          value_parser = finite_non_negative_f32)]
     pub band: f32,
     /// Secant steps that move each vertex toward the surface along its grid edge (0: marching
     /// cubes' linear interpolation alone, which shows terraces on thin parts).
     #[arg(long, default_value_t = RefineOptions::default().vertex_steps,
           value_parser = clap::value_parser!(u32).range(0..=i64::from(MAX_VERTEX_STEPS)))]
     pub vertex_steps: u32,
-    /// Pixels of the PNG previews.
-    #[arg(long, default_value_t = 512)]
+    /// Pixels of the PNG previews (16 to 4096).
+    #[arg(long, default_value_t = 512, value_parser = preview_size)]
     pub preview: u32,
+    #[command(flatten)]
+    pub budget: BudgetArgs,
     /// Print what was written as JSON (one object with a `shapes` list) instead of lines.
     #[arg(long)]
     pub json: bool,
@@ -60,6 +66,7 @@ impl OutputArgs {
             resolution: self.resolution,
             band: self.band,
             vertex_steps: self.vertex_steps,
+            budget: self.budget.budget(),
             ..RefineOptions::default()
         }
     }
@@ -128,6 +135,8 @@ fn print_json(mut fields: serde_json::Value, shapes: Vec<serde_json::Value>) -> 
 }
 
 fn load_model(o: &OutputArgs) -> Result<ShapeModel> {
+    o.refine().check()?;
+    o.format()?;
     let model = ShapeModel::load(&o.model)?;
     std::fs::create_dir_all(&o.out).with_context(|| format!("creating {}", o.out.display()))?;
     Ok(model)
@@ -139,8 +148,8 @@ pub struct GenerateArgs {
     #[command(flatten)]
     output: OutputArgs,
     /// Number of shapes.
-    #[arg(long, default_value_t = 8)]
-    count: usize,
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u64).range(1..))]
+    count: u64,
     /// Seed of the latent samples.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -148,9 +157,12 @@ pub struct GenerateArgs {
 
 /// Samples new shapes from the fitted latent distribution.
 pub fn generate(a: GenerateArgs) -> Result<()> {
+    a.output
+        .budget
+        .check_shapes("generate --count", a.count as usize)?;
     let model = load_model(&a.output)?;
     let mut shapes = Vec::new();
-    for set in model.generate(a.count, a.seed) {
+    for set in model.generate(a.count as usize, a.seed) {
         let name = set.parts[0].origin.shape.clone();
         shapes.push(export(
             &model,
@@ -195,6 +207,7 @@ pub struct InvertArgs {
 
 /// Fits part sets to unseen meshes.
 pub fn invert(a: InvertArgs) -> Result<()> {
+    a.output.budget.check_shapes("invert", a.meshes.len())?;
     let model = load_model(&a.output)?;
     let options = PrepareOptions {
         seed: a.seed,
@@ -289,7 +302,8 @@ pub struct EditArgs {
     #[arg(long)]
     donor: Option<String>,
     /// Replace the base's parts centred below this height by the donor's parts below it.
-    #[arg(long, allow_hyphen_values = true, conflicts_with = "swap_label")]
+    #[arg(long, allow_hyphen_values = true, conflicts_with = "swap_label",
+          value_parser = finite_f32)]
     swap_below: Option<f32>,
     /// Replace the base's parts with this ground-truth label (e.g. `legs`) by the donor's
     /// parts with it: part sets inverted from meshes with part records carry labels, and a
@@ -297,13 +311,13 @@ pub struct EditArgs {
     #[arg(long)]
     swap_label: Option<String>,
     /// Stretch the parts centred below this height vertically, away from this plane.
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(long, allow_hyphen_values = true, value_parser = finite_f32)]
     stretch_below: Option<f32>,
     /// Vertical factor of --stretch-below.
-    #[arg(long, default_value_t = 1.3)]
+    #[arg(long, default_value_t = 1.3, value_parser = finite_f32)]
     factor: f32,
     /// Move the base towards the donor by attention interpolation (0: base, 1: donor).
-    #[arg(long)]
+    #[arg(long, value_parser = finite_f64)]
     interpolate: Option<f64>,
     /// Output name.
     #[arg(long, default_value = "edited")]

@@ -10,6 +10,7 @@ use super::samples::{SampleHeader, ShapeSamples, UNKNOWN_PART};
 use super::synth::PrimitiveRecord;
 use crate::geometry::sampling::{SurfaceSampler, perturb, rejection_interior, uniform_cube};
 use crate::geometry::{SeededRng, Solid, SolidifyOptions, TriMesh, WindingNumberTree};
+use crate::limits::{Budget, CancelToken};
 use crate::mesh_io::{self, MeshFormat};
 use glam::{Mat3, Vec3};
 use rayon::prelude::*;
@@ -35,6 +36,11 @@ pub struct PrepareOptions {
     pub front: Front,
     /// How open meshes are made solid.
     pub solidify: SolidifyOptions,
+    /// What the point buffers may take (checked before sampling).
+    pub budget: Budget,
+    /// Stops the preparation between its stages (reading, solidifying, labelling, sampling the
+    /// interior) when cancelled.
+    pub cancel: CancelToken,
 }
 
 /// A mesh file's up axis.
@@ -96,31 +102,47 @@ impl Default for PrepareOptions {
             up: UpAxis::Y,
             front: Front::PlusZ,
             solidify: SolidifyOptions::default(),
+            budget: Budget::default(),
+            cancel: CancelToken::new(),
         }
     }
 }
 
+/// Bytes a sample point takes while it is made: position, occupancy, label, and the candidate
+/// it was drawn from.
+const BYTES_PER_POINT: u64 = 32;
+
 impl PrepareOptions {
-    /// Checks the options: at least one interior point, and every sigma a positive, finite
-    /// standard deviation.
+    /// Checks the options: at least one interior point, every sigma a positive, finite
+    /// standard deviation, and the points within the memory budget.
     pub fn check(&self) -> Result<(), String> {
         if self.interior == 0 {
             return Err(
-                "interior: at least one interior point is needed (for the GMM loss)".into(),
+                "--interior: at least one interior point is needed (for the GMM loss)".into(),
             );
         }
         let thickness = self.solidify.sheet_thickness;
         if !(thickness.is_finite() && thickness > 0.0 && thickness < 0.5) {
             return Err(format!(
-                "sheet-thickness: {thickness} is not a thickness between 0 and 0.5"
+                "--sheet-thickness: {thickness} is not a thickness between 0 and 0.5"
             ));
         }
-        match self.sigmas.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
-            Some(bad) => Err(format!(
-                "sigmas: {bad} is not a positive standard deviation"
-            )),
-            None => Ok(()),
+        if let Some(bad) = self.sigmas.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
+            return Err(format!(
+                "--sigmas: {bad} is not a positive standard deviation"
+            ));
         }
+        let points = [self.interior, self.uniform]
+            .into_iter()
+            .chain(self.sigmas.iter().map(|_| self.near))
+            .fold(0u64, |sum, n| sum.saturating_add(n as u64));
+        self.budget
+            .check_buffer(
+                "--interior, --uniform and --near (the points of one shape)",
+                points,
+                BYTES_PER_POINT,
+            )
+            .map_err(|e| e.to_string())
     }
 }
 
@@ -324,15 +346,23 @@ pub fn prepare_shape(
     options: &PrepareOptions,
 ) -> Result<ShapeSamples, String> {
     options.check()?;
+    let stopped = || {
+        if options.cancel.is_cancelled() {
+            Err(format!("{}: stopped (cancelled)", path.display()))
+        } else {
+            Ok(())
+        }
+    };
     let start = Instant::now();
     let mut mesh = mesh_io::read_mesh(path).map_err(|e| e.to_string())?;
+    stopped()?;
     let orientation = options.orientation();
     if orientation != Mat3::IDENTITY {
         for p in &mut mesh.positions {
             *p = (orientation * Vec3::from(*p)).to_array();
         }
     }
-    let record: Option<PrimitiveRecord> = match std::fs::read(record_path(path)) {
+    let record: Option<PrimitiveRecord> = match mesh_io::read_regular_file(&record_path(path)) {
         Ok(bytes) => Some(
             serde_json::from_slice(&bytes)
                 .map_err(|e| format!("{}: {e}", record_path(path).display()))?,
@@ -348,6 +378,7 @@ pub fn prepare_shape(
     let seed = options.seed ^ name_hash(key);
     let mut rng = SeededRng::new(seed);
     let solid = Solid::new(&mesh, &options.solidify);
+    stopped()?;
     // Sample coordinates back to the file's: undo the normalisation, then the turn.
     let to_source =
         |p: [f32; 3]| (orientation.transpose() * Vec3::from(normalization.invert(p))).to_array();
@@ -360,6 +391,7 @@ pub fn prepare_shape(
         points.extend(near);
     }
     let labels: Vec<u8> = solid.inside(&points).into_iter().map(u8::from).collect();
+    stopped()?;
 
     let (lo, hi) = mesh.bounds().expect("a validated mesh has vertices");
     let interior = rejection_interior(
@@ -442,14 +474,33 @@ mod tests {
                 sigmas,
                 ..PrepareOptions::default()
             };
-            assert!(options.check().unwrap_err().starts_with("sigmas: "));
+            assert!(options.check().unwrap_err().starts_with("--sigmas: "));
         }
         let options = PrepareOptions {
             interior: 0,
             ..PrepareOptions::default()
         };
-        assert!(options.check().unwrap_err().starts_with("interior: "));
+        assert!(options.check().unwrap_err().starts_with("--interior: "));
         let err = prepare_one(Path::new("examples/chairs/chair_00000.ply"), &options).unwrap_err();
-        assert!(err.starts_with("interior: "), "{err}");
+        assert!(err.starts_with("--interior: "), "{err}");
+    }
+
+    #[test]
+    fn a_cancelled_preparation_stops() {
+        let options = PrepareOptions::default();
+        options.cancel.cancel();
+        let err = prepare_one(Path::new("examples/chairs/chair_00000.ply"), &options).unwrap_err();
+        assert!(err.contains("stopped (cancelled)"), "{err}");
+    }
+
+    #[test]
+    fn point_counts_over_the_memory_budget_are_refused_before_sampling() {
+        // 1e11 interior points aborted the process on allocation.
+        let options = PrepareOptions {
+            interior: 100_000_000_000,
+            ..PrepareOptions::default()
+        };
+        let err = prepare_one(Path::new("examples/chairs/chair_00000.ply"), &options).unwrap_err();
+        assert!(err.contains("--max-memory-mb"), "{err}");
     }
 }

@@ -172,7 +172,7 @@ impl ShapeSamples {
 
     /// Reads a sample file.
     pub fn read(path: &Path) -> Result<Self, SampleFileError> {
-        let bytes = std::fs::read(path).map_err(|e| SampleFileError {
+        let bytes = crate::mesh_io::read_regular_file(path).map_err(|e| SampleFileError {
             path: path.display().to_string(),
             problem: e.to_string(),
         })?;

@@ -18,4 +18,4 @@ pub use part_set::{Part, PartOrigin, PartSet, PartSetFileError};
 pub use shape_model::{
     BUNDLED_MODEL, Coloring, EditError, PartMove, PreparedShape, ShapeModel, model_id,
 };
-pub use worker::{CancelToken, ModelWorker, WorkerError, WorkerStats};
+pub use worker::{ModelWorker, WorkerError, WorkerStats};

@@ -232,7 +232,7 @@ impl PartSet {
 
     /// Reads a `.spgp` file.
     pub fn read(path: &Path) -> Result<Self, PartSetFileError> {
-        let bytes = std::fs::read(path).map_err(|e| PartSetFileError {
+        let bytes = crate::mesh_io::read_regular_file(path).map_err(|e| PartSetFileError {
             path: path.display().to_string(),
             problem: e.to_string(),
         })?;

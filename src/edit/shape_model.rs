@@ -242,6 +242,9 @@ impl ShapeModel {
 
     /// `count` new shapes from the fitted latent distribution, reproducible by `seed`.
     pub fn generate(&self, count: usize, seed: u64) -> Vec<PartSet> {
+        if count == 0 {
+            return Vec::new();
+        }
         let mut rng = SeededRng::new(seed);
         let codes: Vec<f32> = (0..count)
             .flat_map(|_| self.distribution.sample(&mut rng))
@@ -271,6 +274,9 @@ impl ShapeModel {
         config: &InversionConfig,
         progress: impl FnMut(InversionProgress) -> ControlFlow<()> + Send,
     ) -> Result<(Vec<PartSet>, Vec<Inversion>), CheckpointError> {
+        if samples.is_empty() {
+            return Ok((Vec::new(), Vec::new()));
+        }
         let device = Device::flex().autodiff();
         let network = match self.trainable.get() {
             Some(n) => n,

@@ -12,32 +12,14 @@ use super::part_set::PartSet;
 use super::shape_model::{CHUNK, Coloring, EditError, PreparedShape, ShapeModel};
 use crate::data::samples::ShapeSamples;
 use crate::geometry::{ExtractionStats, RefineOptions, TriMesh, extract_labelled_coarse_to_fine};
+use crate::histogram::Histogram;
+use crate::limits::CancelToken;
 use crate::model::{Inversion, InversionConfig, InversionProgress};
 use rayon::prelude::*;
 use std::ops::ControlFlow;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
-
-/// A flag that asks long model calls to stop; clones share the flag.
-#[derive(Clone, Debug, Default)]
-pub struct CancelToken(Arc<AtomicBool>);
-
-impl CancelToken {
-    /// A token that is not cancelled.
-    pub fn new() -> Self {
-        Self::default()
-    }
-
-    /// Asks every holder to stop.
-    pub fn cancel(&self) {
-        self.0.store(true, Ordering::SeqCst);
-    }
-
-    /// Whether [`cancel`](Self::cancel) was called.
-    pub fn is_cancelled(&self) -> bool {
-        self.0.load(Ordering::SeqCst)
-    }
-}
+use std::time::Instant;
 
 /// Why a worker call did not finish.
 #[derive(Debug, thiserror::Error)]
@@ -54,11 +36,27 @@ pub enum WorkerError {
 }
 
 /// Counters of the decoder queue.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct WorkerStats {
     requests: AtomicU64,
     batches: AtomicU64,
     points: AtomicU64,
+    /// Requests per evaluated batch.
+    pub batch_requests: Histogram,
+    /// Seconds a request waited in the queue before its batch started.
+    pub queue_wait: Histogram,
+}
+
+impl Default for WorkerStats {
+    fn default() -> Self {
+        Self {
+            requests: AtomicU64::new(0),
+            batches: AtomicU64::new(0),
+            points: AtomicU64::new(0),
+            batch_requests: Histogram::new(&[1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0]),
+            queue_wait: Histogram::new(&[0.001, 0.01, 0.1, 1.0, 10.0]),
+        }
+    }
 }
 
 impl WorkerStats {
@@ -103,6 +101,7 @@ struct Request {
     points: Vec<[f32; 3]>,
     query: Query,
     reply: mpsc::Sender<Answer>,
+    queued: Instant,
 }
 
 /// Shared handle to the process's model: cheap to clone, safe to use from any thread.
@@ -161,6 +160,7 @@ impl ModelWorker {
                 points: points.to_vec(),
                 query,
                 reply,
+                queued: Instant::now(),
             })
             .expect("the model worker outlives its handles");
         answer
@@ -233,45 +233,67 @@ impl ModelWorker {
 }
 
 /// The worker loop: wait for one request, take every other waiting one, decode all their
-/// chunks in one parallel pass, answer each.
+/// chunks in one parallel pass, answer each. A batch that panics is decoded again request by
+/// request; a request that panics alone gets no answer (its caller's job fails, with the
+/// panic in the log) and the worker goes on serving the others.
 fn serve(model: &ShapeModel, stats: &WorkerStats, requests: &mpsc::Receiver<Request>) {
     while let Ok(first) = requests.recv() {
         let mut batch = vec![first];
         batch.extend(requests.try_iter());
-        let chunks: Vec<(usize, usize)> = batch
-            .iter()
-            .enumerate()
-            .flat_map(|(r, req)| (0..req.points.len().div_ceil(CHUNK)).map(move |c| (r, c)))
-            .collect();
-        let mut results = chunks
-            .par_iter()
-            .map(|&(r, c)| {
-                let req = &batch[r];
-                let end = ((c + 1) * CHUNK).min(req.points.len());
-                let points = &req.points[c * CHUNK..end];
-                match req.query {
-                    Query::Logits => Answer {
-                        logits: model.occupancy(&req.shape, points),
-                        parts: Vec::new(),
-                    },
-                    Query::LogitsAndParts => {
-                        let (logits, parts) = model.occupancy_and_parts(&req.shape, points);
-                        Answer { logits, parts }
-                    }
-                }
-            })
-            .collect::<Vec<_>>()
-            .into_iter();
-        stats.batches.fetch_add(1, Ordering::Relaxed);
-        for req in &batch {
-            let chunks = req.points.len().div_ceil(CHUNK);
-            let answer = Answer::join(results.by_ref().take(chunks));
-            stats.requests.fetch_add(1, Ordering::Relaxed);
-            stats
-                .points
-                .fetch_add(req.points.len() as u64, Ordering::Relaxed);
-            // A caller that gave up (its thread ended) no longer listens; nothing to do.
-            let _ = req.reply.send(answer);
+        stats.batch_requests.observe(batch.len() as f64);
+        for r in &batch {
+            stats.queue_wait.observe(r.queued.elapsed().as_secs_f64());
         }
+        let decode = |batch: &[Request]| {
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                answer_batch(model, stats, batch);
+            }))
+        };
+        if decode(&batch).is_err() {
+            for request in batch {
+                if decode(std::slice::from_ref(&request)).is_err() {
+                    tracing::error!("a decode panicked; its caller gets no answer");
+                }
+            }
+        }
+    }
+}
+
+/// Decodes every chunk of `batch` in one parallel pass and answers each request.
+fn answer_batch(model: &ShapeModel, stats: &WorkerStats, batch: &[Request]) {
+    let chunks: Vec<(usize, usize)> = batch
+        .iter()
+        .enumerate()
+        .flat_map(|(r, req)| (0..req.points.len().div_ceil(CHUNK)).map(move |c| (r, c)))
+        .collect();
+    let mut results = chunks
+        .par_iter()
+        .map(|&(r, c)| {
+            let req = &batch[r];
+            let end = ((c + 1) * CHUNK).min(req.points.len());
+            let points = &req.points[c * CHUNK..end];
+            match req.query {
+                Query::Logits => Answer {
+                    logits: model.occupancy(&req.shape, points),
+                    parts: Vec::new(),
+                },
+                Query::LogitsAndParts => {
+                    let (logits, parts) = model.occupancy_and_parts(&req.shape, points);
+                    Answer { logits, parts }
+                }
+            }
+        })
+        .collect::<Vec<_>>()
+        .into_iter();
+    stats.batches.fetch_add(1, Ordering::Relaxed);
+    for req in batch {
+        let chunks = req.points.len().div_ceil(CHUNK);
+        let answer = Answer::join(results.by_ref().take(chunks));
+        stats.requests.fetch_add(1, Ordering::Relaxed);
+        stats
+            .points
+            .fetch_add(req.points.len() as u64, Ordering::Relaxed);
+        // A caller that gave up (its thread ended) no longer listens; nothing to do.
+        let _ = req.reply.send(answer);
     }
 }

@@ -13,6 +13,7 @@
 
 use super::marching_cubes::{GridSpec, VertexSources, extract_anchored_cells};
 use super::mesh::TriMesh;
+use crate::limits::{Budget, Limit, LimitError};
 
 /// Grid sizes of a coarse-to-fine extraction.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -45,6 +46,9 @@ pub struct RefineOptions {
     /// and the surface shows terraces one or two cells apart. 0: interpolation alone, the
     /// mesh of dense marching cubes.
     pub vertex_steps: u32,
+    /// The grid's limits: its resolution, and its memory at worst (every brick allocated),
+    /// checked before anything is allocated.
+    pub budget: Budget,
 }
 
 impl Default for RefineOptions {
@@ -63,6 +67,7 @@ impl Default for RefineOptions {
             margin: 0,
             band: 2.0,
             vertex_steps: 1,
+            budget: Budget::default(),
         }
     }
 }
@@ -86,16 +91,27 @@ pub struct ExtractionStats {
 
 /// Why options cannot be used.
 #[derive(Debug, thiserror::Error, PartialEq)]
-#[error("resolution {resolution} must be coarse ({coarse}) times a power of two, both >= 2")]
-pub struct RefineOptionsError {
-    coarse: u32,
-    resolution: u32,
+pub enum RefineOptionsError {
+    /// The grids do not nest.
+    #[error("resolution {resolution} must be coarse ({coarse}) times a power of two, both >= 2")]
+    Grid {
+        /// Cells per axis of the first grid.
+        coarse: u32,
+        /// Cells per axis of the final grid.
+        resolution: u32,
+    },
+    /// A number that must be finite (and the box size positive) is not.
+    #[error("{0} must be a finite number (the box size above 0, the band at least 0)")]
+    NotFinite(&'static str),
+    /// The grid is over its budget.
+    #[error(transparent)]
+    Limit(#[from] LimitError),
 }
 
 impl RefineOptions {
     /// Number of doublings from the coarse grid to the final one.
     pub fn doublings(&self) -> Result<u32, RefineOptionsError> {
-        let err = RefineOptionsError {
+        let err = RefineOptionsError::Grid {
             coarse: self.coarse,
             resolution: self.resolution,
         };
@@ -111,6 +127,45 @@ impl RefineOptions {
         } else {
             Err(err)
         }
+    }
+
+    /// Bytes the extraction's stores can reach: the brick directory, every brick's values,
+    /// labels and known bits, and the finest cell set (in practice a few percent of the bricks
+    /// are allocated; the bound is what is checked).
+    pub fn memory_bound(&self) -> u64 {
+        let side = u64::from(self.resolution) + 1;
+        let bricks = side.div_ceil(u64::from(BRICK)).pow(3);
+        let per_sample = 4 + 2; // value and label; the known bit is added below
+        bricks * 4
+            + bricks * BRICK_LEN as u64 * per_sample
+            + bricks * BRICK_LEN as u64 / 8
+            + u64::from(self.resolution).pow(3) / 8
+    }
+
+    /// Checks the grids nest, the numbers are finite and the budget holds, before anything is
+    /// allocated or evaluated.
+    pub fn check(&self) -> Result<u32, RefineOptionsError> {
+        for (name, value, ok) in [
+            ("half", self.half, self.half > 0.0),
+            ("level", self.level, true),
+            ("band", self.band, self.band >= 0.0),
+        ] {
+            if !value.is_finite() || !ok {
+                return Err(RefineOptionsError::NotFinite(name));
+            }
+        }
+        let doublings = self.doublings()?;
+        self.budget.check(
+            Limit::Resolution,
+            "the extraction grid",
+            u64::from(self.resolution),
+        )?;
+        self.budget.check(
+            Limit::Memory,
+            &format!("a {}^3 extraction grid", self.resolution),
+            self.memory_bound(),
+        )?;
+        Ok(doublings)
     }
 
     /// The final grid.
@@ -502,7 +557,7 @@ fn refine(
     labelled: bool,
     eval: impl FnMut(&[[f32; 3]]) -> (Vec<f32>, Vec<u16>),
 ) -> Result<Refined, RefineOptionsError> {
-    let doublings = options.doublings()?;
+    let doublings = options.check()?;
     let grid = options.grid();
     let n = options.resolution;
     let mut samples = Samples {
@@ -769,6 +824,43 @@ mod tests {
             let options = RefineOptions {
                 coarse,
                 resolution,
+                ..RefineOptions::default()
+            };
+            assert!(extract_coarse_to_fine(&options, |p| vec![0.0; p.len()]).is_err());
+        }
+    }
+
+    #[test]
+    fn grids_over_budget_are_refused_before_any_evaluation() {
+        // 32768^3 asked 275 GB of the daemon, which aborted; 4096^3 more than 12 GB.
+        for resolution in [32768, 4096, 1024] {
+            let options = RefineOptions {
+                resolution,
+                ..RefineOptions::default()
+            };
+            let mut evaluated = 0;
+            let e = extract_coarse_to_fine(&options, |p| {
+                evaluated += p.len();
+                vec![0.0; p.len()]
+            })
+            .unwrap_err();
+            assert_eq!(evaluated, 0);
+            assert!(e.to_string().contains("--max-resolution"), "{e}");
+        }
+        let raised = RefineOptions {
+            resolution: 1024,
+            budget: Budget {
+                max_resolution: 1024,
+                max_memory: 1 << 30,
+                ..Budget::default()
+            },
+            ..RefineOptions::default()
+        };
+        let e = extract_coarse_to_fine(&raised, |p| vec![0.0; p.len()]).unwrap_err();
+        assert!(e.to_string().contains("--max-memory-mb"), "{e}");
+        for band in [f32::NAN, f32::INFINITY, -1.0] {
+            let options = RefineOptions {
+                band,
                 ..RefineOptions::default()
             };
             assert!(extract_coarse_to_fine(&options, |p| vec![0.0; p.len()]).is_err());

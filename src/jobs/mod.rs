@@ -10,11 +10,12 @@
 
 pub mod lineage;
 pub mod pipeline;
+pub mod prune;
 pub mod runner;
 pub mod sqlite;
 pub mod submit;
 
-pub use runner::{Runner, RunnerConfig};
+pub use runner::{Runner, RunnerConfig, RunnerMetrics};
 pub use sqlite::SqliteStore;
 pub use submit::{JobRequest, prepare_job};
 
@@ -25,6 +26,14 @@ use std::time::Duration;
 
 /// A job's identifier.
 pub type JobId = i64;
+
+/// Most attempts a job may ask for.
+pub const MAX_ATTEMPTS: i64 = 10;
+
+/// Attempts that end with their worker stopped (the process crashed, was killed or aborted)
+/// before a job is quarantined, whatever its `max_attempts`: a job that kills its worker would
+/// otherwise kill every worker that claims it.
+pub const MAX_CRASHES: i64 = 3;
 
 /// Where a job is in its life.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize)]
@@ -43,6 +52,15 @@ pub enum JobState {
 }
 
 impl JobState {
+    /// Every state.
+    pub const ALL: [JobState; 5] = [
+        Self::Queued,
+        Self::Running,
+        Self::Succeeded,
+        Self::Failed,
+        Self::Cancelled,
+    ];
+
     /// The name stored in the database.
     pub fn as_str(self) -> &'static str {
         match self {
@@ -101,6 +119,8 @@ pub struct Job {
     pub attempts: i64,
     /// Most attempts before the job fails for good.
     pub max_attempts: i64,
+    /// Attempts that ended with their worker stopped (see [`MAX_CRASHES`]).
+    pub crashes: i64,
     /// Fencing token of the latest claim.
     pub fence: i64,
     /// Whether a cancel was asked for.
@@ -265,6 +285,20 @@ pub enum StoreError {
         /// What was refused.
         why: &'static str,
     },
+    /// An idempotency key sent again with a different request.
+    #[error(
+        "idempotency key '{key}' already belongs to job {job}, submitted with a different \
+         request (recipe, parameters, inputs, priority or attempts); use a new key"
+    )]
+    KeyReused {
+        /// The key.
+        key: String,
+        /// The job that holds it.
+        job: JobId,
+    },
+    /// A request field out of its range.
+    #[error("{0}")]
+    Invalid(String),
     /// The database failed.
     #[error("job store: {0}")]
     Database(#[from] sqlx::Error),

@@ -134,7 +134,8 @@ pub fn load(path: &Path) -> Result<LoadedPipeline, PipelineError> {
         path: p.display().to_string(),
         message: e.to_string(),
     };
-    let text = std::fs::read_to_string(path).map_err(|e| read_err(path, &e))?;
+    let bytes = crate::mesh_io::read_regular_file(path).map_err(|e| read_err(path, &e))?;
+    let text = String::from_utf8(bytes).map_err(|e| read_err(path, &e))?;
     let pipeline = parse(&text, path)?;
     let base = path
         .parent()
@@ -145,8 +146,19 @@ pub fn load(path: &Path) -> Result<LoadedPipeline, PipelineError> {
         path: path.display().to_string(),
         message,
     };
-    if pipeline.concurrency == 0 {
-        return Err(invalid("concurrency must be at least 1".into()));
+    if !(1..=64).contains(&pipeline.concurrency) {
+        return Err(invalid(format!(
+            "concurrency {} must lie in 1..=64",
+            pipeline.concurrency
+        )));
+    }
+    if i64::from(pipeline.retries) >= super::MAX_ATTEMPTS {
+        return Err(invalid(format!(
+            "retries {} must be at most {} (a job has at most {} attempts)",
+            pipeline.retries,
+            super::MAX_ATTEMPTS - 1,
+            super::MAX_ATTEMPTS
+        )));
     }
     let recipe_path = base.join(&pipeline.recipe);
     let recipe = Recipe::read(&recipe_path).map_err(|e| read_err(&recipe_path, &e))?;

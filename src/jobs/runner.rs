@@ -2,18 +2,22 @@
 //! [`ModelWorker`], with heartbeats, cancellation, staged artifacts and graceful shutdown.
 
 use super::{Finish, JobId, JobState, JobStore, Lease, StoreError};
-use crate::edit::{CancelToken, ModelWorker};
+use crate::edit::ModelWorker;
+use crate::histogram::Histogram;
+use crate::limits::{Budget, CancelToken, Limit};
 use crate::recipe::{
     self, Artifact, Limits, Operation, Recipe, RecipeContext, RecipeHost, Sandbox, StoredShape,
 };
 use serde_json::json;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::runtime::Handle;
 use tokio::sync::{Notify, Semaphore, watch};
 use tokio::task::JoinSet;
+use tracing::Instrument;
 
 /// How a runner claims and runs jobs.
 #[derive(Clone, Debug)]
@@ -70,6 +74,38 @@ impl RunControl {
     }
 }
 
+/// What this runner's attempts did (for `GET /metrics`).
+#[derive(Debug)]
+pub struct RunnerMetrics {
+    /// Seconds per finished attempt.
+    pub durations: Histogram,
+    /// Attempts by how they ended: succeeded, failed, cancelled, released, lease lost.
+    pub outcomes: [AtomicU64; 5],
+}
+
+impl RunnerMetrics {
+    /// The outcome names, in [`outcomes`](Self::outcomes)' order.
+    pub const OUTCOMES: [&str; 5] = ["succeeded", "failed", "cancelled", "released", "lease_lost"];
+
+    fn record(&self, outcome: &str, seconds: f64) {
+        if let Some(i) = Self::OUTCOMES.iter().position(|&o| o == outcome) {
+            self.outcomes[i].fetch_add(1, Ordering::Relaxed);
+        }
+        self.durations.observe(seconds);
+    }
+}
+
+impl Default for RunnerMetrics {
+    fn default() -> Self {
+        Self {
+            durations: Histogram::new(&[
+                0.1, 0.5, 1.0, 5.0, 10.0, 30.0, 60.0, 300.0, 900.0, 3600.0,
+            ]),
+            outcomes: Default::default(),
+        }
+    }
+}
+
 /// Runs jobs of one store on one model.
 pub struct Runner<S: JobStore> {
     store: S,
@@ -77,18 +113,27 @@ pub struct Runner<S: JobStore> {
     config: RunnerConfig,
     wake: Notify,
     running: Mutex<HashMap<JobId, Arc<RunControl>>>,
+    metrics: RunnerMetrics,
 }
 
-/// The [`RecipeHost`] of one attempt: every report is a fenced write to the store.
+/// The [`RecipeHost`] of one attempt: every report is a fenced write to the store, counted
+/// against the budget's events and log bytes.
 struct StoreHost<S: JobStore> {
     store: S,
     lease: Lease,
     handle: Handle,
     artifacts: Mutex<Vec<Artifact>>,
+    budget: Budget,
+    events: AtomicU64,
+    log_bytes: AtomicU64,
 }
 
 impl<S: JobStore> StoreHost<S> {
     fn append(&self, kind: &str, data: serde_json::Value) -> Result<(), String> {
+        let events = self.events.fetch_add(1, Ordering::Relaxed) + 1;
+        self.budget
+            .check(Limit::Events, "this job attempt's event log", events)
+            .map_err(|e| e.to_string())?;
         self.handle
             .block_on(self.store.append(&self.lease, kind, &data))
             .map_err(|e| e.to_string())
@@ -101,6 +146,13 @@ impl<S: JobStore> RecipeHost for StoreHost<S> {
     }
 
     fn log(&self, message: &str) -> Result<(), String> {
+        let bytes = self
+            .log_bytes
+            .fetch_add(message.len() as u64, Ordering::Relaxed)
+            + message.len() as u64;
+        self.budget
+            .check(Limit::LogBytes, "this job attempt's log", bytes)
+            .map_err(|e| e.to_string())?;
         self.append("log", json!({ "message": message }))
     }
 
@@ -147,8 +199,9 @@ fn staging_prefix(job: JobId) -> String {
     format!(".staging-{job}-")
 }
 
-/// Removes staging folders that earlier attempts of `job` left behind.
-fn remove_stale_staging(output: &Path, job: JobId) -> std::io::Result<()> {
+/// Removes staging folders that earlier attempts of `job` left behind (the next attempt does
+/// this, and so does the store when it fails or cancels a job whose worker stopped).
+pub(super) fn remove_stale_staging(output: &Path, job: JobId) -> std::io::Result<()> {
     let Ok(entries) = std::fs::read_dir(output) else {
         return Ok(());
     };
@@ -173,7 +226,11 @@ fn publish(staging: &Path, output: &Path, artifacts: &[Artifact]) -> std::io::Re
         }
         std::fs::rename(staging.join(&a.name), &to)?;
     }
-    std::fs::remove_dir_all(staging)
+    // A run that wrote nothing made no staging folder.
+    match std::fs::remove_dir_all(staging) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e),
+        _ => Ok(()),
+    }
 }
 
 impl<S: JobStore> Runner<S> {
@@ -185,7 +242,13 @@ impl<S: JobStore> Runner<S> {
             config,
             wake: Notify::new(),
             running: Mutex::new(HashMap::new()),
+            metrics: RunnerMetrics::default(),
         }
+    }
+
+    /// What this runner's attempts did.
+    pub fn metrics(&self) -> &RunnerMetrics {
+        &self.metrics
     }
 
     /// The store.
@@ -234,7 +297,17 @@ impl<S: JobStore> Runner<S> {
             .lock()
             .expect("not poisoned")
             .insert(job.id, control.clone());
-        let result = self.attempt(&lease, &control).await;
+        let start = std::time::Instant::now();
+        let span = tracing::info_span!("job", id = job.id, attempt = job.attempts);
+        let result = self.attempt(&lease, &control).instrument(span).await;
+        let outcome = match &result {
+            Ok(JobState::Succeeded) => "succeeded",
+            Ok(JobState::Failed) => "failed",
+            Ok(JobState::Cancelled) => "cancelled",
+            Ok(_) => "released",
+            Err(_) => "lease_lost",
+        };
+        self.metrics.record(outcome, start.elapsed().as_secs_f64());
         self.running.lock().expect("not poisoned").remove(&job.id);
         result
     }
@@ -284,6 +357,9 @@ impl<S: JobStore> Runner<S> {
             lease: lease.clone(),
             handle: Handle::current(),
             artifacts: Mutex::new(Vec::new()),
+            budget: self.config.limits.budget,
+            events: AtomicU64::new(0),
+            log_bytes: AtomicU64::new(0),
         });
         let heartbeat = {
             let (store, lease, control) = (self.store.clone(), lease.clone(), control.clone());
@@ -316,7 +392,12 @@ impl<S: JobStore> Runner<S> {
             cancel: control.cancel.clone(),
         };
         tracing::info!(job = job.id, attempt = job.attempts, recipe = %job.recipe_name, "running");
-        let outcome = tokio::task::spawn_blocking(move || recipe::run(&recipe, ctx)).await;
+        let span = tracing::Span::current();
+        let outcome = tokio::task::spawn_blocking(move || {
+            let _in_job = span.enter();
+            recipe::run(&recipe, ctx)
+        })
+        .await;
         heartbeat.abort();
         let discard = |staging: &Path| {
             let _ = std::fs::remove_dir_all(staging);
@@ -352,13 +433,20 @@ impl<S: JobStore> Runner<S> {
                 },
                 JobState::Failed,
             ),
-            (Err(panic), None) => (
-                Finish::Failed {
-                    error: json!({ "message": format!("internal error: {panic}") }),
-                    retry: false,
-                },
-                JobState::Failed,
-            ),
+            (Err(panic), None) => {
+                // The panic's text is for the daemon's log; the user sees what happened.
+                tracing::error!(job = job.id, "the recipe run panicked: {panic}");
+                (
+                    Finish::Failed {
+                        error: json!({
+                            "message": "internal error: the run stopped on a bug (the daemon's \
+                                        log has the details); other jobs are not affected"
+                        }),
+                        retry: false,
+                    },
+                    JobState::Failed,
+                )
+            }
         };
         discard(&staging);
         self.store.finish(lease, finish, no_publish()).await?;

@@ -7,8 +7,8 @@
 //! take the write lock up front and never fail half-way on upgrade.
 
 use super::{
-    ArtifactRow, Event, Finish, Job, JobFilter, JobId, JobState, JobStore, Lease, NewJob, ShapeRow,
-    StoreError, Submitted,
+    ArtifactRow, Event, Finish, Job, JobFilter, JobId, JobState, JobStore, Lease, MAX_ATTEMPTS,
+    MAX_CRASHES, NewJob, ShapeRow, StoreError, Submitted,
 };
 use serde_json::{Value, json};
 use sqlx::sqlite::{
@@ -33,15 +33,15 @@ fn ms(d: Duration) -> i64 {
 /// The embedded job store.
 #[derive(Clone, Debug)]
 pub struct SqliteStore {
-    writer: SqlitePool,
-    reader: SqlitePool,
+    pub(super) writer: SqlitePool,
+    pub(super) reader: SqlitePool,
     data_dir: PathBuf,
     /// First retry delay after a retryable failure (doubles per attempt).
     backoff: Duration,
 }
 
 const JOB_COLUMNS: &str = "id, recipe_name, recipe_text, params, model_id, input_roots, \
-    output_dir, fingerprint, idempotency_key, priority, state, attempts, max_attempts, fence, \
+    output_dir, fingerprint, idempotency_key, priority, state, attempts, max_attempts, crashes, fence, \
     cancel_requested, error, pipeline, replay_of, created_ms, started_ms, finished_ms";
 
 fn json_column(row: &SqliteRow, name: &str) -> Result<Value, sqlx::Error> {
@@ -73,6 +73,7 @@ fn job_from_row(row: &SqliteRow) -> Result<Job, sqlx::Error> {
             .ok_or_else(|| sqlx::Error::Decode(format!("unknown job state {state}").into()))?,
         attempts: row.try_get("attempts")?,
         max_attempts: row.try_get("max_attempts")?,
+        crashes: row.try_get("crashes")?,
         fence: row.try_get("fence")?,
         cancel_requested: row.try_get::<i64, _>("cancel_requested")? != 0,
         error: error.map(|e| serde_json::from_str(&e).unwrap_or(Value::String(e))),
@@ -164,6 +165,27 @@ impl SqliteStore {
         &self.data_dir
     }
 
+    /// Jobs per state, every state listed, and the queued jobs due now (the queue's depth).
+    pub async fn state_counts(&self) -> Result<(Vec<(JobState, i64)>, i64), StoreError> {
+        let rows = sqlx::query(
+            "SELECT state, COUNT(*) AS n, SUM(state = 'queued' AND run_after_ms <= ?) AS due \
+             FROM jobs GROUP BY state",
+        )
+        .bind(now_ms())
+        .fetch_all(&self.reader)
+        .await?;
+        let mut counts: Vec<(JobState, i64)> = JobState::ALL.iter().map(|&s| (s, 0)).collect();
+        let mut due = 0;
+        for r in rows {
+            let state: String = r.try_get("state")?;
+            if let Some(c) = counts.iter_mut().find(|(s, _)| s.as_str() == state) {
+                c.1 = r.try_get("n")?;
+            }
+            due += r.try_get::<Option<i64>, _>("due")?.unwrap_or(0);
+        }
+        Ok((counts, due))
+    }
+
     /// Sets the first retry delay (tests use short ones).
     pub fn with_backoff(mut self, backoff: Duration) -> Self {
         self.backoff = backoff;
@@ -193,7 +215,9 @@ impl SqliteStore {
 
     /// Starts a write transaction, retrying while another process holds the write lock past
     /// the busy handler's budget (SQLITE_BUSY), with growing pauses.
-    async fn begin(&self) -> Result<sqlx::Transaction<'static, sqlx::Sqlite>, StoreError> {
+    pub(super) async fn begin(
+        &self,
+    ) -> Result<sqlx::Transaction<'static, sqlx::Sqlite>, StoreError> {
         let mut pause = Duration::from_millis(50);
         for _ in 0..5 {
             match self.writer.begin_with("BEGIN IMMEDIATE").await {
@@ -222,8 +246,24 @@ impl SqliteStore {
     }
 }
 
+/// Removes what the killed last attempts of jobs the store just ended left in their output
+/// folders (no attempt will come to clean it up).
+fn remove_staging_of(reaped: &[(JobId, PathBuf)]) {
+    for (id, dir) in reaped {
+        if let Err(e) = super::runner::remove_stale_staging(dir, *id) {
+            tracing::warn!(job = id, "removing its staging folder: {e}");
+        }
+    }
+}
+
 impl JobStore for SqliteStore {
     async fn submit(&self, new: &NewJob) -> Result<Submitted, StoreError> {
+        if !(1..=MAX_ATTEMPTS).contains(&new.max_attempts) {
+            return Err(StoreError::Invalid(format!(
+                "max_attempts {} must lie in 1..={MAX_ATTEMPTS}",
+                new.max_attempts
+            )));
+        }
         let mut tx = self.begin().await?;
         if let Some(key) = &new.idempotency_key {
             let sql = format!("SELECT {JOB_COLUMNS} FROM jobs WHERE idempotency_key = ?");
@@ -234,6 +274,16 @@ impl JobStore for SqliteStore {
             {
                 let job = job_from_row(&row)?;
                 tx.commit().await?;
+                let same = job.fingerprint == new.fingerprint
+                    && job.recipe_name == new.recipe_name
+                    && job.priority == new.priority
+                    && job.max_attempts == new.max_attempts;
+                if !same {
+                    return Err(StoreError::KeyReused {
+                        key: key.clone(),
+                        job: job.id,
+                    });
+                }
                 return Ok(Submitted {
                     job,
                     created: false,
@@ -255,7 +305,7 @@ impl JobStore for SqliteStore {
         .bind(&new.fingerprint)
         .bind(&new.idempotency_key)
         .bind(new.priority)
-        .bind(new.max_attempts.max(1))
+        .bind(new.max_attempts)
         .bind(now)
         .bind(&new.pipeline)
         .bind(new.replay_of)
@@ -296,23 +346,40 @@ impl JobStore for SqliteStore {
     ) -> Result<Option<Lease>, StoreError> {
         let now = now_ms();
         let mut tx = self.begin().await?;
-        // Expired leases: cancelled if a cancel was asked, failed if out of attempts.
-        for (state, error) in [
-            ("cancelled", "NULL"),
+        // Expired leases (the worker stopped mid-attempt: a crash): cancelled if a cancel was
+        // asked, quarantined after MAX_CRASHES crashes (a job that takes its worker down would
+        // otherwise take down every worker that claims it), failed if out of attempts.
+        let quarantined = format!(
+            "'{{\"message\":\"quarantined: the worker running this job stopped {MAX_CRASHES} \
+             times (a job that crashes its worker is not tried again)\"}}'"
+        );
+        let mut reaped = Vec::new();
+        for (state, error, cond, reason) in [
+            (
+                "cancelled",
+                "NULL",
+                "cancel_requested = 1".to_string(),
+                "lease expired",
+            ),
+            (
+                "failed",
+                quarantined.as_str(),
+                format!("crashes + 1 >= {MAX_CRASHES}"),
+                "quarantined",
+            ),
             (
                 "failed",
                 "'{\"message\":\"the worker stopped and no attempts are left\"}'",
+                "attempts >= max_attempts".to_string(),
+                "lease expired",
             ),
         ] {
-            let cond = if state == "cancelled" {
-                "cancel_requested = 1"
-            } else {
-                "attempts >= max_attempts"
-            };
             let sql = format!(
                 "UPDATE jobs SET state = '{state}', error = COALESCE({error}, error), \
-                 finished_ms = ?1, lease_owner = NULL, lease_until_ms = NULL \
-                 WHERE state = 'running' AND lease_until_ms < ?1 AND {cond} RETURNING id, fence"
+                 finished_ms = ?1, lease_owner = NULL, lease_until_ms = NULL, \
+                 crashes = crashes + 1 \
+                 WHERE state = 'running' AND lease_until_ms < ?1 AND {cond} \
+                 RETURNING id, fence, output_dir"
             );
             let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
                 .bind(now)
@@ -320,8 +387,9 @@ impl JobStore for SqliteStore {
                 .await?;
             for r in rows {
                 let (id, fence): (JobId, i64) = (r.try_get("id")?, r.try_get("fence")?);
-                let data = json!({ "state": state, "reason": "lease expired" });
+                let data = json!({ "state": state, "reason": reason });
                 store_event(&mut tx, id, fence, "state", &data).await?;
+                reaped.push((id, PathBuf::from(r.try_get::<String, _>("output_dir")?)));
             }
         }
         let picked: Option<SqliteRow> = sqlx::query(
@@ -336,12 +404,14 @@ impl JobStore for SqliteStore {
         .await?;
         let Some(picked) = picked else {
             tx.commit().await?;
+            remove_staging_of(&reaped);
             return Ok(None);
         };
         let (id, was): (JobId, String) = (picked.try_get("id")?, picked.try_get("state")?);
         sqlx::query(
             "UPDATE jobs SET state = 'running', fence = fence + 1, attempts = attempts + 1, \
-             lease_owner = ?, lease_until_ms = ?, started_ms = ?, finished_ms = NULL WHERE id = ?",
+             crashes = crashes + (state = 'running'), lease_owner = ?, lease_until_ms = ?, \
+             started_ms = ?, finished_ms = NULL WHERE id = ?",
         )
         .bind(owner)
         .bind(now + ms(lease))
@@ -366,6 +436,7 @@ impl JobStore for SqliteStore {
         });
         store_event(&mut tx, id, job.fence, "state", &data).await?;
         tx.commit().await?;
+        remove_staging_of(&reaped);
         Ok(Some(Lease {
             fence: job.fence,
             job,

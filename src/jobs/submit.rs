@@ -66,7 +66,7 @@ pub fn prepare_job(request: JobRequest) -> Result<NewJob, RecipeError> {
     for s in strings {
         if let Ok(path) = resolve_input(&roots, &s)
             && path.is_file()
-            && let Ok(bytes) = std::fs::read(&path)
+            && let Ok(bytes) = crate::mesh_io::read_regular_file(&path)
         {
             inputs.push((s, hex::encode(Sha256::digest(&bytes))));
         }
@@ -109,8 +109,8 @@ fn collect_strings(v: &Value, out: &mut Vec<String>) {
     }
 }
 
-/// Parses `key=value` command-line parameters: integers, floats, `true`/`false`, JSON arrays
-/// and objects, anything else a string.
+/// Parses `key=value` command-line parameters: integers, finite floats (NaN and infinities are
+/// refused), `true`/`false`, JSON arrays and objects, anything else a string.
 pub fn parse_param(arg: &str) -> Result<(String, Value), String> {
     let (k, v) = arg
         .split_once('=')
@@ -123,6 +123,9 @@ pub fn parse_param(arg: &str) -> Result<(String, Value), String> {
     let value = if let Ok(i) = v.parse::<i64>() {
         json!(i)
     } else if let Ok(f) = v.parse::<f64>() {
+        if !f.is_finite() {
+            return Err(format!("parameter '{k}': {v} is not a finite number"));
+        }
         json!(f)
     } else if v == "true" || v == "false" {
         json!(v == "true")
@@ -151,5 +154,24 @@ mod tests {
         assert!(parse_param("novalue").is_err());
         assert!(parse_param("bad key=1").is_err());
         assert!(parse_param("v=[1,").is_err());
+        for bad in ["x=NaN", "x=inf", "x=-infinity"] {
+            assert!(parse_param(bad).unwrap_err().contains("finite"), "{bad}");
+        }
+    }
+
+    proptest::proptest! {
+        /// Any argument parses to a value (numbers finite) or a message naming it.
+        #[test]
+        fn any_argument_parses_or_is_named(arg in "\\PC{0,30}") {
+            match parse_param(&arg) {
+                Ok((key, value)) => {
+                    proptest::prop_assert!(!key.is_empty());
+                    if let Some(x) = value.as_f64() {
+                        proptest::prop_assert!(x.is_finite());
+                    }
+                }
+                Err(e) => proptest::prop_assert!(e.starts_with("parameter '")),
+            }
+        }
     }
 }

@@ -67,7 +67,7 @@ pub(super) fn read(bytes: &[u8], base: Option<&Path>) -> Result<TriMesh, ParseFa
                     )));
                 }
                 let path = base.unwrap_or(Path::new(".")).join(uri);
-                std::fs::read(&path)
+                super::read_regular_file(&path)
                     .map_err(|e| ParseFailure::new(format!("buffer {}: {e}", path.display())))?
             }
         };

@@ -114,6 +114,61 @@ impl From<std::io::Error> for ParseFailure {
     }
 }
 
+/// Largest file any reader opens (a mesh, a part set, a glTF buffer).
+pub const MAX_FILE_BYTES: u64 = 2 << 30;
+
+/// Reads a whole file that is a regular file (after links) of at most [`MAX_FILE_BYTES`].
+/// FIFOs, devices and sockets are refused before they are opened: a read from one can block
+/// for ever or never end.
+pub fn read_regular_file(path: &Path) -> std::io::Result<Vec<u8>> {
+    use std::io::{Error, ErrorKind, Read};
+    let meta = std::fs::metadata(path)?;
+    if !meta.is_file() {
+        return Err(Error::new(
+            ErrorKind::InvalidInput,
+            format!(
+                "not a regular file (it is {})",
+                file_kind(&meta.file_type())
+            ),
+        ));
+    }
+    if meta.len() > MAX_FILE_BYTES {
+        return Err(Error::new(
+            ErrorKind::InvalidInput,
+            format!(
+                "{} bytes, above the {MAX_FILE_BYTES} a file may have",
+                meta.len()
+            ),
+        ));
+    }
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    std::fs::File::open(path)?
+        .take(MAX_FILE_BYTES + 1)
+        .read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > MAX_FILE_BYTES {
+        return Err(Error::new(
+            ErrorKind::InvalidInput,
+            "the file grew while it was read",
+        ));
+    }
+    Ok(bytes)
+}
+
+fn file_kind(t: &std::fs::FileType) -> &'static str {
+    use std::os::unix::fs::FileTypeExt;
+    if t.is_dir() {
+        "a folder"
+    } else if t.is_fifo() {
+        "a FIFO"
+    } else if t.is_socket() {
+        "a socket"
+    } else if t.is_char_device() || t.is_block_device() {
+        "a device"
+    } else {
+        "not a file"
+    }
+}
+
 /// Reads and validates a mesh, choosing the format by extension.
 pub fn read_mesh(path: &Path) -> Result<TriMesh, MeshIoError> {
     let fail = |line, problem| MeshIoError {
@@ -123,7 +178,7 @@ pub fn read_mesh(path: &Path) -> Result<TriMesh, MeshIoError> {
     };
     let format =
         MeshFormat::from_path(path).ok_or_else(|| fail(None, MeshIoProblem::UnsupportedFormat))?;
-    let bytes = std::fs::read(path).map_err(|e| fail(None, e.into()))?;
+    let bytes = read_regular_file(path).map_err(|e| fail(None, e.into()))?;
     read_mesh_bytes(&bytes, format, path)
 }
 

@@ -17,6 +17,9 @@ pub(super) fn read(bytes: &[u8]) -> Result<TriMesh, ParseFailure> {
             .count();
         return Err(ParseFailure::at(line, "not valid UTF-8 text"));
     }
+    if let Some(short) = short_face(bytes) {
+        return Err(short);
+    }
     let options = tobj::LoadOptions {
         triangulate: true,
         single_index: true,
@@ -82,6 +85,25 @@ pub(super) fn read(bytes: &[u8]) -> Result<TriMesh, ParseFailure> {
     }
     mesh.weld_identical();
     Ok(mesh)
+}
+
+/// The first face line with fewer than three corners (tobj makes a degenerate triangle of two
+/// and accepts one).
+fn short_face(bytes: &[u8]) -> Option<ParseFailure> {
+    let text = String::from_utf8_lossy(bytes);
+    text.lines().enumerate().find_map(|(n, line)| {
+        let mut words = line.split_whitespace();
+        let corners = (words.next() == Some("f")).then(|| words.count())?;
+        (corners < 3).then(|| {
+            ParseFailure::at(
+                n + 1,
+                format!(
+                    "a face needs at least 3 corners, '{}' has {corners}",
+                    line.trim()
+                ),
+            )
+        })
+    })
 }
 
 /// Finds the first vertex line with a NaN or infinite coordinate.

@@ -8,11 +8,10 @@ use super::host::{Artifact, Operation, RecipeHost, StoredShape};
 use super::sandbox::Sandbox;
 use super::{RecipeContext, STOP_CANCELLED};
 use crate::data::prepare::{PrepareOptions, prepare_one};
-use crate::edit::{
-    self, Affine, CancelToken, Coloring, ModelWorker, PartSet, PreparedShape, WorkerError,
-};
+use crate::edit::{self, Affine, Coloring, ModelWorker, PartSet, PreparedShape, WorkerError};
 use crate::geometry::{MAX_VERTEX_STEPS, RefineOptions};
-use crate::mesh_io::{MeshFormat, encode_mesh, write_atomically};
+use crate::limits::{Budget, CancelToken, Limit};
+use crate::mesh_io::{MeshFormat, encode_mesh, read_regular_file, write_atomically};
 use crate::model::InversionConfig;
 use crate::render;
 use glam::Vec3;
@@ -37,6 +36,10 @@ fn stop(reason: &str) -> Fail {
 fn sha256_hex(bytes: &[u8]) -> String {
     hex::encode(Sha256::digest(bytes))
 }
+
+/// Smallest scale factor (and the inverse of the largest): beyond it a part's covariance
+/// underflows or overflows `f32`.
+const MIN_SCALE: f32 = 1e-3;
 
 /// Distance within which a part's mirror image counts as its twin.
 const TWIN_TOLERANCE: f32 = 0.1;
@@ -85,6 +88,7 @@ struct Api {
     sandbox: Sandbox,
     host: Arc<dyn RecipeHost>,
     cancel: CancelToken,
+    budget: Budget,
 }
 
 fn host<T>(r: Result<T, String>) -> Res<T> {
@@ -98,14 +102,25 @@ fn worker<T>(r: Result<T, WorkerError>) -> Res<T> {
     })
 }
 
+/// A finite number (NaN and infinities are refused: they would spread through every part).
 fn number(d: &Dynamic, what: &str) -> Res<f64> {
     if let Some(i) = d.clone().try_cast::<INT>() {
         return Ok(i as f64);
     }
-    d.clone()
+    let x = d
+        .clone()
         .try_cast::<f64>()
-        .ok_or_else(|| fail(format!("{what}: expected a number, got {}", d.type_name())))
+        .ok_or_else(|| fail(format!("{what}: expected a number, got {}", d.type_name())))?;
+    if x.is_finite() {
+        Ok(x)
+    } else {
+        Err(fail(format!("{what}: expected a finite number, got {x}")))
+    }
 }
+
+/// Largest coordinate a vector argument may have: shapes live in `[-1, 1]^3`, so anything
+/// beyond this is a mistake, and squares of it must stay finite in `f32`.
+const MAX_COORDINATE: f64 = 1e3;
 
 fn vec3(d: &Dynamic, what: &str) -> Res<Vec3> {
     let a = d
@@ -115,11 +130,17 @@ fn vec3(d: &Dynamic, what: &str) -> Res<Vec3> {
     if a.len() != 3 {
         return Err(fail(format!("{what}: expected 3 numbers, got {}", a.len())));
     }
-    Ok(Vec3::new(
-        number(&a[0], what)? as f32,
-        number(&a[1], what)? as f32,
-        number(&a[2], what)? as f32,
-    ))
+    let mut v = [0.0f32; 3];
+    for (x, d) in v.iter_mut().zip(a.iter()) {
+        let n = number(d, what)?;
+        if n.abs() > MAX_COORDINATE {
+            return Err(fail(format!(
+                "{what}: {n} is out of range (at most {MAX_COORDINATE} in size)"
+            )));
+        }
+        *x = n as f32;
+    }
+    Ok(Vec3::from_array(v))
 }
 
 fn indices(a: &Array, what: &str) -> Res<Vec<usize>> {
@@ -267,7 +288,7 @@ impl Api {
     fn read_part_set(&self, path: &str) -> Res<Shape> {
         let start = Instant::now();
         let real = self.sandbox.input(path).map_err(fail)?;
-        let bytes = std::fs::read(&real).map_err(|e| fail(format!("{path}: {e}")))?;
+        let bytes = read_regular_file(&real).map_err(|e| fail(format!("{path}: {e}")))?;
         let set = PartSet::from_bytes(&bytes, Path::new(path)).map_err(fail)?;
         self.check_model(&set, path)?;
         let name = stem(path);
@@ -289,6 +310,12 @@ impl Api {
             &["seed", "latent_steps", "part_steps", "code_steps"],
             what,
         )?;
+        if paths.is_empty() {
+            return Err(fail("invert_all: the list of paths is empty"));
+        }
+        self.budget
+            .check(Limit::Shapes, "invert_all", paths.len() as u64)
+            .map_err(fail)?;
         let start = Instant::now();
         let seed = option::<INT>(options, "seed", what)?.unwrap_or(0);
         let config = InversionConfig::new()
@@ -302,13 +329,19 @@ impl Api {
         let mut samples = Vec::new();
         for p in paths {
             let real = self.sandbox.input(p).map_err(fail)?;
-            let bytes = std::fs::read(&real).map_err(|e| fail(format!("{p}: {e}")))?;
+            let bytes = read_regular_file(&real).map_err(|e| fail(format!("{p}: {e}")))?;
             inputs.push(sha256_hex(&bytes));
             let prepare = PrepareOptions {
                 seed: seed as u64,
+                cancel: self.cancel.clone(),
                 ..PrepareOptions::default()
             };
-            samples.push(prepare_one(&real, &prepare).map_err(|e| fail(format!("{p}: {e}")))?);
+            // A large mesh takes a while to prepare; a cancel or the time limit stops it.
+            let prepared = prepare_one(&real, &prepare);
+            if self.cancel.is_cancelled() {
+                return Err(stop(STOP_CANCELLED));
+            }
+            samples.push(prepared.map_err(|e| fail(format!("{p}: {e}")))?);
         }
         let names: Vec<String> = paths.iter().map(|p| stem(p)).collect();
         let total = (config.total_steps() * samples.len()).max(1) as f64;
@@ -353,8 +386,11 @@ impl Api {
         let start = Instant::now();
         let n = usize::try_from(n)
             .ok()
-            .filter(|&n| (1..=1000).contains(&n))
-            .ok_or_else(|| fail("generate: count must be between 1 and 1000"))?;
+            .filter(|&n| n >= 1)
+            .ok_or_else(|| fail(format!("generate: count {n} must be at least 1")))?;
+        self.budget
+            .check(Limit::Shapes, "generate", n as u64)
+            .map_err(fail)?;
         let shapes: Vec<Shape> = self
             .worker
             .model()
@@ -520,6 +556,9 @@ impl Api {
 
     fn write(&self, name: &str, bytes: &[u8], media_type: &str) -> Res<Artifact> {
         let path = self.sandbox.output(name).map_err(fail)?;
+        if let Some(parent) = path.parent() {
+            std::fs::create_dir_all(parent).map_err(|e| fail(format!("writing {name}: {e}")))?;
+        }
         write_atomically(&path, bytes).map_err(|e| fail(format!("writing {name}: {e}")))?;
         let artifact = Artifact {
             name: name.into(),
@@ -571,6 +610,7 @@ impl Api {
                 .map(|b| number(b, "export_mesh: band"))
                 .transpose()?
                 .map_or(defaults.band, |b| b as f32),
+            budget: self.budget,
             vertex_steps: match count(options, "vertex_steps", what)? {
                 Some(n) if n > MAX_VERTEX_STEPS as usize => {
                     return Err(fail(format!(
@@ -594,14 +634,23 @@ impl Api {
             }
         };
         let preview = option::<bool>(options, "preview", what)?.unwrap_or(true);
-        let preview_size = count(options, "preview_size", what)?
-            .unwrap_or(512)
-            .clamp(16, 4096);
+        let preview_size = count(options, "preview_size", what)?.unwrap_or(512);
+        let preview_size = u32::try_from(preview_size).unwrap_or(u32::MAX);
+        if !render::SIZES.contains(&preview_size) {
+            return Err(fail(format!(
+                "export_mesh: preview_size {preview_size} must lie in {}..={}",
+                render::SIZES.start(),
+                render::SIZES.end()
+            )));
+        }
         let with_set = option::<bool>(options, "part_set", what)?
             .unwrap_or(matches!(shape.value, ShapeValue::Parts(_)));
-        // Check every name before the expensive part.
+        // Check every name and the grid before the expensive part.
         let mesh_name = format!("{name}.{format}");
         self.sandbox.output(&mesh_name).map_err(fail)?;
+        refine
+            .check()
+            .map_err(|e| fail(format!("export_mesh: {e}")))?;
 
         let prepared = self.prepared(shape)?;
         let (mesh, stats) = worker(self.worker.mesh(&prepared, &refine, coloring, &self.cancel))?;
@@ -615,7 +664,7 @@ impl Api {
         let bytes = encode_mesh(mesh_format, &mesh).map_err(fail)?;
         outputs.push(self.write(&mesh_name, &bytes, media)?.sha256);
         if preview {
-            let image = render::render(&mesh, &render::Camera::default(), preview_size as u32);
+            let image = render::render(&mesh, &render::Camera::default(), preview_size);
             outputs.push(
                 self.write(&format!("{name}.png"), &image.to_png(), "image/png")?
                     .sha256,
@@ -693,6 +742,16 @@ impl Api {
     }
 }
 
+/// A progress fraction: a finite number in `[0, 1]`.
+fn fraction_of(d: &Dynamic) -> Res<f64> {
+    let f = number(d, "progress")?;
+    if (0.0..=1.0).contains(&f) {
+        Ok(f)
+    } else {
+        Err(fail(format!("progress: fraction {f} must lie in [0, 1]")))
+    }
+}
+
 fn stem(path: &str) -> String {
     Path::new(path)
         .file_stem()
@@ -720,6 +779,7 @@ pub(super) fn register(engine: &mut Engine, ctx: &RecipeContext) {
         sandbox: ctx.sandbox.clone(),
         host: ctx.host.clone(),
         cancel: ctx.cancel.clone(),
+        budget: ctx.limits.budget,
     });
     let params = ctx.params.clone();
 
@@ -837,6 +897,12 @@ pub(super) fn register(engine: &mut Engine, ctx: &RecipeContext) {
     engine.register_fn("twin", |s: &mut Shape, i: INT| -> Res<INT> {
         let set = s.set("twin")?;
         let i = usize::try_from(i).map_err(|_| fail("twin: index must be >= 0"))?;
+        if i >= set.len() {
+            return Err(fail(format!(
+                "twin: index {i} is out of range (there are {})",
+                set.len()
+            )));
+        }
         Ok(edit::twin(set, i, TWIN_TOLERANCE).map_or(-1, |t| t as INT))
     });
 
@@ -899,8 +965,12 @@ pub(super) fn register(engine: &mut Engine, ctx: &RecipeContext) {
             } else {
                 Vec3::splat(number(&factor, "scale")? as f32)
             };
-            if k.min_element() <= 0.0 {
-                return Err(fail("scale: factors must be positive"));
+            if k.min_element() < MIN_SCALE || k.max_element() > 1.0 / MIN_SCALE {
+                return Err(fail(format!(
+                    "scale: factors must lie in [{MIN_SCALE}, {}], got {:?}",
+                    1.0 / MIN_SCALE,
+                    k.to_array()
+                )));
             }
             a.transform(
                 "scale",
@@ -972,15 +1042,83 @@ pub(super) fn register(engine: &mut Engine, ctx: &RecipeContext) {
     engine.register_fn("log", move |message: &str| host(a.host.log(message)));
     let a = api.clone();
     engine.register_fn("progress", move |fraction: Dynamic| -> Res<()> {
-        let f = number(&fraction, "progress")?.clamp(0.0, 1.0);
+        let f = fraction_of(&fraction)?;
         host(a.host.progress(f, ""))
     });
     let a = api;
     engine.register_fn(
         "progress",
         move |fraction: Dynamic, message: &str| -> Res<()> {
-            let f = number(&fraction, "progress")?.clamp(0.0, 1.0);
+            let f = fraction_of(&fraction)?;
             host(a.host.progress(f, message))
         },
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Any value a script can pass: numbers of both kinds (NaN and infinities among them),
+    /// strings, booleans, unit, and arrays of those, nested.
+    fn value() -> impl Strategy<Value = Dynamic> {
+        let leaf = prop_oneof![
+            any::<i64>().prop_map(Dynamic::from),
+            any::<f64>().prop_map(Dynamic::from),
+            prop_oneof![
+                Just(f64::NAN),
+                Just(f64::INFINITY),
+                Just(f64::NEG_INFINITY),
+                Just(1e30),
+                Just(-1e300),
+            ]
+            .prop_map(Dynamic::from),
+            any::<String>().prop_map(Dynamic::from),
+            any::<bool>().prop_map(Dynamic::from),
+            Just(Dynamic::UNIT),
+        ];
+        leaf.prop_recursive(3, 24, 4, |inner| {
+            prop::collection::vec(inner, 0..5)
+                .prop_map(|v| Dynamic::from(v.into_iter().collect::<Array>()))
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(1024))]
+
+        /// Coercion accepts only what the operations can use, and says so otherwise.
+        #[test]
+        fn arguments_coerce_to_usable_values_or_a_clear_error(d in value()) {
+            match number(&d, "arg") {
+                Ok(x) => prop_assert!(x.is_finite()),
+                Err(e) => prop_assert!(e.to_string().contains("arg: expected")),
+            }
+            match vec3(&d, "arg") {
+                Ok(v) => prop_assert!(v.is_finite() && v.abs().max_element() <= MAX_COORDINATE as f32),
+                Err(e) => prop_assert!(e.to_string().contains("arg: ")),
+            }
+            match fraction_of(&d) {
+                Ok(f) => prop_assert!((0.0..=1.0).contains(&f)),
+                Err(e) => prop_assert!(e.to_string().contains("progress: ")),
+            }
+            if let Some(a) = d.clone().try_cast::<Array>() {
+                match indices(&a, "arg") {
+                    Ok(ix) => prop_assert_eq!(ix.len(), a.len()),
+                    Err(e) => prop_assert!(e.to_string().contains("part indices")),
+                }
+                if let Err(e) = strings(&a, "arg") {
+                    prop_assert!(e.to_string().contains("array of paths"));
+                }
+            }
+        }
+
+        /// JSON parameters become script values and never panic, whatever their nesting.
+        #[test]
+        fn parameters_of_any_shape_become_script_values(text in "[\\[\\]{}0-9,.:\"a-z -]{0,40}") {
+            if let Ok(Value::Object(m)) = serde_json::from_str::<Value>(&text) {
+                prop_assert_eq!(params_map(&m).len(), m.len());
+            }
+        }
+    }
 }

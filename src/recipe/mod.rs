@@ -16,7 +16,8 @@ pub mod sandbox;
 pub use host::{Artifact, Operation, RecipeHost, StoredShape};
 pub use sandbox::{Sandbox, SandboxError};
 
-use crate::edit::{CancelToken, ModelWorker};
+use crate::edit::ModelWorker;
+use crate::limits::{Budget, CancelToken};
 use rhai::{Dynamic, Engine, EvalAltResult, ParseError, Scope};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -59,6 +60,8 @@ pub struct Limits {
     pub max_map: usize,
     /// Wall-clock limit of the whole run (model calls included).
     pub wall_clock: Duration,
+    /// What the run's grids, buffers, counts and log may use.
+    pub budget: Budget,
 }
 
 impl Default for Limits {
@@ -70,6 +73,7 @@ impl Default for Limits {
             max_array: 100_000,
             max_map: 10_000,
             wall_clock: Duration::from_secs(3600),
+            budget: Budget::default(),
         }
     }
 }

@@ -6,9 +6,21 @@ use std::path::{Component, Path, PathBuf};
 /// A path a recipe asked for and may not have.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum SandboxError {
-    /// A read outside every input root (or through a link that leads out).
+    /// A read outside every input root.
     #[error("reading '{0}' is refused: it is not inside an input root")]
     OutsideInputs(String),
+    /// A read of a path inside a root that a symbolic link leads out of it.
+    #[error(
+        "reading '{path}' is refused: it is a symbolic link to '{}', which is outside every \
+         input root",
+        target.display()
+    )]
+    LinkLeadsOut {
+        /// The path asked for.
+        path: String,
+        /// Where the link leads.
+        target: PathBuf,
+    },
     /// A read of something that does not exist under any root.
     #[error("'{0}' was not found under the input roots")]
     NotFound(String),
@@ -34,13 +46,11 @@ pub struct Sandbox {
 }
 
 impl Sandbox {
-    /// A sandbox reading below `inputs` and writing into `output` (created if missing). Roots
-    /// that do not exist are dropped.
+    /// A sandbox reading below `inputs` and writing into `output`, which is created by the
+    /// first write (a recipe that writes nothing leaves no folder). Roots that do not exist
+    /// are dropped.
     pub fn new(inputs: &[PathBuf], output: &Path) -> Result<Self, SandboxError> {
-        std::fs::create_dir_all(output)
-            .map_err(|e| SandboxError::Io(format!("{}: {e}", output.display())))?;
-        let output = output
-            .canonicalize()
+        let output = std::path::absolute(output)
             .map_err(|e| SandboxError::Io(format!("{}: {e}", output.display())))?;
         let inputs = inputs
             .iter()
@@ -49,7 +59,7 @@ impl Sandbox {
         Ok(Self { inputs, output })
     }
 
-    /// The canonical output folder.
+    /// The output folder (absolute; it exists once something was written).
     pub fn output_dir(&self) -> &Path {
         &self.output
     }
@@ -64,8 +74,8 @@ impl Sandbox {
         resolve_input(&self.inputs, path)
     }
 
-    /// The path for output `name` (such as `chairs/mixed.glb`), after checking the name; parent
-    /// folders inside the output folder are created.
+    /// The path for output `name` (such as `chairs/mixed.glb`), after checking the name;
+    /// nothing is created (the writer makes the parent folders).
     pub fn output(&self, name: &str) -> Result<PathBuf, SandboxError> {
         let bad = || SandboxError::BadOutputName(name.into());
         let rel = Path::new(name);
@@ -96,10 +106,6 @@ impl Sandbox {
                 return Err(SandboxError::LinkInTheWay(name.into()));
             }
         }
-        if let Some(parent) = path.parent() {
-            std::fs::create_dir_all(parent)
-                .map_err(|e| SandboxError::Io(format!("{}: {e}", parent.display())))?;
-        }
         Ok(path)
     }
 }
@@ -118,6 +124,13 @@ pub fn resolve_input(roots: &[PathBuf], path: &str) -> Result<PathBuf, SandboxEr
         let Ok(real) = c.canonicalize() else { continue };
         if roots.iter().any(|r| real.starts_with(r)) {
             return Ok(real);
+        }
+        let climbs = asked.components().any(|x| x == Component::ParentDir);
+        if !climbs && roots.iter().any(|r| c.starts_with(r)) {
+            return Err(SandboxError::LinkLeadsOut {
+                path: path.into(),
+                target: real,
+            });
         }
         outside = true;
     }
@@ -160,10 +173,15 @@ mod tests {
             Err(SandboxError::NotFound("sub/missing.obj".into()))
         );
         std::os::unix::fs::symlink(dir.path().join("secret"), dir.path().join("in/link")).unwrap();
+        let e = s.input("link").unwrap_err();
         assert_eq!(
-            s.input("link"),
-            Err(SandboxError::OutsideInputs("link".into()))
+            e,
+            SandboxError::LinkLeadsOut {
+                path: "link".into(),
+                target: dir.path().join("secret").canonicalize().unwrap()
+            }
         );
+        assert!(e.to_string().contains("symbolic link to"), "{e}");
     }
 
     #[test]
@@ -180,6 +198,8 @@ mod tests {
                 "{bad}"
             );
         }
+        assert!(!s.output_dir().exists(), "checking a name creates nothing");
+        std::fs::create_dir_all(s.output_dir()).unwrap();
         std::os::unix::fs::symlink(dir.path(), s.output_dir().join("escape")).unwrap();
         assert_eq!(
             s.output("escape/x.glb"),

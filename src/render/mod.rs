@@ -78,9 +78,14 @@ impl Default for Camera {
     }
 }
 
+/// Image sizes, in pixels per side, that commands and recipes accept for a preview.
+pub const SIZES: std::ops::RangeInclusive<u32> = 16..=4096;
+
 /// Renders `mesh` shaded with its vertex colours, or with part colours where faces carry
-/// labels, or grey, on a white background.
+/// labels, or grey, on a white background. Callers check users' sizes against [`SIZES`]; a
+/// size outside is brought into it here, so no size makes an image that cannot be encoded.
 pub fn render(mesh: &TriMesh, camera: &Camera, size: u32) -> Image {
+    let size = size.clamp(*SIZES.start(), *SIZES.end());
     let mut image = Image::filled(size, size, [255, 255, 255]);
     let mut depth = vec![f32::NEG_INFINITY; (size * size) as usize];
     let forward = Vec3::from(camera.eye_direction).normalize();

@@ -3,6 +3,7 @@
 //! | method | path | what |
 //! |---|---|---|
 //! | GET | `/health` | liveness, model id, running jobs |
+//! | GET | `/metrics` | Prometheus text: jobs by state, queue depth, attempts, durations, model batches and waits, limit refusals |
 //! | POST | `/jobs` | submit (`Idempotency-Key` header: one job per key) |
 //! | GET | `/jobs?state=&pipeline=&recipe=&limit=` | list, newest first |
 //! | GET | `/jobs/{id}` | one job |
@@ -12,10 +13,16 @@
 //! | POST | `/validate` | parse a recipe without running it |
 //!
 //! Errors are JSON `{"error": "..."}` with a 4xx status; recipe errors add `line` and
-//! `column`. When a bearer token is configured, every request must carry it.
+//! `column`. When a bearer token is configured, every request must carry it (compared in
+//! constant time). Bodies are JSON (`Content-Type: application/json`, else 415) of at most
+//! [`MAX_BODY_BYTES`] (else 413); a request is answered within [`REQUEST_TIMEOUT`] (else 503;
+//! event streams only need to start within it), and at most [`MAX_CONCURRENT_REQUESTS`] are
+//! handled at once (the rest wait their turn).
 
 use crate::jobs::submit::{JobRequest, prepare_job};
-use crate::jobs::{JobFilter, JobId, JobState, JobStore, Runner, SqliteStore, StoreError};
+use crate::jobs::{
+    JobFilter, JobId, JobState, JobStore, Runner, RunnerMetrics, SqliteStore, StoreError,
+};
 use crate::recipe::{Recipe, RecipeError};
 use axum::body::{Body, Bytes};
 use axum::extract::{Path as UrlPath, Query, Request, State};
@@ -27,10 +34,18 @@ use axum::routing::{get, post};
 use axum::{Json, Router};
 use serde::Deserialize;
 use serde_json::{Value, json};
+use sha2::{Digest, Sha256};
 use std::convert::Infallible;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
+
+/// Largest request body.
+pub const MAX_BODY_BYTES: usize = 4 << 20;
+/// Longest a request may take to be answered.
+pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(30);
+/// Requests handled at once.
+pub const MAX_CONCURRENT_REQUESTS: usize = 256;
 
 /// What the API serves.
 pub struct ApiState {
@@ -58,6 +73,8 @@ impl From<StoreError> for ApiError {
         let status = match e {
             StoreError::NoSuchJob(_) => StatusCode::NOT_FOUND,
             StoreError::WrongState { .. } => StatusCode::CONFLICT,
+            StoreError::KeyReused { .. } => StatusCode::UNPROCESSABLE_ENTITY,
+            StoreError::Invalid(_) => StatusCode::BAD_REQUEST,
             _ => StatusCode::INTERNAL_SERVER_ERROR,
         };
         Self(status, json!({ "error": e.to_string() }))
@@ -87,6 +104,7 @@ type Shared = Arc<ApiState>;
 pub fn router(state: Shared) -> Router {
     Router::new()
         .route("/health", get(health))
+        .route("/metrics", get(metrics))
         .route("/jobs", post(submit).get(list))
         .route("/jobs/{id}", get(job))
         .route("/jobs/{id}/cancel", post(cancel))
@@ -96,7 +114,47 @@ pub fn router(state: Shared) -> Router {
         .route("/jobs/{id}/artifacts/{*name}", get(artifact))
         .route("/validate", post(validate))
         .layer(middleware::from_fn_with_state(state.clone(), auth))
+        .layer(middleware::from_fn(declared_length))
+        .layer(axum::extract::DefaultBodyLimit::max(MAX_BODY_BYTES))
+        .layer(tower_http::timeout::TimeoutLayer::with_status_code(
+            StatusCode::SERVICE_UNAVAILABLE,
+            REQUEST_TIMEOUT,
+        ))
+        .layer(tower::limit::ConcurrencyLimitLayer::new(
+            MAX_CONCURRENT_REQUESTS,
+        ))
         .with_state(state)
+}
+
+/// Whether `given` is `expected`, in time that depends on neither: both are hashed first, so
+/// neither their contents nor their lengths show in how long the comparison takes.
+fn same_token(given: &str, expected: &str) -> bool {
+    let (a, b) = (Sha256::digest(given), Sha256::digest(expected));
+    a.iter()
+        .zip(b.iter())
+        .fold(0u8, |acc, (x, y)| acc | (x ^ y))
+        == 0
+}
+
+fn too_large() -> ApiError {
+    ApiError(
+        StatusCode::PAYLOAD_TOO_LARGE,
+        json!({ "error": format!("request body: too large (at most {MAX_BODY_BYTES} bytes)") }),
+    )
+}
+
+/// Refuses a body whose declared length is over the limit before reading any of it (a body
+/// without a declared length is cut off at the limit as it is read).
+async fn declared_length(request: Request, next: Next) -> Response {
+    let declared = request
+        .headers()
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<u64>().ok());
+    if declared.is_some_and(|n| n > MAX_BODY_BYTES as u64) {
+        return too_large().into_response();
+    }
+    next.run(request).await
 }
 
 async fn auth(State(s): State<Shared>, request: Request, next: Next) -> Response {
@@ -106,7 +164,7 @@ async fn auth(State(s): State<Shared>, request: Request, next: Next) -> Response
             .get(header::AUTHORIZATION)
             .and_then(|v| v.to_str().ok())
             .and_then(|v| v.strip_prefix("Bearer "));
-        if given != Some(token.as_str()) {
+        if !given.is_some_and(|g| same_token(g, token)) {
             return ApiError(
                 StatusCode::UNAUTHORIZED,
                 json!({ "error": "missing or wrong bearer token" }),
@@ -125,6 +183,91 @@ async fn health(State(s): State<Shared>) -> Json<Value> {
     }))
 }
 
+async fn metrics(State(s): State<Shared>) -> ApiResult<Response> {
+    use std::fmt::Write;
+    let (states, due) = s.runner.store().state_counts().await?;
+    let mut out = String::new();
+    let family = |out: &mut String, name: &str, kind: &str, help: &str| {
+        let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} {kind}");
+    };
+    family(
+        &mut out,
+        "spaghetti_jobs",
+        "gauge",
+        "Jobs in the store by state.",
+    );
+    for (state, n) in states {
+        let _ = writeln!(out, "spaghetti_jobs{{state=\"{}\"}} {n}", state.as_str());
+    }
+    family(
+        &mut out,
+        "spaghetti_queue_depth",
+        "gauge",
+        "Queued jobs due to run now.",
+    );
+    let _ = writeln!(out, "spaghetti_queue_depth {due}");
+    family(
+        &mut out,
+        "spaghetti_attempts_total",
+        "counter",
+        "Job attempts this daemon ran, by how they ended.",
+    );
+    let m = s.runner.metrics();
+    for (name, n) in RunnerMetrics::OUTCOMES.iter().zip(&m.outcomes) {
+        let n = n.load(std::sync::atomic::Ordering::Relaxed);
+        let _ = writeln!(out, "spaghetti_attempts_total{{outcome=\"{name}\"}} {n}");
+    }
+    m.durations.write_prometheus(
+        "spaghetti_attempt_duration_seconds",
+        "Wall-clock seconds per job attempt.",
+        &mut out,
+    );
+    let w = s.runner.worker().stats();
+    let (requests, batches, points) = w.snapshot();
+    for (name, help, n) in [
+        (
+            "spaghetti_model_requests_total",
+            "Decoder requests answered.",
+            requests,
+        ),
+        (
+            "spaghetti_model_batches_total",
+            "Decoder batches evaluated.",
+            batches,
+        ),
+        ("spaghetti_model_points_total", "Points decoded.", points),
+    ] {
+        let _ = writeln!(
+            out,
+            "# HELP {name} {help}\n# TYPE {name} counter\n{name} {n}"
+        );
+    }
+    w.batch_requests.write_prometheus(
+        "spaghetti_model_batch_requests",
+        "Requests evaluated together per decoder batch.",
+        &mut out,
+    );
+    w.queue_wait.write_prometheus(
+        "spaghetti_model_queue_wait_seconds",
+        "Seconds a decoder request waited for its batch.",
+        &mut out,
+    );
+    family(
+        &mut out,
+        "spaghetti_limit_refusals_total",
+        "counter",
+        "Work refused by a budget limit.",
+    );
+    for (limit, n) in crate::limits::refusals() {
+        let _ = writeln!(
+            out,
+            "spaghetti_limit_refusals_total{{limit=\"{}\"}} {n}",
+            limit.name()
+        );
+    }
+    Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], out).into_response())
+}
+
 /// The body of `POST /jobs` and `POST /validate`.
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -140,6 +283,38 @@ struct SubmitBody {
     #[serde(default)]
     priority: i64,
     max_attempts: Option<i64>,
+}
+
+/// The body of a JSON request: refused unless it is declared JSON and fits the limit.
+fn json_body(
+    headers: &HeaderMap,
+    body: Result<Bytes, axum::extract::rejection::BytesRejection>,
+) -> ApiResult<SubmitBody> {
+    let declared = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.split(';').next())
+        .map(|v| v.trim().to_ascii_lowercase());
+    if declared.as_deref() != Some("application/json") {
+        return Err(ApiError(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            json!({ "error": format!(
+                "request body: expected Content-Type: application/json, got {}",
+                declared.as_deref().unwrap_or("none")
+            ) }),
+        ));
+    }
+    let body = body.map_err(|e| {
+        if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+            too_large()
+        } else {
+            ApiError(
+                e.status(),
+                json!({ "error": format!("request body: {}", e.body_text()) }),
+            )
+        }
+    })?;
+    parse_body(&body)
 }
 
 fn parse_body(body: &Bytes) -> ApiResult<SubmitBody> {
@@ -184,8 +359,12 @@ fn recipe_of(s: &ApiState, body: &SubmitBody) -> ApiResult<Recipe> {
     }
 }
 
-async fn submit(State(s): State<Shared>, headers: HeaderMap, body: Bytes) -> ApiResult<Response> {
-    let body = parse_body(&body)?;
+async fn submit(
+    State(s): State<Shared>,
+    headers: HeaderMap,
+    body: Result<Bytes, axum::extract::rejection::BytesRejection>,
+) -> ApiResult<Response> {
+    let body = json_body(&headers, body)?;
     let recipe = recipe_of(&s, &body)?;
     let key = headers
         .get("idempotency-key")
@@ -201,7 +380,7 @@ async fn submit(State(s): State<Shared>, headers: HeaderMap, body: Bytes) -> Api
     request.priority = body.priority;
     request.idempotency_key = key;
     if let Some(n) = body.max_attempts {
-        request.max_attempts = n.clamp(1, 100);
+        request.max_attempts = n;
     }
     let job = prepare_job(request)?;
     let submitted = s.runner.store().submit(&job).await?;
@@ -214,8 +393,12 @@ async fn submit(State(s): State<Shared>, headers: HeaderMap, body: Bytes) -> Api
     Ok((status, Json(json!(submitted.job))).into_response())
 }
 
-async fn validate(State(s): State<Shared>, body: Bytes) -> ApiResult<Json<Value>> {
-    let body = parse_body(&body)?;
+async fn validate(
+    State(s): State<Shared>,
+    headers: HeaderMap,
+    body: Result<Bytes, axum::extract::rejection::BytesRejection>,
+) -> ApiResult<Json<Value>> {
+    let body = json_body(&headers, body)?;
     let recipe = recipe_of(&s, &body)?;
     crate::recipe::validate(&recipe)?;
     Ok(Json(json!({ "ok": true, "recipe": recipe.name })))
