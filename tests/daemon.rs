@@ -440,48 +440,47 @@ fn pipelines_run_resume_and_report_yaml_errors_with_positions() {
     assert_eq!(std::fs::read_dir(&sweep).unwrap().count(), 4);
 
     let bad = dir.path().join("bad.yaml");
-    for (text, needle) in [
+    let in_range =
+        |extra: &str| format!("recipe: x.rhai\ninputs:\n  glob: '*.ply'\noutput: o\n{extra}\n");
+    // (file, what the message says, whether it has a line and column: values that are valid
+    // YAML but out of range for a job have none)
+    for (text, needle, positioned) in [
         (
-            "recipe: ../x.rhai\ninputs:\n  glob: '*.ply'\noutput: o\nconcurency: 2\n",
+            "recipe: ../x.rhai\ninputs:\n  glob: '*.ply'\noutput: o\nconcurency: 2\n".to_string(),
             "concurency",
-        ),
-        ("recipe: x.rhai\ninputs: [unclosed\n", "line 2"),
-        (
-            "recipe: x.rhai\ninputs:\n  glob: '*.ply'\noutput: o\nconcurrency: many\n",
-            "line 5",
+            true,
         ),
         (
-            "recipe: x.rhai\ninputs:\n  glob: '*.ply'\noutput: o\nretries: -1\n",
-            "line 5",
+            "recipe: x.rhai\ninputs: [unclosed\n".to_string(),
+            "line 2",
+            true,
         ),
-        ("recipe: x.rhai\noutput: o\n", "inputs"),
-        ("\tnot: yaml\n", "line 1"),
+        (in_range("concurrency: many"), "line 5", true),
+        (in_range("retries: -1"), "line 5", true),
+        ("recipe: x.rhai\noutput: o\n".to_string(), "inputs", true),
+        ("\tnot: yaml\n".to_string(), "line 1", true),
+        (
+            in_range("concurrency: 0"),
+            "concurrency 0 must lie in 1..=64",
+            false,
+        ),
+        (in_range("concurrency: 1000"), "concurrency 1000", false),
+        (
+            in_range("retries: 50"),
+            "retries 50 must be at most 9",
+            false,
+        ),
     ] {
-        std::fs::write(&bad, text).unwrap();
-        let o = cli(&["pipeline", "run", bad.to_str().unwrap(), "--data", d]);
-        assert!(!o.status.success());
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert!(
-            err.contains("bad.yaml") && err.contains(needle),
-            "{text}: {err}"
-        );
-        assert!(
-            err.contains("line") && err.contains("column"),
-            "{text}: {err}"
-        );
-    } // Values in range for YAML but not for a job.
-    for (text, needle) in [
-        ("concurrency: 0", "concurrency 0 must lie in 1..=64"),
-        ("concurrency: 1000", "concurrency 1000"),
-        ("retries: 50", "retries 50 must be at most 9"),
-    ] {
-        let text = format!("recipe: x.rhai\ninputs:\n  glob: '*.ply'\noutput: o\n{text}\n");
         std::fs::write(&bad, &text).unwrap();
         let o = cli(&["pipeline", "run", bad.to_str().unwrap(), "--data", d]);
         assert!(!o.status.success());
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(
             err.contains("bad.yaml") && err.contains(needle),
+            "{text}: {err}"
+        );
+        assert!(
+            !positioned || (err.contains("line") && err.contains("column")),
             "{text}: {err}"
         );
     }
