@@ -20,7 +20,7 @@ export_mesh(swivel, "inverted_swivel", #{ resolution: res });
 
 // Legs are chosen by their ground-truth label (the example meshes have part records), not by
 // height: seats sit at different heights, and one threshold for both chairs cuts a chair with
-// a high seat's legs in two (README, "Editing status").
+// a high seat's legs in two (docs/experiments.md, "Editing").
 let legs = swivel.parts_labelled("legs");
 let mixed = swivel.replace(legs, b, b.parts_labelled("legs"));
 let y = -0.2;

@@ -1027,3 +1027,37 @@ fn json_logs_carry_the_job_span() {
     assert_eq!(running["span"]["id"], 1, "{running}");
     assert_eq!(running["span"]["attempt"], 1, "{running}");
 }
+
+/// The artifact path a job prints, relative to where the command ran, finds its lineage.
+#[test]
+fn history_takes_the_artifact_path_that_run_prints() {
+    let dir = tempfile::tempdir().unwrap();
+    let recipe = dir.path().join("one.rhai");
+    std::fs::write(
+        &recipe,
+        "export_mesh(training_shape(0), \"m\", #{ resolution: 64, preview: false });",
+    )
+    .unwrap();
+    let run = bin()
+        .current_dir(dir.path())
+        .args(["run", recipe.to_str().unwrap(), "--data", "rel-data"])
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let history = bin()
+        .current_dir(dir.path())
+        .args(["history", "rel-data/jobs/1/m.glb", "--data", "rel-data"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&history.stdout);
+    assert!(
+        history.status.success(),
+        "{}",
+        String::from_utf8_lossy(&history.stderr)
+    );
+    assert!(text.contains("job 1 (succeeded)"), "{text}");
+}

@@ -531,13 +531,20 @@ async fn retryable_failures_back_off_then_fail_for_good() {
 #[tokio::test(flavor = "multi_thread")]
 async fn every_example_in_the_recipe_guide_runs() {
     let (_d, runner) = setup(Limits::default()).await;
-    let guide = std::fs::read_to_string(repo("docs/recipes.md")).unwrap();
-    let examples: Vec<&str> = guide
-        .split("```rhai\n")
-        .skip(1)
-        .map(|block| block.split("```").next().unwrap())
-        .collect();
+    let blocks = |file: &str| -> Vec<String> {
+        std::fs::read_to_string(repo(file))
+            .unwrap()
+            .split("```rhai\n")
+            .skip(1)
+            .map(|block| block.split("```").next().unwrap().to_string())
+            .collect()
+    };
+    let mut examples = blocks("docs/recipes.md");
     assert!(examples.len() >= 18, "{} examples", examples.len());
+    // The README's example too, at a lower resolution.
+    let readme = blocks("README.md");
+    assert_eq!(readme.len(), 1);
+    examples.push(readme[0].replace("resolution: 256", "resolution: 64"));
     for (i, text) in examples.iter().enumerate() {
         let name = format!("guide_{i}.rhai");
         let params = json!({ "base": 1 });

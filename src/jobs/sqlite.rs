@@ -132,8 +132,11 @@ async fn store_event(
 }
 
 impl SqliteStore {
-    /// Opens (creating if needed) `DATA_DIR/spaghetti.db` and applies the migrations.
+    /// Opens (creating if needed) `DATA_DIR/spaghetti.db` and applies the migrations. The
+    /// folder is made absolute, so the paths the store records (job folders, artifacts) name
+    /// the same files from any working directory.
     pub async fn open(data_dir: &Path) -> Result<Self, StoreError> {
+        let data_dir = &std::path::absolute(data_dir)?;
         std::fs::create_dir_all(data_dir)?;
         let file = data_dir.join("spaghetti.db");
         let options = SqliteConnectOptions::new()

@@ -153,8 +153,8 @@ impl GaussianSet {
     /// form: a Gaussian's log-density is linear in a point's ten monomials
     /// `(x², y², z², xy, xz, yz, x, y, z, 1)`, so the `[B, m, N]` table is one batched matmul
     /// of inner size 10 and its backward another, instead of `[B, m, N, 3]` intermediates
-    /// (inversion steps on 1000 interior points per shape: 1.3x faster overall, README,
-    /// "Editing status"). It rounds differently (absolute errors near
+    /// (inversion steps on 1000 interior points per shape: 1.3x faster overall, docs/experiments.md,
+    /// "Editing"). It rounds differently (absolute errors near
     /// 1e-3 for points at distance 1 from a Gaussian at the variance floor), so training keeps
     /// the direct form, and with it the bundled model's bit-for-bit reproduction; inversion
     /// uses this one.

@@ -6,8 +6,8 @@
 //! directly on occupancy plus the GMM loss with the whole network frozen; a token carries its
 //! part's Gaussian and surface code together. Stage 3 keeps the Gaussians and optimises the
 //! surface codes `s_j` on occupancy alone: freed from the projection that ties them to the
-//! Gaussians, they fit unseen chairs better in less time than more stage-2 steps (README,
-//! "Editing status"). The network stays frozen throughout. Each stage stops early once its loss
+//! Gaussians, they fit unseen chairs better in less time than more stage-2 steps (docs/experiments.md,
+//! "Editing"). The network stays frozen throughout. Each stage stops early once its loss
 //! stops improving. Works on a batch of shapes at once.
 
 use super::gaussians::GaussianSet;
@@ -26,7 +26,7 @@ use std::ops::ControlFlow;
 #[derive(Config, Debug)]
 pub struct InversionConfig {
     /// Most steps of stage 1 (shape codes on the GMM loss; 20, 50 and 100 fit unseen chairs
-    /// alike after stage 2: README, "Editing status").
+    /// alike after stage 2: docs/experiments.md, "Editing").
     #[config(default = 50)]
     pub latent_steps: usize,
     /// Most steps of stage 2 (part tokens on occupancy and GMM).
@@ -52,7 +52,7 @@ pub struct InversionConfig {
     #[config(default = 0.05)]
     pub final_lr_fraction: f64,
     /// Occupancy points per shape and step (many small steps fit better than few large ones
-    /// for the same work: README, "Editing status").
+    /// for the same work: docs/experiments.md, "Editing").
     #[config(default = 300)]
     pub occupancy_points: usize,
     /// Interior points per shape and step.
