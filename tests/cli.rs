@@ -1070,3 +1070,48 @@ fn eval_edits_measures_the_battery_and_part_consistency() {
         "data: ",
     );
 }
+
+/// `mesh preview` frames a mesh whatever its units: a chair in centimetres renders as the
+/// same chair in metres does.
+#[test]
+fn previews_frame_meshes_in_any_units() {
+    let dir = tempfile::tempdir().unwrap();
+    let chair = Path::new("examples/chairs/chair_00000.ply");
+    let mut cm = spaghetti::mesh_io::read_mesh(chair).unwrap();
+    for p in &mut cm.positions {
+        *p = p.map(|c| 100.0 * c + 50.0);
+    }
+    let cm_path = dir.path().join("chair_cm.ply");
+    spaghetti::mesh_io::write_mesh(&cm_path, &cm).unwrap();
+    let pixels = |mesh: &Path, name: &str| {
+        let out = dir.path().join(name);
+        ok(&[
+            "mesh",
+            "preview",
+            mesh.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--size",
+            "128",
+        ]);
+        let decoder =
+            png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&out).unwrap()));
+        let mut reader = decoder.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+        reader.next_frame(&mut buf).unwrap();
+        buf
+    };
+    let (a, b) = (pixels(chair, "m.png"), pixels(&cm_path, "cm.png"));
+    let covered = |img: &[u8]| img.chunks(3).filter(|p| p != &[255, 255, 255]).count();
+    assert!(
+        covered(&a) > 128 * 128 / 10,
+        "the chair covers {} pixels",
+        covered(&a)
+    );
+    let same = a.iter().zip(&b).filter(|(x, y)| x == y).count();
+    assert!(
+        same * 100 > a.len() * 99,
+        "{same} of {} bytes agree",
+        a.len()
+    );
+}

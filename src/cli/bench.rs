@@ -54,31 +54,6 @@ pub enum BenchCommand {
     },
 }
 
-/// Prepared samples of procedural chairs `first..first + count` of data set `seed`, made in a
-/// temporary folder that is removed afterwards.
-pub(super) fn prepared_chairs(
-    seed: u64,
-    first: u64,
-    count: usize,
-    options: &spaghetti::data::prepare::PrepareOptions,
-) -> Result<Vec<spaghetti::data::samples::ShapeSamples>> {
-    use spaghetti::data::synth::{Category, ProceduralShape};
-    let dir = std::env::temp_dir().join(format!("spaghetti-bench-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
-    let samples = (first..first + count as u64)
-        .map(|i| {
-            let s = ProceduralShape::generate(Category::Chair, seed, i);
-            let path = dir.join(format!("chair_{i}.ply"));
-            spaghetti::mesh_io::write_mesh(&path, &s.mesh())?;
-            let record = spaghetti::data::dataset::record_path(&path);
-            std::fs::write(record, serde_json::to_vec(&s.record())?)?;
-            spaghetti::data::prepare::prepare_one(&path, options).map_err(anyhow::Error::msg)
-        })
-        .collect::<Result<Vec<_>>>();
-    std::fs::remove_dir_all(&dir).ok();
-    samples
-}
-
 fn best_of<T>(repeats: u32, mut f: impl FnMut() -> T) -> (f64, T) {
     let mut best = f64::INFINITY;
     let mut out = None;

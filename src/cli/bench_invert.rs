@@ -100,8 +100,12 @@ pub fn run(a: InvertArgs) -> Result<()> {
     if let Some(n) = a.candidates {
         config.candidates = n;
     }
-    let samples =
-        super::bench::prepared_chairs(a.data_seed, a.first, a.count, &PrepareOptions::default())?;
+    let samples = super::bench_chairs::prepared_chairs(
+        a.data_seed,
+        a.first,
+        a.count,
+        &PrepareOptions::default(),
+    )?;
     let names: Vec<String> = (0..a.count).map(|i| format!("chair_{i}")).collect();
     println!(
         "inversion of chairs {}..{} of data set {}, each on its own, {}",

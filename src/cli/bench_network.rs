@@ -46,7 +46,7 @@ pub fn run(a: NetworkArgs) -> Result<()> {
         near: a.occupancy_points,
         ..PrepareOptions::default()
     };
-    let data = super::bench::prepared_chairs(1, 0, a.batch_shapes, &options)?;
+    let data = super::bench_chairs::prepared_chairs(1, 0, a.batch_shapes, &options)?;
     let dir = std::env::temp_dir().join(format!("spaghetti-bench-net-{}", std::process::id()));
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
 

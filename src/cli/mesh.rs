@@ -117,9 +117,15 @@ pub fn run(command: MeshCommand) -> Result<()> {
             let pixels = (columns * u64::from(size)).pow(2);
             // RGB and a depth value per pixel.
             spaghetti::limits::Budget::default().check_buffer("the contact sheet", pixels, 7)?;
+            // Each mesh is framed: centred and scaled to the camera's view, whatever its units.
             let meshes = paths
                 .iter()
-                .map(|f| read_mesh(f))
+                .map(|f| {
+                    read_mesh(f).map(|mut m| {
+                        m.normalize(0.9);
+                        m
+                    })
+                })
                 .collect::<Result<Vec<_>, _>>()?;
             let image = if meshes.len() == 1 {
                 render::render(&meshes[0], &render::Camera::default(), size)

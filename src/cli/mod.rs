@@ -2,6 +2,7 @@
 //! message and a non-zero exit code. The only place that uses `anyhow`.
 
 mod bench;
+mod bench_chairs;
 mod bench_extract;
 mod bench_invert;
 mod bench_jobs;

@@ -5,17 +5,17 @@
 //! Architecture invariant: reads checkpoints and part-set files but writes nothing; callers
 //! decide where part sets and meshes go.
 
+pub mod error;
 pub mod ops;
 pub mod part_set;
 pub mod shape_model;
 pub mod worker;
 
+pub use error::EditError;
 pub use ops::{
     Affine, add, centroid, interpolation_target, remove, replace, select_labelled, select_where,
     transform, twin,
 };
 pub use part_set::{Part, PartOrigin, PartSet, PartSetFileError};
-pub use shape_model::{
-    BUNDLED_MODEL, Coloring, EditError, PartMove, PreparedShape, ShapeModel, model_id,
-};
+pub use shape_model::{BUNDLED_MODEL, Coloring, PartMove, PreparedShape, ShapeModel, model_id};
 pub use worker::{ModelWorker, WorkerError, WorkerStats};

@@ -1,8 +1,8 @@
 //! Part operations on [`PartSet`]s: selections, affine transforms of Gaussians (surface codes
 //! unchanged), mixing parts of several sets, and the target of an attention interpolation.
 
+use super::error::EditError;
 use super::part_set::{Part, PartSet};
-use super::shape_model::EditError;
 use crate::geometry::Gaussian;
 use glam::{Mat3, Vec3};
 

@@ -2,6 +2,7 @@
 //! generation and inversion, and decoding part sets (or attention blends of them) to occupancy,
 //! part labels and meshes.
 
+use super::error::EditError;
 use super::ops::{Affine, transform};
 use super::part_set::{Part, PartOrigin, PartSet};
 use crate::checkpoint::{CheckpointError, LatentDistribution, load_checkpoint};
@@ -31,47 +32,6 @@ pub(crate) const CHUNK: usize = 16 * BLOCK_ROWS;
 
 /// The bundled model's folder (a checkpoint committed with the sources).
 pub const BUNDLED_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/chairs-small");
-
-/// Why an edit or decode cannot run.
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum EditError {
-    /// The part set was made with another model.
-    #[error("part set belongs to model {found}, not to the loaded model {expected}")]
-    ModelMismatch {
-        /// The loaded model.
-        expected: String,
-        /// The part set's model.
-        found: String,
-    },
-    /// A part set without parts cannot be decoded.
-    #[error("part set has no parts")]
-    Empty,
-    /// Surface codes of the wrong width.
-    #[error("part codes have width {found}, the model expects {expected}")]
-    CodeWidth {
-        /// The model's `dim_h`.
-        expected: usize,
-        /// The part set's width.
-        found: usize,
-    },
-    /// Blended part sets must have the same number of parts.
-    #[error("attention blend needs equal part counts, got {0:?}")]
-    BlendMismatch(Vec<usize>),
-    /// An index outside the part set or training set.
-    #[error("index {index} is out of range (there are {len})")]
-    OutOfRange {
-        /// The bad index.
-        index: usize,
-        /// How many there are.
-        len: usize,
-    },
-    /// A map without an inverse where one is needed.
-    #[error("the map is singular (determinant {0})")]
-    Singular(f32),
-    /// Invalid extraction options.
-    #[error(transparent)]
-    Refine(#[from] crate::geometry::extraction::RefineOptionsError),
-}
 
 /// A part set (or an attention blend of several) ready to decode: keys and values of every
 /// occupancy layer computed once.

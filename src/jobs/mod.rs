@@ -13,6 +13,7 @@ pub mod pipeline;
 pub mod prune;
 pub mod runner;
 pub mod sqlite;
+mod staging;
 pub mod submit;
 
 pub use runner::{Runner, RunnerConfig, RunnerMetrics};

@@ -1,6 +1,7 @@
 //! [`Runner`]: claims jobs from a [`JobStore`] and runs their recipes on the shared
 //! [`ModelWorker`], with heartbeats, cancellation, staged artifacts and graceful shutdown.
 
+use super::staging::{publish, remove_stale_staging, staging_folder};
 use super::{Finish, JobId, JobState, JobStore, Lease, StoreError};
 use crate::edit::ModelWorker;
 use crate::histogram::Histogram;
@@ -195,44 +196,6 @@ impl<S: JobStore> RecipeHost for StoreHost<S> {
     }
 }
 
-fn staging_prefix(job: JobId) -> String {
-    format!(".staging-{job}-")
-}
-
-/// Removes staging folders that earlier attempts of `job` left behind (the next attempt does
-/// this, and so does the store when it fails or cancels a job whose worker stopped).
-pub(super) fn remove_stale_staging(output: &Path, job: JobId) -> std::io::Result<()> {
-    let Ok(entries) = std::fs::read_dir(output) else {
-        return Ok(());
-    };
-    for e in entries {
-        let e = e?;
-        if e.file_name()
-            .to_string_lossy()
-            .starts_with(&staging_prefix(job))
-        {
-            std::fs::remove_dir_all(e.path())?;
-        }
-    }
-    Ok(())
-}
-
-/// Moves every staged artifact into the output folder, then removes the staging folder.
-fn publish(staging: &Path, output: &Path, artifacts: &[Artifact]) -> std::io::Result<()> {
-    for a in artifacts {
-        let to = output.join(&a.name);
-        if let Some(parent) = to.parent() {
-            std::fs::create_dir_all(parent)?;
-        }
-        std::fs::rename(staging.join(&a.name), &to)?;
-    }
-    // A run that wrote nothing made no staging folder.
-    match std::fs::remove_dir_all(staging) {
-        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e),
-        _ => Ok(()),
-    }
-}
-
 impl<S: JobStore> Runner<S> {
     /// A runner over `store` using `worker`.
     pub fn new(store: S, worker: ModelWorker, config: RunnerConfig) -> Self {
@@ -335,9 +298,7 @@ impl<S: JobStore> Runner<S> {
             self.store.finish(lease, finish, no_publish()).await?;
             return Ok(JobState::Failed);
         }
-        let staging: PathBuf =
-            job.output_dir
-                .join(format!("{}{}", staging_prefix(job.id), lease.fence));
+        let staging: PathBuf = staging_folder(&job.output_dir, job.id, lease.fence);
         let setup = remove_stale_staging(&job.output_dir, job.id)
             .map_err(|e| e.to_string())
             .and_then(|()| Sandbox::new(&job.input_roots, &staging).map_err(|e| e.to_string()));

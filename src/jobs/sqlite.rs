@@ -253,7 +253,7 @@ impl SqliteStore {
 /// folders (no attempt will come to clean it up).
 fn remove_staging_of(reaped: &[(JobId, PathBuf)]) {
     for (id, dir) in reaped {
-        if let Err(e) = super::runner::remove_stale_staging(dir, *id) {
+        if let Err(e) = super::staging::remove_stale_staging(dir, *id) {
             tracing::warn!(job = id, "removing its staging folder: {e}");
         }
     }

@@ -22,8 +22,16 @@ pub enum SandboxError {
         target: PathBuf,
     },
     /// A read of something that does not exist under any root.
-    #[error("'{0}' was not found under the input roots")]
-    NotFound(String),
+    #[error(
+        "'{path}' was not found under the input roots ({}); add its folder with --input-root",
+        roots_list(roots)
+    )]
+    NotFound {
+        /// The path asked for.
+        path: String,
+        /// The roots searched.
+        roots: Vec<PathBuf>,
+    },
     /// An output name that is absolute, climbs with `..`, is hidden, or has odd characters.
     #[error(
         "output name '{0}' is refused: use relative names of letters, digits, '-', '_' and '.', \
@@ -36,6 +44,17 @@ pub enum SandboxError {
     /// The file system failed.
     #[error("{0}")]
     Io(String),
+}
+
+fn roots_list(roots: &[PathBuf]) -> String {
+    if roots.is_empty() {
+        return "none".into();
+    }
+    roots
+        .iter()
+        .map(|r| r.display().to_string())
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// Input roots (canonical folders a recipe may read below) and the output folder.
@@ -137,7 +156,10 @@ pub fn resolve_input(roots: &[PathBuf], path: &str) -> Result<PathBuf, SandboxEr
     if outside || (asked.is_absolute() && !roots.iter().any(|r| asked.starts_with(r))) {
         Err(SandboxError::OutsideInputs(path.into()))
     } else {
-        Err(SandboxError::NotFound(path.into()))
+        Err(SandboxError::NotFound {
+            path: path.into(),
+            roots: roots.to_vec(),
+        })
     }
 }
 
@@ -168,10 +190,15 @@ mod tests {
             s.input("../secret"),
             Err(SandboxError::OutsideInputs("../secret".into()))
         );
+        let missing = s.input("sub/missing.obj").unwrap_err();
         assert_eq!(
-            s.input("sub/missing.obj"),
-            Err(SandboxError::NotFound("sub/missing.obj".into()))
+            missing,
+            SandboxError::NotFound {
+                path: "sub/missing.obj".into(),
+                roots: s.input_roots().to_vec()
+            }
         );
+        assert!(missing.to_string().contains("--input-root"), "{missing}");
         std::os::unix::fs::symlink(dir.path().join("secret"), dir.path().join("in/link")).unwrap();
         let e = s.input("link").unwrap_err();
         assert_eq!(
