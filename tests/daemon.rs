@@ -1061,3 +1061,29 @@ fn history_takes_the_artifact_path_that_run_prints() {
     );
     assert!(text.contains("job 1 (succeeded)"), "{text}");
 }
+
+/// `-q` keeps only warnings and errors on stderr; without it a job's progress is logged.
+#[test]
+fn quiet_drops_info_lines() {
+    let dir = tempfile::tempdir().unwrap();
+    let recipe = dir.path().join("hello.rhai");
+    std::fs::write(&recipe, "log(\"hello\");").unwrap();
+    let stderr = |quiet: bool| {
+        let mut c = bin();
+        c.env_remove("RUST_LOG");
+        if quiet {
+            c.arg("-q");
+        }
+        let out = c
+            .arg("run")
+            .arg(&recipe)
+            .arg("--data")
+            .arg(dir.path().join("data"))
+            .output()
+            .unwrap();
+        assert!(out.status.success());
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    assert!(stderr(false).contains("INFO"));
+    assert!(!stderr(true).contains("INFO"));
+}

@@ -30,6 +30,12 @@ struct Cli {
     /// job span's id and attempt) for log collectors.
     #[arg(long, global = true, value_enum, default_value_t = LogFormat::Text)]
     log_format: LogFormat,
+    /// More log lines (debug); `RUST_LOG`, when set, decides instead.
+    #[arg(short, long, global = true, conflicts_with = "quiet")]
+    verbose: bool,
+    /// Only warnings and errors; `RUST_LOG`, when set, decides instead.
+    #[arg(short, long, global = true)]
+    quiet: bool,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -105,10 +111,15 @@ fn restore_default_sigpipe() {
 /// Parses arguments, runs the command and reports any error on one line.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
+    let level = match (cli.verbose, cli.quiet) {
+        (true, _) => "debug",
+        (_, true) => "warn",
+        _ => "info",
+    };
     let logs = tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level)),
         )
         .with_writer(std::io::stderr);
     match cli.log_format {
