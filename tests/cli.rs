@@ -176,6 +176,12 @@ fn out_of_range_flags_are_refused_before_anything_is_written() {
         );
     }
     no_panic(&["generate", "--band", "NaN", "--out", o], "--band");
+    // Enumerated flags list what they take.
+    no_panic(
+        &["generate", "--format", "stl", "--out", o],
+        "[possible values: glb, ply, obj]",
+    );
+    no_panic(&["jobs", "--state", "done", "--data", o], "succeeded");
     no_panic(
         &["edit", "train:0", "--stretch-below", "inf", "--out", o],
         "--stretch-below",

@@ -310,9 +310,9 @@ pub fn submit(a: SubmitCommand) -> Result<()> {
 pub struct JobsCommand {
     #[command(flatten)]
     store: StoreArgs,
-    /// Only this state (queued, running, succeeded, failed, cancelled).
-    #[arg(long)]
-    state: Option<String>,
+    /// Only jobs in this state.
+    #[arg(long, value_enum)]
+    state: Option<JobState>,
     /// Only jobs of this pipeline file.
     #[arg(long)]
     pipeline: Option<String>,
@@ -328,12 +328,8 @@ pub struct JobsCommand {
 pub fn jobs(a: JobsCommand) -> Result<()> {
     runtime()?.block_on(async {
         let store = open(&a.store.data).await?;
-        let state = a
-            .state
-            .map(|s| JobState::parse(&s).with_context(|| format!("--state {s}: unknown state")))
-            .transpose()?;
         let filter = JobFilter {
-            state,
+            state: a.state,
             pipeline: a.pipeline,
             recipe: a.recipe,
             limit: Some(a.limit),

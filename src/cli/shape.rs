@@ -15,11 +15,22 @@ use spaghetti::edit::{
 };
 use spaghetti::eval::inversion::occupancy_iou;
 use spaghetti::geometry::{MAX_VERTEX_STEPS, RefineOptions};
-use spaghetti::mesh_io::{MeshFormat, write_atomically, write_mesh};
+use spaghetti::mesh_io::{write_atomically, write_mesh};
 use spaghetti::model::InversionConfig;
 use spaghetti::render;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+
+/// The mesh formats the shape commands write.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum ExportFormat {
+    /// Binary glTF with part colours and labels.
+    Glb,
+    /// Binary PLY with a per-face part property.
+    Ply,
+    /// Wavefront OBJ, one group per part.
+    Obj,
+}
 
 /// Where shapes come from and how meshes are written (shared by the shape commands).
 #[derive(Args, Clone)]
@@ -30,9 +41,9 @@ pub struct OutputArgs {
     /// Output folder.
     #[arg(long)]
     pub out: PathBuf,
-    /// Mesh format: glb, ply or obj.
-    #[arg(long, default_value = "glb")]
-    pub format: String,
+    /// Mesh format.
+    #[arg(long, value_enum, default_value_t = ExportFormat::Glb)]
+    pub format: ExportFormat,
     /// Cells per axis of the exported mesh (a power-of-two multiple of --coarse).
     #[arg(long, default_value_t = RefineOptions::default().resolution)]
     pub resolution: u32,
@@ -71,12 +82,11 @@ impl OutputArgs {
         }
     }
 
-    fn format(&self) -> Result<&'static str> {
-        match MeshFormat::from_path(Path::new(&format!("x.{}", self.format))) {
-            Some(MeshFormat::Glb) => Ok("glb"),
-            Some(MeshFormat::Ply) => Ok("ply"),
-            Some(MeshFormat::Obj) => Ok("obj"),
-            _ => bail!("--format {}: expected glb, ply or obj", self.format),
+    fn extension(&self) -> &'static str {
+        match self.format {
+            ExportFormat::Glb => "glb",
+            ExportFormat::Ply => "ply",
+            ExportFormat::Obj => "obj",
         }
     }
 }
@@ -97,7 +107,7 @@ fn export(
         bail!("{name}: the decoded shape is empty (no surface at level 0)");
     }
     write_atomically(&o.out.join(format!("{name}.spgp")), &set.to_bytes())?;
-    let mesh_path = o.out.join(format!("{name}.{}", o.format()?));
+    let mesh_path = o.out.join(format!("{name}.{}", o.extension()));
     write_mesh(&mesh_path, &mesh)?;
     let png = o.out.join(format!("{name}.png"));
     let image = render::render(&mesh, &render::Camera::default(), o.preview);
@@ -136,7 +146,6 @@ fn print_json(mut fields: serde_json::Value, shapes: Vec<serde_json::Value>) -> 
 
 fn load_model(o: &OutputArgs) -> Result<ShapeModel> {
     o.refine().check()?;
-    o.format()?;
     let model = ShapeModel::load(&o.model)?;
     std::fs::create_dir_all(&o.out).with_context(|| format!("creating {}", o.out.display()))?;
     Ok(model)
