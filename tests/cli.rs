@@ -239,14 +239,15 @@ fn out_of_range_flags_are_refused_before_anything_is_written() {
 /// A closed stdout (`spaghetti ... | head -1`) ends the command quietly, without a panic.
 #[test]
 fn a_closed_stdout_is_not_a_panic() {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_spaghetti"))
+    // The reading end is closed before the command starts, so its first write finds no reader.
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let out = Command::new(env!("CARGO_BIN_EXE_spaghetti"))
         .args(["mesh", "info", "--json", "examples/chairs/chair_00000.ply"])
-        .stdout(std::process::Stdio::piped())
+        .stdout(writer)
         .stderr(std::process::Stdio::piped())
-        .spawn()
+        .output()
         .unwrap();
-    drop(child.stdout.take());
-    let out = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!stderr.contains("panicked"), "{stderr}");
     use std::os::unix::process::ExitStatusExt;

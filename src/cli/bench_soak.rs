@@ -119,7 +119,7 @@ fn recipe(i: usize, mesh_every: usize) -> String {
 
 /// Runs the soak and prints lost, doubled, leftover and the store's size around the prune.
 pub fn run(a: SoakArgs) -> Result<()> {
-    let temp = tempfile_dir()?;
+    let temp = std::env::temp_dir().join(format!("spaghetti-soak-{}", std::process::id()));
     let data = a.data.clone().unwrap_or_else(|| temp.join("data"));
     let start = Instant::now();
     let (daemon, addr) = Daemon::start(&data, "127.0.0.1:0", a.concurrency)?;
@@ -327,12 +327,6 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
         .worker_threads(2)
         .enable_all()
         .build()?)
-}
-
-fn tempfile_dir() -> Result<PathBuf> {
-    let dir = std::env::temp_dir().join(format!("spaghetti-soak-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
-    Ok(dir)
 }
 
 /// Staging folders under the job folders.

@@ -214,7 +214,7 @@ pub fn evaluate_edits(
         resolution: options.resolution,
         ..RefineOptions::default()
     };
-    refine.doublings().map_err(crate::edit::EditError::from)?;
+    refine.check().map_err(crate::edit::EditError::from)?;
     let start = Instant::now();
     let mut sets = Vec::with_capacity(count);
     for i in 0..count {

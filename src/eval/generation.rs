@@ -196,7 +196,7 @@ pub fn evaluate_generation(
         resolution: options.resolution,
         ..RefineOptions::default()
     };
-    refine.doublings().map_err(crate::edit::EditError::from)?;
+    refine.check().map_err(crate::edit::EditError::from)?;
     let start = Instant::now();
     let mut used = Vec::new();
     let mut skipped = Vec::new();

@@ -180,7 +180,7 @@ pub fn evaluate_inversions(
     options.prepare.check().map_err(EvalError::Options)?;
     options
         .refine
-        .doublings()
+        .check()
         .map_err(crate::edit::EditError::from)?;
     let start = Instant::now();
     let mut shapes = Vec::new();
@@ -189,9 +189,13 @@ pub fn evaluate_inversions(
     for batch in meshes.chunks(options.batch) {
         let mut ready = Vec::new();
         for path in batch {
-            // IoU is measured at points of a second draw: the inversion fits the first.
+            // IoU is measured at the uniform points of a second draw (the inversion fits the
+            // first), so that draw makes no near-surface points and a single interior one.
             let held_out = PrepareOptions {
                 seed: options.prepare.seed ^ HELD_OUT_STREAM,
+                interior: 1,
+                near: 0,
+                sigmas: Vec::new(),
                 ..options.prepare.clone()
             };
             match prepare_one(path, &options.prepare).and_then(|s| {
