@@ -11,16 +11,20 @@
 //! - `training/`: what `--resume` needs beyond weights: both Adam states (`model_optimizer.bpk`,
 //!   `latent_optimizer.bpk`) and the random stream (`rng.json`).
 //!
-//! Folders are written under a temporary name and renamed into place.
+//! Folders are written under a temporary name and renamed into place. A model for use can
+//! also come from the binary itself ([`ModelSource::Bundled`], see [`crate::bundled`]).
 
+use crate::bundled::{self, BundledModel};
 use crate::geometry::SeededRng;
 use crate::model::Spaghetti;
 use crate::model::train::{LatentTable, TrainConfig, Trainer, TrainingState};
 use burn::config::Config;
 use burn::module::Module;
 use burn::optim::OptimizerRecord;
-use burn::tensor::Device;
+use burn::store::ModuleRecord;
+use burn::tensor::{Bytes, Device};
 use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
 /// Version of the checkpoint folder layout.
@@ -44,9 +48,32 @@ fn fail(path: &Path, message: impl std::fmt::Display) -> CheckpointError {
 }
 
 impl TrainConfig {
-    /// Reads a preset such as `configs/small.yaml` and checks it ([`TrainConfig::validate`]).
-    pub fn from_yaml_file(path: &Path) -> Result<Self, CheckpointError> {
-        let text = std::fs::read_to_string(path).map_err(|e| fail(path, e))?;
+    /// Reads a preset, a YAML file such as `configs/small.yaml` or the name of a bundled one
+    /// (`small`), and checks it ([`TrainConfig::validate`]).
+    pub fn read_preset(path: &Path) -> Result<Self, CheckpointError> {
+        let text = match std::fs::read_to_string(path) {
+            Ok(text) => text,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                let bare = path.components().count() == 1;
+                match path.to_str().filter(|_| bare).and_then(bundled::preset) {
+                    Some(text) => text.to_string(),
+                    None => {
+                        let names: Vec<&str> = bundled::PRESETS
+                            .iter()
+                            .map(|p| p.name().trim_end_matches(".yaml"))
+                            .collect();
+                        return Err(fail(
+                            path,
+                            format!(
+                                "{e}, and no bundled preset has that name ({})",
+                                names.join(", ")
+                            ),
+                        ));
+                    }
+                }
+            }
+            Err(e) => return Err(fail(path, e)),
+        };
         let config: Self = serde_saphyr::from_str(&text).map_err(|e| fail(path, e))?;
         config.validate().map_err(|e| fail(path, e))?;
         Ok(config)
@@ -235,49 +262,134 @@ fn write_json<T: Serialize + ?Sized>(path: &Path, value: &T) -> Result<(), Check
     std::fs::write(path, bytes).map_err(|e| fail(path, e))
 }
 
+/// Where a model comes from: a checkpoint folder, or a model embedded in the binary.
+#[derive(Clone, Debug)]
+pub enum ModelSource {
+    /// A checkpoint folder (what `train` writes).
+    Folder(PathBuf),
+    /// A model the binary carries, found by name whatever the current folder.
+    Bundled(&'static BundledModel),
+}
+
+impl Default for ModelSource {
+    fn default() -> Self {
+        Self::Bundled(bundled::default_model())
+    }
+}
+
+impl std::str::FromStr for ModelSource {
+    type Err = String;
+
+    /// A folder that exists, else the name of a bundled model.
+    fn from_str(s: &str) -> Result<Self, String> {
+        if Path::new(s).is_dir() {
+            return Ok(Self::Folder(PathBuf::from(s)));
+        }
+        if let Some(m) = bundled::model(s) {
+            return Ok(Self::Bundled(m));
+        }
+        let names: Vec<&str> = bundled::MODELS.iter().map(|m| m.name).collect();
+        Err(format!(
+            "'{s}' is neither a checkpoint folder nor a bundled model (bundled: {})",
+            names.join(", ")
+        ))
+    }
+}
+
+impl std::fmt::Display for ModelSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Folder(dir) => write!(f, "{}", dir.display()),
+            Self::Bundled(m) => write!(f, "{} (bundled)", m.name),
+        }
+    }
+}
+
+impl From<&Path> for ModelSource {
+    fn from(dir: &Path) -> Self {
+        Self::Folder(dir.to_path_buf())
+    }
+}
+
+impl ModelSource {
+    /// Where `file` of the checkpoint is, for messages.
+    fn path_of(&self, file: &str) -> PathBuf {
+        match self {
+            Self::Folder(dir) => dir.join(file),
+            Self::Bundled(m) => Path::new("bundled").join(m.name).join(file),
+        }
+    }
+
+    fn read(&self, file: &str) -> Result<Vec<u8>, CheckpointError> {
+        let path = self.path_of(file);
+        match self {
+            Self::Folder(_) => std::fs::read(&path).map_err(|e| fail(&path, e)),
+            Self::Bundled(m) => m
+                .file(file)
+                .map(<[u8]>::to_vec)
+                .ok_or_else(|| fail(&path, "not in the bundled model")),
+        }
+    }
+
+    /// The model's identifier without loading it: the SHA-256 of its weights, hex.
+    pub fn id(&self) -> Result<String, CheckpointError> {
+        Ok(hex::encode(Sha256::digest(self.read("model.bpk")?)))
+    }
+}
+
 /// Loads a checkpoint folder onto `device`, checking that the weights match the config.
 pub fn load_checkpoint(dir: &Path, device: &Device) -> Result<Checkpoint, CheckpointError> {
-    let read = |file: &str| -> Result<Vec<u8>, CheckpointError> {
-        let path = dir.join(file);
-        std::fs::read(&path).map_err(|e| fail(&path, e))
-    };
+    load_model(&ModelSource::from(dir), device)
+}
+
+/// Loads a checkpoint from `source` onto `device`, checking that the weights match the config;
+/// training state comes only from folders.
+pub fn load_model(source: &ModelSource, device: &Device) -> Result<Checkpoint, CheckpointError> {
+    let read = |file: &str| source.read(file);
+    let at = |file: &str| source.path_of(file);
     let manifest: CheckpointManifest = serde_json::from_slice(&read("checkpoint.json")?)
-        .map_err(|e| fail(&dir.join("checkpoint.json"), e))?;
+        .map_err(|e| fail(&at("checkpoint.json"), e))?;
     if manifest.version != CHECKPOINT_VERSION {
         return Err(fail(
-            dir,
+            &at(""),
             format!(
                 "checkpoint version {} is not supported (expected {CHECKPOINT_VERSION})",
                 manifest.version
             ),
         ));
     }
-    let config_path = dir.join("config.json");
-    let config =
-        TrainConfig::load(&config_path).map_err(|e| fail(&config_path, format!("{e:?}")))?;
-    config.validate().map_err(|e| fail(&config_path, e))?;
-    let shapes: Vec<String> = serde_json::from_slice(&read("shapes.json")?)
-        .map_err(|e| fail(&dir.join("shapes.json"), e))?;
+    let config: TrainConfig =
+        serde_json::from_slice(&read("config.json")?).map_err(|e| fail(&at("config.json"), e))?;
+    config.validate().map_err(|e| fail(&at("config.json"), e))?;
+    let shapes: Vec<String> =
+        serde_json::from_slice(&read("shapes.json")?).map_err(|e| fail(&at("shapes.json"), e))?;
     let distribution: LatentDistribution =
         serde_json::from_slice(&read("latent_distribution.json")?)
-            .map_err(|e| fail(&dir.join("latent_distribution.json"), e))?;
+            .map_err(|e| fail(&at("latent_distribution.json"), e))?;
+    let record = |file: &str| {
+        ModuleRecord::from_bytes(Bytes::from_bytes_vec(read(file)?))
+            .map_err(|e| fail(&at(file), format!("{e:?}")))
+    };
     let model = Spaghetti::new(&config.model, device)
-        .try_load_file(dir.join("model.bpk"))
+        .try_load_record(record("model.bpk")?)
         .map_err(|e| {
             fail(
-                &dir.join("model.bpk"),
+                &at("model.bpk"),
                 format!("weights do not match config.json: {e:?}"),
             )
         })?;
     let latents = LatentTable::new(shapes.len(), config.model.dim_z, device)
-        .try_load_file(dir.join("latents.bpk"))
+        .try_load_record(record("latents.bpk")?)
         .map_err(|e| {
             fail(
-                &dir.join("latents.bpk"),
+                &at("latents.bpk"),
                 format!("latent table does not match the config and shape list: {e:?}"),
             )
         })?;
-    let training = load_training_state(&dir.join("training"), manifest.step)?;
+    let training = match source {
+        ModelSource::Folder(dir) => load_training_state(&dir.join("training"), manifest.step)?,
+        ModelSource::Bundled(_) => None,
+    };
     Ok(Checkpoint {
         config,
         model,

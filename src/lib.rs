@@ -1,11 +1,12 @@
 //! spaghetti: part-aware neural implicit shape editing.
 //!
-//! Modules follow the data flow, each depending only on those before it:
-//! [`limits`] (the budget every layer checks) → [`geometry`] (meshes, Gaussians, winding numbers, marching cubes) → [`mesh_io`] (reading and
-//! writing mesh files) → [`render`] (CPU previews) → [`data`] (procedural shapes and training
-//! samples). The `spaghetti` binary's `cli` sits on top.
+//! Modules follow the data flow, each depending only on those before it (ARCHITECTURE.md has
+//! the map): [`limits`] and [`bundled`] (what every layer checks, what the binary carries) →
+//! [`geometry`] → [`mesh_io`] → [`render`] → [`data`] → [`model`] → [`checkpoint`] → [`edit`]
+//! → [`eval`] → [`recipe`] → [`jobs`] → [`server`]. The `spaghetti` binary's `cli` sits on top.
 #![deny(missing_docs)]
 
+pub mod bundled;
 pub mod checkpoint;
 pub mod data;
 pub mod edit;

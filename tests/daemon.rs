@@ -20,14 +20,11 @@ fn cli(args: &[&str]) -> Output {
 }
 
 fn ok(args: &[&str]) -> String {
-    let out = cli(args);
-    assert!(
-        out.status.success(),
-        "{args:?} failed: {}\n{}",
-        String::from_utf8_lossy(&out.stderr),
-        String::from_utf8_lossy(&out.stdout)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
+    ok_in(
+        Path::new(env!("CARGO_BIN_EXE_spaghetti")),
+        Path::new(env!("CARGO_MANIFEST_DIR")),
+        args,
+    )
 }
 
 /// A `spaghetti serve` process and the address it listens on.
@@ -486,10 +483,36 @@ fn pipelines_run_resume_and_report_yaml_errors_with_positions() {
     }
 }
 
+/// Runs `bin` (an installed copy of the binary) in `cwd` with `args`, which must succeed.
+fn ok_in(bin: &Path, cwd: &Path, args: &[&str]) -> String {
+    let out = Command::new(bin)
+        .args(args)
+        .current_dir(cwd)
+        .env("RUST_LOG", "warn")
+        .env_remove("SPAGHETTI_DATA")
+        .env_remove("SPAGHETTI_ROOT")
+        .output()
+        .expect("the installed binary runs");
+    assert!(
+        out.status.success(),
+        "{args:?} failed: {}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        String::from_utf8_lossy(&out.stdout)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// The binary installed alone (what `cargo install` leaves: one file in a `bin` folder) runs the
+/// main job and an inversion from a folder that is not the source tree, with its bundled model,
+/// recipes and examples; the CLI then reads the same store.
 #[test]
-fn the_main_job_runs_through_the_store_and_prints_lineage() {
+fn the_installed_binary_runs_the_main_job_from_any_folder() {
     let dir = tempfile::tempdir().unwrap();
-    let d = dir.path().join("data");
+    let bin = dir.path().join("bin/spaghetti");
+    std::fs::create_dir_all(bin.parent().unwrap()).unwrap();
+    std::fs::copy(env!("CARGO_BIN_EXE_spaghetti"), &bin).unwrap();
+    let work = dir.path().join("work");
+    std::fs::create_dir_all(&work).unwrap();
     let small = [
         "-p",
         "resolution=64",
@@ -500,9 +523,9 @@ fn the_main_job_runs_through_the_store_and_prints_lineage() {
         "-p",
         "code_steps=8",
     ];
-    let mut args = vec!["demo", "--data", d.to_str().unwrap()];
+    let mut args = vec!["demo"];
     args.extend(small);
-    let stdout = ok(&args);
+    let stdout = ok_in(&bin, &work, &args);
     assert!(
         stdout.contains("job 1") && stdout.contains("succeeded"),
         "{stdout}"
@@ -515,6 +538,8 @@ fn the_main_job_runs_through_the_store_and_prints_lineage() {
         stdout.contains("input   file chairs/chair_00000.ply"),
         "{stdout}"
     );
+    let d = work.join("spaghetti-data");
+    assert!(d.join("examples/chairs/chair_00000.ply").is_file());
     for f in [
         "mixed_tall.glb",
         "mixed_tall.png",
@@ -523,10 +548,43 @@ fn the_main_job_runs_through_the_store_and_prints_lineage() {
     ] {
         assert!(d.join("jobs/1").join(f).is_file(), "{f}");
     }
+    // The examples and an inversion with the default model, from the same folder.
+    let listed = ok_in(&bin, &work, &["examples", "--out", "ex"]);
+    assert!(listed.contains("demo.rhai"), "{listed}");
+    assert!(work.join("ex/scripts/invert.rhai").is_file());
+    let inverted = ok_in(
+        &bin,
+        &work,
+        &[
+            "invert",
+            "ex/chairs/chair_00001.ply",
+            "--out",
+            "inv",
+            "--resolution",
+            "64",
+            "--latent-steps",
+            "8",
+            "--part-steps",
+            "8",
+            "--code-steps",
+            "8",
+        ],
+    );
+    assert!(inverted.contains("inverted 1 shapes"), "{inverted}");
+    assert!(
+        std::fs::read_dir(work.join("inv")).unwrap().any(|e| e
+            .unwrap()
+            .path()
+            .extension()
+            .is_some_and(|x| x == "glb")),
+        "{inverted}"
+    );
+    let model = ok_in(&bin, &work, &["model"]);
+    assert!(model.contains("chairs-small (bundled)"), "{model}");
     // The CLI reads the same store: list, show, history by path, replay.
     let d = d.to_str().unwrap();
     assert!(ok(&["jobs", "--data", d]).contains("demo.rhai"));
-    let glb = dir.path().join("data/jobs/1/mixed_tall.glb");
+    let glb = work.join("spaghetti-data/jobs/1/mixed_tall.glb");
     assert!(ok(&["history", glb.to_str().unwrap(), "--data", d]).contains("job 1 (succeeded)"));
     let replay = ok(&["replay", "1", "--data", d]);
     assert!(

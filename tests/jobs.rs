@@ -162,7 +162,7 @@ async fn the_sandbox_refuses_paths_outside_with_positions() {
             "export_mesh(training_shape(0), \"x\", #{ resolution: 64, colour: \"parts\" });",
             1,
             1,
-            "unknown option 'colour'",
+            "unknown field `colour`",
         ),
         (
             "export_mesh(training_shape(0), \"x\", #{ resolution: 64, vertex_steps: 9 });",

@@ -40,10 +40,9 @@ fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
 #[test]
 fn tiny_model_learns_and_follows_its_gaussians() {
     let data = tiny_samples(4);
-    let config = TrainConfig::from_yaml_file(
-        &Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/tiny.yaml"),
-    )
-    .unwrap();
+    let config =
+        TrainConfig::read_preset(&Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/tiny.yaml"))
+            .unwrap();
     let steps = config.steps;
     let device = Device::flex().autodiff();
     let mut trainer = Trainer::new(config, data.len(), &device);
@@ -209,7 +208,7 @@ fn every_preset_loads_and_bad_configs_are_refused() {
         "small-no-dis",
         "small-half-augmentation",
     ] {
-        let c = TrainConfig::from_yaml_file(&dir.join(format!("{preset}.yaml"))).unwrap();
+        let c = TrainConfig::read_preset(&dir.join(format!("{preset}.yaml"))).unwrap();
         assert!(c.steps > 0 && c.model.parts > 0, "{preset}");
         assert_eq!(c.model.mixing, preset != "small-no-enc", "{preset}");
         assert_eq!(c.loss.disentangle, preset != "small-no-dis", "{preset}");
@@ -220,7 +219,7 @@ fn every_preset_loads_and_bad_configs_are_refused() {
         .unwrap()
         .replace("parts: 8", "parts: 7");
     std::fs::write(&odd, text).unwrap();
-    let err = TrainConfig::from_yaml_file(&odd).unwrap_err().to_string();
+    let err = TrainConfig::read_preset(&odd).unwrap_err().to_string();
     assert!(
         err.contains("odd.yaml") && err.contains("even part count"),
         "{err}"
@@ -231,7 +230,7 @@ fn every_preset_loads_and_bad_configs_are_refused() {
         .replace("symmetric: true", "symmetric: false")
         .replace("dis_fraction:", "dis_subsets: MirrorPairs\n  dis_fraction:");
     std::fs::write(&asymmetric, text).unwrap();
-    let err = TrainConfig::from_yaml_file(&asymmetric)
+    let err = TrainConfig::read_preset(&asymmetric)
         .unwrap_err()
         .to_string();
     assert!(
@@ -242,7 +241,7 @@ fn every_preset_loads_and_bad_configs_are_refused() {
     let text =
         std::fs::read_to_string(dir.join("tiny.yaml")).unwrap() + "occupancy_interior: 1.5\n";
     std::fs::write(&share, text).unwrap();
-    let err = TrainConfig::from_yaml_file(&share).unwrap_err().to_string();
+    let err = TrainConfig::read_preset(&share).unwrap_err().to_string();
     assert!(
         err.contains("share.yaml") && err.contains("occupancy_interior"),
         "{err}"
@@ -252,7 +251,7 @@ fn every_preset_loads_and_bad_configs_are_refused() {
         .unwrap()
         .replace("dis_fraction:", "dis_interior: -0.25\n  dis_fraction:");
     std::fs::write(&dis_share, text).unwrap();
-    let err = TrainConfig::from_yaml_file(&dis_share)
+    let err = TrainConfig::read_preset(&dis_share)
         .unwrap_err()
         .to_string();
     assert!(
@@ -265,7 +264,7 @@ fn every_preset_loads_and_bad_configs_are_refused() {
             .unwrap()
             .replace(&format!("{setting}: "), &format!("{setting}: {value} #"));
         std::fs::write(&path, text).unwrap();
-        let err = TrainConfig::from_yaml_file(&path).unwrap_err().to_string();
+        let err = TrainConfig::read_preset(&path).unwrap_err().to_string();
         assert!(
             err.contains(&format!("{setting}.yaml")) && err.contains(&format!("{setting} {value}")),
             "{err}"
@@ -273,9 +272,7 @@ fn every_preset_loads_and_bad_configs_are_refused() {
     }
     let broken = tmp.path().join("broken.yaml");
     std::fs::write(&broken, "model:\n  dim_z: [unclosed\n").unwrap();
-    let err = TrainConfig::from_yaml_file(&broken)
-        .unwrap_err()
-        .to_string();
+    let err = TrainConfig::read_preset(&broken).unwrap_err().to_string();
     assert!(err.contains("broken.yaml") && err.contains("line"), "{err}");
 }
 
@@ -318,10 +315,9 @@ fn occupancy_batches_hold_the_configured_interior_share_in_every_prefix() {
 #[test]
 fn a_seeded_run_is_reproducible_and_resumes_exactly() {
     let data = tiny_samples(3);
-    let mut config = TrainConfig::from_yaml_file(
-        &Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/tiny.yaml"),
-    )
-    .unwrap();
+    let mut config =
+        TrainConfig::read_preset(&Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/tiny.yaml"))
+            .unwrap();
     config.steps = 24;
     config.warmup = 4;
     let device = Device::flex().autodiff();

@@ -3,7 +3,9 @@
 
 use anyhow::Result;
 use clap::Args;
-use spaghetti::edit::{BUNDLED_MODEL, Coloring, PreparedShape, ShapeModel};
+use spaghetti::bundled::DEFAULT_MODEL;
+use spaghetti::checkpoint::ModelSource;
+use spaghetti::edit::{Coloring, PreparedShape, ShapeModel};
 use spaghetti::geometry::{MAX_VERTEX_STEPS, RefineOptions, extract_labelled_coarse_to_fine};
 use spaghetti::model::train::TrainConfig;
 use std::path::PathBuf;
@@ -11,11 +13,11 @@ use std::time::Instant;
 
 #[derive(Args)]
 pub struct ExtractArgs {
-    /// Trained checkpoint folder.
-    #[arg(long, default_value = BUNDLED_MODEL)]
-    model: PathBuf,
+    /// Model: a checkpoint folder, or the name of a bundled model.
+    #[arg(long, default_value = DEFAULT_MODEL)]
+    model: ModelSource,
     /// Preset whose network sizes are timed untrained on the same queries.
-    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/paper.yaml"))]
+    #[arg(long, default_value = "paper")]
     paper: PathBuf,
     /// Final cells per axis.
     #[arg(long, default_value_t = RefineOptions::default().resolution)]
@@ -66,8 +68,7 @@ pub fn run(a: ExtractArgs) -> Result<()> {
     let res = a.resolution;
     println!(
         "edit-to-mesh at {res}^3 (coarse {}^3), {}",
-        a.coarse,
-        a.model.display()
+        a.coarse, a.model
     );
 
     let t = Instant::now();
@@ -145,7 +146,7 @@ pub fn run(a: ExtractArgs) -> Result<()> {
         dense_s / (prepare_s + full_s)
     );
 
-    let paper = TrainConfig::from_yaml_file(&a.paper)?;
+    let paper = TrainConfig::read_preset(&a.paper)?;
     let big = ShapeModel::untrained(paper, 1);
     let big_set = big.generate(1, 0).remove(0);
     let t = Instant::now();

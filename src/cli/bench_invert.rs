@@ -3,19 +3,20 @@
 
 use anyhow::Result;
 use clap::Args;
+use spaghetti::bundled::DEFAULT_MODEL;
+use spaghetti::checkpoint::ModelSource;
 use spaghetti::data::prepare::PrepareOptions;
 use spaghetti::data::synth::{Category, ProceduralShape};
-use spaghetti::edit::{BUNDLED_MODEL, ShapeModel};
+use spaghetti::edit::ShapeModel;
 use spaghetti::geometry::SeededRng;
-use spaghetti::model::InversionConfig;
 use std::path::PathBuf;
 use std::time::Instant;
 
 #[derive(Args)]
 pub struct InvertArgs {
-    /// Trained checkpoint folder.
-    #[arg(long, default_value = BUNDLED_MODEL)]
-    model: PathBuf,
+    /// Model: a checkpoint folder, or the name of a bundled model.
+    #[arg(long, default_value = DEFAULT_MODEL)]
+    model: ModelSource,
     /// Seed of the procedural data set the chairs come from (the bundled model's is 7).
     #[arg(long, default_value_t = 7)]
     data_seed: u64,
@@ -25,42 +26,8 @@ pub struct InvertArgs {
     /// Chairs inverted (each on its own, side by side).
     #[arg(long, default_value_t = 4)]
     count: usize,
-    /// Most steps of stage 1.
-    #[arg(long)]
-    latent_steps: Option<usize>,
-    /// Most steps of stage 2.
-    #[arg(long)]
-    part_steps: Option<usize>,
-    /// Most steps of stage 3.
-    #[arg(long)]
-    code_steps: Option<usize>,
-    /// Occupancy points per shape and step.
-    #[arg(long)]
-    occupancy_points: Option<usize>,
-    /// Interior points per shape and step (GMM loss).
-    #[arg(long)]
-    interior_points: Option<usize>,
-    /// Peak learning rate of stage 1.
-    #[arg(long)]
-    latent_lr: Option<f64>,
-    /// Peak learning rate of stage 2.
-    #[arg(long)]
-    part_lr: Option<f64>,
-    /// Peak learning rate of stage 3.
-    #[arg(long)]
-    code_lr: Option<f64>,
-    /// Weight of the GMM loss beside occupancy (default: the model's training weight).
-    #[arg(long)]
-    gmm_weight: Option<f64>,
-    /// Share of the occupancy points drawn from interior samples (default 0).
-    #[arg(long)]
-    occupancy_interior: Option<f64>,
-    /// Steps a stage may go without improving before it stops.
-    #[arg(long)]
-    patience: Option<usize>,
-    /// Training codes considered as starting points (0: the distribution's mean).
-    #[arg(long)]
-    candidates: Option<usize>,
+    #[command(flatten)]
+    fit: super::fit::FitArgs,
     /// Writes a contact sheet here: the chairs (top row) and their inversions (bottom row).
     #[arg(long)]
     sheet: Option<PathBuf>,
@@ -71,35 +38,7 @@ pub struct InvertArgs {
 
 pub fn run(a: InvertArgs) -> Result<()> {
     let model = ShapeModel::load(&a.model)?;
-    let mut config =
-        InversionConfig::new().with_stage_steps([a.latent_steps, a.part_steps, a.code_steps]);
-    if let Some(n) = a.occupancy_points {
-        config.occupancy_points = n;
-    }
-    if let Some(n) = a.interior_points {
-        config.interior_points = n;
-    }
-    if let Some(x) = a.latent_lr {
-        config.latent_lr = x;
-    }
-    if let Some(x) = a.part_lr {
-        config.part_lr = x;
-    }
-    if let Some(x) = a.code_lr {
-        config.code_lr = x;
-    }
-    if let Some(x) = a.gmm_weight {
-        config.gmm_weight = Some(x);
-    }
-    if let Some(x) = a.occupancy_interior {
-        config.occupancy_interior = x;
-    }
-    if let Some(n) = a.patience {
-        config.patience = n;
-    }
-    if let Some(n) = a.candidates {
-        config.candidates = n;
-    }
+    let config = a.fit.config();
     let samples = super::bench_chairs::prepared_chairs(
         a.data_seed,
         a.first,
@@ -112,7 +51,7 @@ pub fn run(a: InvertArgs) -> Result<()> {
         a.first,
         a.first + a.count as u64,
         a.data_seed,
-        a.model.display()
+        a.model
     );
     let t = Instant::now();
     // When each stage reported its first step.

@@ -5,7 +5,9 @@
 use anyhow::{Result, bail};
 use clap::Args;
 use serde_json::json;
-use spaghetti::edit::{BUNDLED_MODEL, Coloring, ModelWorker, ShapeModel};
+use spaghetti::bundled::DEFAULT_MODEL;
+use spaghetti::checkpoint::ModelSource;
+use spaghetti::edit::{Coloring, ModelWorker, ShapeModel};
 use spaghetti::geometry::RefineOptions;
 use spaghetti::jobs::{
     JobRequest, JobState, JobStore, Runner, RunnerConfig, SqliteStore, prepare_job,
@@ -18,9 +20,9 @@ use std::time::{Duration, Instant};
 
 #[derive(Args)]
 pub struct JobsArgs {
-    /// Checkpoint folder.
-    #[arg(long, default_value = BUNDLED_MODEL)]
-    model: PathBuf,
+    /// Model: a checkpoint folder, or the name of a bundled model.
+    #[arg(long, default_value = DEFAULT_MODEL)]
+    model: ModelSource,
     /// Training shapes exported (one job each).
     #[arg(long, default_value_t = 8)]
     shapes: usize,

@@ -16,10 +16,7 @@ use std::time::Instant;
 #[derive(Args)]
 pub struct NetworkArgs {
     /// Presets to compare.
-    #[arg(long = "preset", default_values = [
-        concat!(env!("CARGO_MANIFEST_DIR"), "/configs/small.yaml"),
-        concat!(env!("CARGO_MANIFEST_DIR"), "/configs/paper.yaml"),
-    ])]
+    #[arg(long = "preset", default_values = ["small", "paper"])]
     presets: Vec<PathBuf>,
     /// Decoder queries timed for inference.
     #[arg(long, default_value_t = 65_536)]
@@ -51,7 +48,7 @@ pub fn run(a: NetworkArgs) -> Result<()> {
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
 
     for preset in &a.presets {
-        let mut config = TrainConfig::from_yaml_file(preset)?;
+        let mut config = TrainConfig::read_preset(preset)?;
         config.batch_shapes = a.batch_shapes;
         config.occupancy_points = a.occupancy_points;
         config.interior_points = a.interior_points;

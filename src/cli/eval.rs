@@ -6,12 +6,12 @@ use anyhow::{Context, Result};
 use burn::tensor::Device;
 use clap::{Args, Subcommand};
 use glam::Vec3;
-use spaghetti::checkpoint::load_checkpoint;
+use spaghetti::checkpoint::{ModelSource, load_model};
 use spaghetti::data::samples::ShapeSamples;
 use spaghetti::edit::{Affine, PartMove, ShapeModel};
 use spaghetti::model::metrics::{PartDetail, PartGroundTruth, mean_scores, part_scores};
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 #[derive(Subcommand)]
 pub enum EvalCommand {
@@ -25,7 +25,7 @@ pub enum EvalCommand {
     Moves(MovesArgs),
     /// Meshes inverted and measured against themselves (the paper's Table 2: Chamfer, EMD,
     /// accuracy, F-score, IoU, normal consistency, pieces, closedness).
-    Inversion(super::eval_quality::InversionArgs),
+    Inversion(Box<super::eval_quality::InversionArgs>),
     /// Generated shapes against reference meshes (the paper's Table 3: JSD, MMD, COV, 1-NNA).
     Generation(super::eval_quality::GenerationArgs),
     /// A fixed battery of edits on training shapes: pieces, closedness, symmetry, the mixing
@@ -35,9 +35,9 @@ pub enum EvalCommand {
 
 #[derive(Args)]
 pub struct MovesArgs {
-    /// Checkpoint folders (rows of the table).
+    /// Models, checkpoint folders or bundled names (rows of the table).
     #[arg(long = "model", required = true)]
-    models: Vec<PathBuf>,
+    models: Vec<ModelSource>,
     /// Training shapes per model (the first ones).
     #[arg(long, default_value_t = 32)]
     shapes: usize,
@@ -57,9 +57,9 @@ pub struct MovesArgs {
 
 #[derive(Args)]
 pub struct TransformsArgs {
-    /// Checkpoint folders (one table row each).
+    /// Models, checkpoint folders or bundled names (one table row each).
     #[arg(long = "model", required = true)]
-    models: Vec<PathBuf>,
+    models: Vec<ModelSource>,
     /// Training shapes per model (the first ones).
     #[arg(long, default_value_t = 12)]
     shapes: usize,
@@ -73,9 +73,9 @@ pub struct TransformsArgs {
 
 #[derive(Args)]
 pub struct PartsArgs {
-    /// Checkpoint folders (one table row each).
+    /// Models, checkpoint folders or bundled names (one table row each).
     #[arg(long = "model", required = true)]
-    models: Vec<PathBuf>,
+    models: Vec<ModelSource>,
     /// Folder with the training shapes' `.spgs` files.
     #[arg(long)]
     data: PathBuf,
@@ -114,9 +114,9 @@ impl PartSummary {
     }
 }
 
-fn print_parts(model: &Path, parts: &BTreeMap<String, PartSummary>) {
+fn print_parts(model: &ModelSource, parts: &BTreeMap<String, PartSummary>) {
     println!();
-    println!("{}:", model.display());
+    println!("{model}:");
     println!();
     println!("| part | shapes | Gaussians | attributed | inside (full) | inside (alone) | Cor. |");
     println!("|---|---|---|---|---|---|---|");
@@ -139,7 +139,7 @@ pub fn run(command: EvalCommand) -> Result<()> {
         EvalCommand::Parts(a) => parts(a),
         EvalCommand::Transforms(a) => transforms(a),
         EvalCommand::Moves(a) => moves(a),
-        EvalCommand::Inversion(a) => super::eval_quality::inversion(a),
+        EvalCommand::Inversion(a) => super::eval_quality::inversion(*a),
         EvalCommand::Generation(a) => super::eval_quality::generation(a),
         EvalCommand::Edits(a) => super::eval_quality::edits(a),
     }
@@ -183,17 +183,12 @@ fn transforms(a: TransformsArgs) -> Result<()> {
         if a.json {
             let agreement: BTreeMap<&str, f64> = names.iter().copied().zip(means).collect();
             rows.push(serde_json::json!({
-                "model": dir, "shapes": shapes.len(), "agreement": agreement,
+                "model": dir.to_string(), "shapes": shapes.len(), "agreement": agreement,
             }));
             continue;
         }
         let means: Vec<String> = means.iter().map(|m| format!("{m:.3}")).collect();
-        println!(
-            "| {} | {} | {} |",
-            dir.display(),
-            shapes.len(),
-            means.join(" | ")
-        );
+        println!("| {} | {} | {} |", dir, shapes.len(), means.join(" | "));
     }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&rows)?);
@@ -210,7 +205,7 @@ fn parts(a: PartsArgs) -> Result<()> {
     let mut breakdowns = Vec::new();
     let mut rows = Vec::new();
     for dir in &a.models {
-        let ckpt = load_checkpoint(dir, &device)?;
+        let ckpt = load_model(dir, &device)?;
         let mut scores = Vec::new();
         let mut parts: BTreeMap<String, PartSummary> = BTreeMap::new();
         for (i, name) in ckpt
@@ -250,7 +245,7 @@ fn parts(a: PartsArgs) -> Result<()> {
                 })
                 .collect();
             rows.push(serde_json::json!({
-                "model": dir, "shapes": scores.len(), "iou": m.reconstruction,
+                "model": dir.to_string(), "shapes": scores.len(), "iou": m.reconstruction,
                 "correspondence": m.correspondence, "coverage": m.coverage,
                 "iou_cube": m.cube_reconstruction,
                 "per_part": if a.per_part { serde_json::to_value(per_part)? } else { serde_json::Value::Null },
@@ -259,7 +254,7 @@ fn parts(a: PartsArgs) -> Result<()> {
         }
         println!(
             "| {} | {} | {:.3} | {:.3} | {:.3} | {:.3} |",
-            dir.display(),
+            dir,
             scores.len(),
             m.reconstruction,
             m.correspondence,
@@ -350,7 +345,7 @@ fn moves(a: MovesArgs) -> Result<()> {
             for (kind, s) in [("largest leg", legs), ("largest", largest)] {
                 let n = s.moves.max(1) as f64;
                 out.push(serde_json::json!({
-                    "model": dir, "part": kind, "moves": s.moves,
+                    "model": dir.to_string(), "part": kind, "moves": s.moves,
                     "followed": s.followed as f64 / n, "along": s.along / n,
                     "across": s.across / n, "size_kept": s.kept / n, "rest_iou": s.rest / n,
                 }));
@@ -366,13 +361,13 @@ fn moves(a: MovesArgs) -> Result<()> {
     for (dir, legs, largest) in &rows {
         for (kind, s) in [("largest leg", legs), ("largest", largest)] {
             if s.moves == 0 {
-                println!("| {} | {kind} | 0 | - | - | - | - | - |", dir.display());
+                println!("| {} | {kind} | 0 | - | - | - | - | - |", dir);
                 continue;
             }
             let n = s.moves as f64;
             println!(
                 "| {} | {kind} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.3} |",
-                dir.display(),
+                dir,
                 s.moves,
                 s.followed as f64 / n,
                 s.along / n,

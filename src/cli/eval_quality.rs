@@ -3,22 +3,23 @@
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use spaghetti::bundled::DEFAULT_MODEL;
+use spaghetti::checkpoint::ModelSource;
 use spaghetti::data::prepare::{PrepareOptions, list_meshes};
-use spaghetti::edit::{BUNDLED_MODEL, ShapeModel};
+use spaghetti::edit::ShapeModel;
 use spaghetti::eval::edits::{EditEvalOptions, evaluate_edits};
 use spaghetti::eval::generation::{GenerationEvalOptions, evaluate_generation};
 use spaghetti::eval::inversion::{InversionEvalOptions, evaluate_inversions};
 use spaghetti::geometry::{ComparisonOptions, RefineOptions, TriMesh};
 use spaghetti::mesh_io::write_atomically;
-use spaghetti::model::InversionConfig;
 use spaghetti::render::captioned_contact_sheet;
 use std::path::{Path, PathBuf};
 
 #[derive(Args)]
 pub struct InversionArgs {
-    /// Checkpoint folder of the model.
-    #[arg(long, default_value = BUNDLED_MODEL)]
-    model: PathBuf,
+    /// Model: a checkpoint folder, or the name of a bundled model.
+    #[arg(long, default_value = DEFAULT_MODEL)]
+    model: ModelSource,
     /// Meshes to invert: files, folders (their meshes) or glob patterns.
     #[arg(long, required = true, num_args = 1..)]
     meshes: Vec<String>,
@@ -44,9 +45,8 @@ pub struct InversionArgs {
     /// Meshes inverted together.
     #[arg(long, default_value_t = 8)]
     batch: usize,
-    /// Seed of the samples, the inversion and the point draws.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
+    #[command(flatten)]
+    fit: super::fit::FitArgs,
     #[command(flatten)]
     orientation: super::data::OrientationArgs,
     /// Print the report as JSON instead of tables.
@@ -56,9 +56,9 @@ pub struct InversionArgs {
 
 #[derive(Args)]
 pub struct GenerationArgs {
-    /// Checkpoint folder of the model.
-    #[arg(long, default_value = BUNDLED_MODEL)]
-    model: PathBuf,
+    /// Model: a checkpoint folder, or the name of a bundled model.
+    #[arg(long, default_value = DEFAULT_MODEL)]
+    model: ModelSource,
     /// Reference meshes (unseen shapes of the category): files, folders or glob patterns.
     #[arg(long, required = true, num_args = 1..)]
     reference: Vec<String>,
@@ -87,9 +87,9 @@ pub struct GenerationArgs {
 
 #[derive(Args)]
 pub struct EditsArgs {
-    /// Checkpoint folder of the model.
-    #[arg(long, default_value = BUNDLED_MODEL)]
-    model: PathBuf,
+    /// Model: a checkpoint folder, or the name of a bundled model.
+    #[arg(long, default_value = DEFAULT_MODEL)]
+    model: ModelSource,
     /// Folder with the model's training samples (`.spgs`), for the parts' ground-truth labels.
     #[arg(long)]
     data: PathBuf,
@@ -201,15 +201,15 @@ pub fn inversion(a: InversionArgs) -> Result<()> {
             surface_points: a.surface_points,
             emd_points: a.emd_points,
             thresholds: a.thresholds,
-            seed: a.seed,
+            seed: a.fit.seed,
         },
         refine: RefineOptions {
             resolution: a.resolution,
             ..RefineOptions::default()
         },
-        inversion: InversionConfig::new().with_seed(a.seed),
+        inversion: a.fit.config(),
         prepare: PrepareOptions {
-            seed: a.seed,
+            seed: a.fit.seed,
             up: a.orientation.up,
             front: a.orientation.front,
             ..PrepareOptions::default()

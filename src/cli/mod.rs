@@ -11,6 +11,7 @@ mod bench_soak;
 mod data;
 mod eval;
 mod eval_quality;
+mod fit;
 mod jobs;
 mod limits;
 mod mesh;
@@ -70,6 +71,8 @@ enum Command {
     Edit(shape::EditArgs),
     /// The main job: run scripts/demo.rhai through the job system on the bundled model.
     Demo(jobs::DemoCommand),
+    /// Write the example recipes and input meshes the binary carries to a folder.
+    Examples(jobs::ExamplesCommand),
     /// Run a recipe as a job here, through the store (no daemon needed).
     Run(jobs::RunCommand),
     /// Queue a recipe for the daemon.
@@ -140,6 +143,7 @@ pub fn main() -> ExitCode {
         Command::Invert(a) => shape::invert(a),
         Command::Edit(a) => shape::edit(a),
         Command::Demo(a) => jobs::demo(a),
+        Command::Examples(a) => jobs::examples(a),
         Command::Run(a) => jobs::run(a),
         Command::Submit(a) => jobs::submit(a),
         Command::Jobs(a) => jobs::jobs(a),

@@ -8,15 +8,15 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use glam::Vec3;
 use indicatif::{ProgressBar, ProgressStyle};
+use spaghetti::bundled::DEFAULT_MODEL;
+use spaghetti::checkpoint::ModelSource;
 use spaghetti::data::prepare::{PrepareOptions, prepare_one};
 use spaghetti::edit::{
-    self, Affine, BUNDLED_MODEL, Coloring, PartSet, PreparedShape, ShapeModel, select_labelled,
-    select_where,
+    self, Affine, Coloring, PartSet, PreparedShape, ShapeModel, select_labelled, select_where,
 };
 use spaghetti::eval::inversion::occupancy_iou;
 use spaghetti::geometry::{MAX_VERTEX_STEPS, RefineOptions};
 use spaghetti::mesh_io::{write_atomically, write_mesh};
-use spaghetti::model::InversionConfig;
 use spaghetti::render;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -35,9 +35,9 @@ pub enum ExportFormat {
 /// Where shapes come from and how meshes are written (shared by the shape commands).
 #[derive(Args, Clone)]
 pub struct OutputArgs {
-    /// Checkpoint folder of the model.
-    #[arg(long, default_value = BUNDLED_MODEL)]
-    pub model: PathBuf,
+    /// Model: a checkpoint folder, or the name of a bundled model.
+    #[arg(long, default_value = DEFAULT_MODEL)]
+    pub model: ModelSource,
     /// Output folder.
     #[arg(long)]
     pub out: PathBuf,
@@ -199,19 +199,10 @@ pub struct InvertArgs {
     meshes: Vec<PathBuf>,
     #[command(flatten)]
     output: OutputArgs,
-    /// Seed of the point subsets.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Most steps of stage 1 (shape code on occupancy and the GMM loss; default as
-    /// `InversionConfig`).
-    #[arg(long)]
-    latent_steps: Option<usize>,
-    /// Most steps of stage 2 (part tokens on occupancy and the GMM loss).
-    #[arg(long)]
-    part_steps: Option<usize>,
-    /// Most steps of stage 3 (surface codes on occupancy, Gaussians fixed).
-    #[arg(long)]
-    code_steps: Option<usize>,
+    #[command(flatten)]
+    fit: super::fit::FitArgs,
+    #[command(flatten)]
+    orientation: super::data::OrientationArgs,
 }
 
 /// Fits part sets to unseen meshes.
@@ -219,7 +210,9 @@ pub fn invert(a: InvertArgs) -> Result<()> {
     a.output.budget.check_shapes("invert", a.meshes.len())?;
     let model = load_model(&a.output)?;
     let options = PrepareOptions {
-        seed: a.seed,
+        seed: a.fit.seed,
+        up: a.orientation.up,
+        front: a.orientation.front,
         ..PrepareOptions::default()
     };
     let samples = a
@@ -237,11 +230,7 @@ pub fn invert(a: InvertArgs) -> Result<()> {
                 .into_owned()
         })
         .collect();
-    let config = InversionConfig::new().with_seed(a.seed).with_stage_steps([
-        a.latent_steps,
-        a.part_steps,
-        a.code_steps,
-    ]);
+    let config = a.fit.config();
     let bar = ProgressBar::new((config.total_steps() * samples.len()) as u64);
     bar.set_style(
         ProgressStyle::with_template("{bar:30} {pos}/{len} {elapsed} {msg}")
@@ -458,9 +447,9 @@ pub fn edit(a: EditArgs) -> Result<()> {
 /// `spaghetti model`.
 #[derive(Args)]
 pub struct ModelArgs {
-    /// Checkpoint folder (default: the bundled model).
-    #[arg(long, default_value = BUNDLED_MODEL)]
-    model: PathBuf,
+    /// Model: a checkpoint folder, or the name of a bundled model.
+    #[arg(long, default_value = DEFAULT_MODEL)]
+    model: ModelSource,
     /// Print the description as JSON.
     #[arg(long)]
     json: bool,
@@ -472,7 +461,7 @@ pub fn model_info(a: ModelArgs) -> Result<()> {
     let c = model.config();
     if a.json {
         let info = serde_json::json!({
-            "model": a.model,
+            "model": a.model.to_string(),
             "id": model.id(),
             "parameters": burn::module::Module::num_params(model.network()),
             "parts": c.model.parts,
@@ -487,7 +476,7 @@ pub fn model_info(a: ModelArgs) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&info)?);
         return Ok(());
     }
-    println!("{}", a.model.display());
+    println!("{}", a.model);
     println!("  id               {}", model.id());
     println!(
         "  parameters       {}",

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 
 #[derive(Args)]
 pub struct TrainArgs {
-    /// Training preset (YAML), e.g. configs/small.yaml.
+    /// Training preset: a YAML file (configs/small.yaml) or a bundled preset's name (small).
     #[arg(long)]
     config: PathBuf,
     /// Folder of `.spgs` sample files (from `spaghetti data prepare`).
@@ -85,7 +85,7 @@ fn newest_checkpoint(out: &Path) -> Result<PathBuf> {
 
 pub fn run(a: TrainArgs) -> Result<()> {
     let device = a.device.device()?.autodiff();
-    let mut config = TrainConfig::from_yaml_file(&a.config)?;
+    let mut config = TrainConfig::read_preset(&a.config)?;
     if let Some(steps) = a.steps {
         config.steps = steps;
     }

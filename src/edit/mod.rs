@@ -17,5 +17,5 @@ pub use ops::{
     transform, twin,
 };
 pub use part_set::{Part, PartOrigin, PartSet, PartSetFileError};
-pub use shape_model::{BUNDLED_MODEL, Coloring, PartMove, PreparedShape, ShapeModel, model_id};
+pub use shape_model::{Coloring, PartMove, PreparedShape, ShapeModel};
 pub use worker::{ModelWorker, WorkerError, WorkerStats};

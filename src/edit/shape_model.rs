@@ -5,7 +5,7 @@
 use super::error::EditError;
 use super::ops::{Affine, transform};
 use super::part_set::{Part, PartOrigin, PartSet};
-use crate::checkpoint::{CheckpointError, LatentDistribution, load_checkpoint};
+use crate::checkpoint::{CheckpointError, LatentDistribution, ModelSource, load_model};
 use crate::data::samples::ShapeSamples;
 use crate::geometry::{
     ExtractionStats, Gaussian, GridSpec, RefineOptions, SeededRng, TriMesh,
@@ -20,18 +20,14 @@ use crate::model::{
 use burn::tensor::{Device, Tensor, TensorData};
 use glam::Vec3;
 use rayon::prelude::*;
-use sha2::{Digest, Sha256};
 use std::collections::HashMap;
 use std::ops::ControlFlow;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::OnceLock;
 
 /// Points per request chunk in the model worker's shared batches: a multiple of
 /// [`BLOCK_ROWS`], so a worker's answers equal direct calls bit for bit.
 pub(crate) const CHUNK: usize = 16 * BLOCK_ROWS;
-
-/// The bundled model's folder (a checkpoint committed with the sources).
-pub const BUNDLED_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/chairs-small");
 
 /// A part set (or an attention blend of several) ready to decode: keys and values of every
 /// occupancy layer computed once.
@@ -61,20 +57,10 @@ pub enum Coloring {
     None,
 }
 
-/// The identifier of the checkpoint in `dir` without loading it: the SHA-256 of its weights.
-pub fn model_id(dir: &Path) -> Result<String, CheckpointError> {
-    let weights = dir.join("model.bpk");
-    let bytes = std::fs::read(&weights).map_err(|e| CheckpointError {
-        path: weights.clone(),
-        message: e.to_string(),
-    })?;
-    Ok(hex::encode(Sha256::digest(&bytes)))
-}
-
 /// A trained model loaded for editing.
 pub struct ShapeModel {
     id: String,
-    dir: PathBuf,
+    source: ModelSource,
     config: TrainConfig,
     network: Spaghetti,
     fast: FastDecoder,
@@ -86,12 +72,12 @@ pub struct ShapeModel {
 }
 
 impl ShapeModel {
-    /// Loads a checkpoint folder for editing; the model's identifier is the SHA-256 of its
-    /// weights file.
-    pub fn load(dir: &Path) -> Result<Self, CheckpointError> {
+    /// Loads a model (a checkpoint folder or a bundled model) for editing; the model's
+    /// identifier is the SHA-256 of its weights file.
+    pub fn load(source: &ModelSource) -> Result<Self, CheckpointError> {
         let device = Device::flex();
-        let ckpt = load_checkpoint(dir, &device)?;
-        let id = model_id(dir)?;
+        let ckpt = load_model(source, &device)?;
+        let id = source.id()?;
         let latents = ckpt
             .latents
             .codes
@@ -101,7 +87,7 @@ impl ShapeModel {
             .expect("f32 latent table");
         Ok(Self {
             id,
-            dir: dir.to_path_buf(),
+            source: source.clone(),
             config: ckpt.config,
             fast: ckpt.model.decoder().compile(),
             network: ckpt.model,
@@ -127,7 +113,7 @@ impl ShapeModel {
         }
         Self {
             id: format!("untrained-{seed}"),
-            dir: PathBuf::new(),
+            source: ModelSource::Folder(PathBuf::new()),
             config,
             fast: network.decoder().compile(),
             network,
@@ -142,9 +128,9 @@ impl ShapeModel {
         }
     }
 
-    /// Loads the bundled model ([`BUNDLED_MODEL`]).
+    /// Loads the default bundled model ([`crate::bundled::DEFAULT_MODEL`]).
     pub fn bundled() -> Result<Self, CheckpointError> {
-        Self::load(Path::new(BUNDLED_MODEL))
+        Self::load(&ModelSource::default())
     }
 
     /// The model identifier (SHA-256 of the weights, hex).
@@ -152,9 +138,9 @@ impl ShapeModel {
         &self.id
     }
 
-    /// The checkpoint folder.
-    pub fn dir(&self) -> &Path {
-        &self.dir
+    /// Where the model was loaded from.
+    pub fn source(&self) -> &ModelSource {
+        &self.source
     }
 
     /// The training config (network sizes and losses).
@@ -241,7 +227,7 @@ impl ShapeModel {
         let network = match self.trainable.get() {
             Some(n) => n,
             None => {
-                let ckpt = load_checkpoint(&self.dir, &device)?;
+                let ckpt = load_model(&self.source, &device)?;
                 self.trainable.get_or_init(|| ckpt.model)
             }
         };

@@ -7,7 +7,8 @@ use crate::edit::ModelWorker;
 use crate::histogram::Histogram;
 use crate::limits::{Budget, CancelToken, Limit};
 use crate::recipe::{
-    self, Artifact, Limits, Operation, Recipe, RecipeContext, RecipeHost, Sandbox, StoredShape,
+    self, Artifact, HostError, Limits, Operation, Recipe, RecipeContext, RecipeError,
+    RecipeErrorKind, RecipeHost, Sandbox, StoredShape,
 };
 use serde_json::json;
 use std::collections::HashMap;
@@ -129,42 +130,49 @@ struct StoreHost<S: JobStore> {
     log_bytes: AtomicU64,
 }
 
+/// A store error as the recipe sees it: a lost lease stops the run, anything else is the store's
+/// failure, not the recipe's.
+fn host_error(e: StoreError) -> HostError {
+    match e {
+        StoreError::LeaseLost(_) => HostError::LeaseLost,
+        other => HostError::Store(other.to_string()),
+    }
+}
+
 impl<S: JobStore> StoreHost<S> {
-    fn append(&self, kind: &str, data: serde_json::Value) -> Result<(), String> {
+    fn append(&self, kind: &str, data: serde_json::Value) -> Result<(), HostError> {
         let events = self.events.fetch_add(1, Ordering::Relaxed) + 1;
         self.budget
-            .check(Limit::Events, "this job attempt's event log", events)
-            .map_err(|e| e.to_string())?;
+            .check(Limit::Events, "this job attempt's event log", events)?;
         self.handle
             .block_on(self.store.append(&self.lease, kind, &data))
-            .map_err(|e| e.to_string())
+            .map_err(host_error)
     }
 }
 
 impl<S: JobStore> RecipeHost for StoreHost<S> {
-    fn operation(&self, op: &Operation) -> Result<(), String> {
+    fn operation(&self, op: &Operation) -> Result<(), HostError> {
         self.append("operation", json!(op))
     }
 
-    fn log(&self, message: &str) -> Result<(), String> {
+    fn log(&self, message: &str) -> Result<(), HostError> {
         let bytes = self
             .log_bytes
             .fetch_add(message.len() as u64, Ordering::Relaxed)
             + message.len() as u64;
         self.budget
-            .check(Limit::LogBytes, "this job attempt's log", bytes)
-            .map_err(|e| e.to_string())?;
+            .check(Limit::LogBytes, "this job attempt's log", bytes)?;
         self.append("log", json!({ "message": message }))
     }
 
-    fn progress(&self, fraction: f64, message: &str) -> Result<(), String> {
+    fn progress(&self, fraction: f64, message: &str) -> Result<(), HostError> {
         self.append(
             "progress",
             json!({ "fraction": fraction, "message": message }),
         )
     }
 
-    fn artifact(&self, artifact: &Artifact) -> Result<(), String> {
+    fn artifact(&self, artifact: &Artifact) -> Result<(), HostError> {
         self.append("artifact", json!(artifact))?;
         let mut all = self.artifacts.lock().expect("not poisoned");
         all.retain(|a| a.name != artifact.name);
@@ -172,7 +180,7 @@ impl<S: JobStore> RecipeHost for StoreHost<S> {
         Ok(())
     }
 
-    fn load_shape(&self, name: &str) -> Result<StoredShape, String> {
+    fn load_shape(&self, name: &str) -> Result<StoredShape, HostError> {
         match self
             .handle
             .block_on(self.store.load_shape(name, self.lease.job.id))
@@ -181,18 +189,18 @@ impl<S: JobStore> RecipeHost for StoreHost<S> {
                 bytes,
                 sha256: row.sha256,
             }),
-            Ok(None) => Err(format!("no shape is saved under the name '{name}'")),
-            Err(e) => Err(e.to_string()),
+            Ok(None) => Err(HostError::NoSuchShape(name.into())),
+            Err(e) => Err(host_error(e)),
         }
     }
 
-    fn save_shape(&self, name: &str, shape: &StoredShape) -> Result<(), String> {
+    fn save_shape(&self, name: &str, shape: &StoredShape) -> Result<(), HostError> {
         self.handle
             .block_on(
                 self.store
                     .save_shape(&self.lease, name, &shape.sha256, &shape.bytes),
             )
-            .map_err(|e| e.to_string())
+            .map_err(host_error)
     }
 }
 
@@ -380,7 +388,14 @@ impl<S: JobStore> Runner<S> {
                 tracing::info!(job = job.id, "succeeded");
                 return Ok(JobState::Succeeded);
             }
-            (_, Some(StopReason::LeaseLost)) => {
+            (_, Some(StopReason::LeaseLost))
+            | (
+                Ok(Err(RecipeError {
+                    kind: RecipeErrorKind::LeaseLost,
+                    ..
+                })),
+                _,
+            ) => {
                 discard(&staging);
                 tracing::warn!(job = job.id, "lease lost; another worker owns the job now");
                 return Err(StoreError::LeaseLost(job.id));
@@ -389,8 +404,8 @@ impl<S: JobStore> Runner<S> {
             (_, Some(StopReason::Cancelled)) => (Finish::Cancelled, JobState::Cancelled),
             (Ok(Err(e)), None) => (
                 Finish::Failed {
+                    retry: e.kind == RecipeErrorKind::Store,
                     error: json!(e),
-                    retry: false,
                 },
                 JobState::Failed,
             ),

@@ -1,4 +1,4 @@
-//! Every size and loss weight of the network, as burn `Config`s. Presets live in `configs/`.
+//! Every size and loss weight of the network, as burn `Config`s. Presets live in `configs/` (and in the binary, `bundled::PRESETS`).
 
 use burn::config::Config;
 
@@ -201,9 +201,8 @@ impl SpaghettiConfig {
 /// The `tiny` preset's network with the given head skip, for unit tests of the decoder paths.
 #[cfg(test)]
 pub(crate) fn tiny_for_tests(head_skip: Option<usize>) -> SpaghettiConfig {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/tiny.yaml");
-    let text = std::fs::read_to_string(path).expect("configs/tiny.yaml");
-    let mut c = serde_saphyr::from_str::<super::train::TrainConfig>(&text)
+    let text = crate::bundled::preset("tiny").expect("the tiny preset is bundled");
+    let mut c = serde_saphyr::from_str::<super::train::TrainConfig>(text)
         .expect("the tiny preset parses")
         .model;
     c.head_skip = head_skip;

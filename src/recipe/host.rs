@@ -1,6 +1,7 @@
 //! [`RecipeHost`]: what a running recipe reports to, and the shapes it can load and save by
 //! name. The job layer implements it over its store; the recipe layer knows nothing of SQL.
 
+use crate::limits::LimitError;
 use serde::Serialize;
 
 /// One operation a recipe ran, for the audit log.
@@ -40,19 +41,38 @@ pub struct StoredShape {
     pub sha256: String,
 }
 
-/// The recipe's outside world. Every method may refuse (for example when the job lost its
-/// lease); the recipe then stops with that message.
+/// Why the host refused a report or a request.
+#[derive(Debug, thiserror::Error)]
+pub enum HostError {
+    /// This attempt no longer owns its job (the lease expired and another attempt took it
+    /// over): the run stops, and what happens to the job is the new owner's business, not a
+    /// failure of the recipe.
+    #[error("this attempt lost its lease on the job")]
+    LeaseLost,
+    /// The attempt reached a limit of its budget (events, log bytes): the recipe's failure.
+    #[error(transparent)]
+    Limit(#[from] LimitError),
+    /// No shape is saved under the name: the recipe's failure.
+    #[error("no shape is saved under the name '{0}'")]
+    NoSuchShape(String),
+    /// The store could not record it (a full disk, a broken database): not the recipe's
+    /// failure, so the job may be tried again.
+    #[error("the job store failed: {0}")]
+    Store(String),
+}
+
+/// The recipe's outside world. Every method may refuse ([`HostError`]); the recipe then stops.
 pub trait RecipeHost: Send + Sync {
     /// Records an operation.
-    fn operation(&self, op: &Operation) -> Result<(), String>;
+    fn operation(&self, op: &Operation) -> Result<(), HostError>;
     /// Records a log line (also what the script prints).
-    fn log(&self, message: &str) -> Result<(), String>;
+    fn log(&self, message: &str) -> Result<(), HostError>;
     /// Records progress in `[0, 1]` with a message.
-    fn progress(&self, fraction: f64, message: &str) -> Result<(), String>;
+    fn progress(&self, fraction: f64, message: &str) -> Result<(), HostError>;
     /// Records a finished artifact.
-    fn artifact(&self, artifact: &Artifact) -> Result<(), String>;
+    fn artifact(&self, artifact: &Artifact) -> Result<(), HostError>;
     /// Loads the newest shape saved under `name`.
-    fn load_shape(&self, name: &str) -> Result<StoredShape, String>;
+    fn load_shape(&self, name: &str) -> Result<StoredShape, HostError>;
     /// Saves a shape (`.spgp` bytes) under `name`; its lineage is this job.
-    fn save_shape(&self, name: &str, shape: &StoredShape) -> Result<(), String>;
+    fn save_shape(&self, name: &str, shape: &StoredShape) -> Result<(), HostError>;
 }

@@ -9,15 +9,18 @@
 //! Invariant: a recipe touches the world only through the registered functions: the engine has
 //! no module loading (`no_module`), no `eval`, and `print`/`debug` go to the host's log.
 
-mod api;
+mod coerce;
 pub mod host;
+mod ops;
+mod register;
 pub mod sandbox;
 
-pub use host::{Artifact, Operation, RecipeHost, StoredShape};
+pub use host::{Artifact, HostError, Operation, RecipeHost, StoredShape};
 pub use sandbox::{Sandbox, SandboxError};
 
 use crate::edit::ModelWorker;
 use crate::limits::{Budget, CancelToken};
+use coerce::Stop;
 use rhai::{Dynamic, Engine, EvalAltResult, ParseError, Scope};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -42,6 +45,27 @@ impl Recipe {
             ),
             text: std::fs::read_to_string(path)?,
         })
+    }
+
+    /// Recipe `name` from `folder`, or from the example recipes the binary carries
+    /// ([`crate::bundled::SCRIPTS`]) when no folder is given.
+    pub fn named(folder: Option<&std::path::Path>, name: &str) -> std::io::Result<Self> {
+        match folder {
+            Some(dir) => Self::read(&dir.join(name)),
+            None => crate::bundled::script(name)
+                .map(|text| Self {
+                    name: name.into(),
+                    text: text.into(),
+                })
+                .ok_or_else(|| {
+                    let names: Vec<&str> =
+                        crate::bundled::SCRIPTS.iter().map(|s| s.name()).collect();
+                    std::io::Error::new(
+                        std::io::ErrorKind::NotFound,
+                        format!("not a bundled recipe ({})", names.join(", ")),
+                    )
+                }),
+        }
     }
 }
 
@@ -106,6 +130,12 @@ pub enum RecipeErrorKind {
     Cancelled,
     /// Stopped by the wall-clock limit.
     TimedOut,
+    /// Stopped because the attempt lost its lease: not the recipe's failure; the attempt that
+    /// took the job over decides its fate.
+    LeaseLost,
+    /// Stopped because the store could not record a report: not the recipe's failure, so the
+    /// job may be tried again.
+    Store,
 }
 
 /// A recipe failure, with where in the script it happened.
@@ -131,10 +161,6 @@ fn location(line: Option<usize>, column: Option<usize>) -> String {
         _ => String::new(),
     }
 }
-
-/// Why the engine was told to stop (the value of `ErrorTerminated`).
-const STOP_CANCELLED: &str = "cancelled";
-const STOP_TIMED_OUT: &str = "timed out";
 
 fn engine(limits: &Limits) -> Engine {
     let mut engine = Engine::new();
@@ -189,19 +215,19 @@ pub fn run(recipe: &Recipe, ctx: RecipeContext) -> Result<(), RecipeError> {
     let (stop, c, t) = (cancel.clone(), cancel.clone(), timed_out.clone());
     engine.on_progress(move |_| {
         if t.load(Ordering::SeqCst) {
-            Some(Dynamic::from(STOP_TIMED_OUT))
+            Some(Dynamic::from(Stop::TimedOut))
         } else if c.is_cancelled() {
-            Some(Dynamic::from(STOP_CANCELLED))
+            Some(Dynamic::from(Stop::Cancelled))
         } else {
             None
         }
     });
-    api::register(&mut engine, &ctx);
+    register::register(&mut engine, &ctx);
     let ast = engine
         .compile(&recipe.text)
         .map_err(|e| syntax_error(recipe, &e))?;
     let mut scope = Scope::new();
-    scope.push_constant("params", api::params_map(&ctx.params));
+    scope.push_constant("params", coerce::params_map(&ctx.params));
 
     // The watchdog ends the run at the wall-clock limit, model calls included.
     let (done, finished) = std::sync::mpsc::channel::<()>();
@@ -236,15 +262,29 @@ fn runtime_error(recipe: &Recipe, e: &EvalAltResult, timed_out: bool) -> RecipeE
         }
     }
     let (kind, message) = match inner {
-        EvalAltResult::ErrorTerminated(..) if timed_out => (
-            RecipeErrorKind::TimedOut,
-            "stopped: the run exceeded its wall-clock limit".to_string(),
-        ),
-        EvalAltResult::ErrorTerminated(v, _) if v.to_string() == STOP_CANCELLED => (
-            RecipeErrorKind::Cancelled,
-            "stopped: the job was cancelled".to_string(),
-        ),
-        EvalAltResult::ErrorTerminated(v, _) => (RecipeErrorKind::Runtime, format!("stopped: {v}")),
+        EvalAltResult::ErrorTerminated(v, _) => match v.clone().try_cast::<Stop>() {
+            _ if timed_out => (
+                RecipeErrorKind::TimedOut,
+                "stopped: the run exceeded its wall-clock limit".to_string(),
+            ),
+            Some(Stop::TimedOut) => (
+                RecipeErrorKind::TimedOut,
+                "stopped: the run exceeded its wall-clock limit".to_string(),
+            ),
+            Some(Stop::Cancelled) => (
+                RecipeErrorKind::Cancelled,
+                "stopped: the job was cancelled".to_string(),
+            ),
+            Some(Stop::LeaseLost) => (
+                RecipeErrorKind::LeaseLost,
+                "stopped: this attempt lost its lease on the job".to_string(),
+            ),
+            Some(Stop::Store(m)) => (
+                RecipeErrorKind::Store,
+                format!("stopped: the job store failed: {m}"),
+            ),
+            None => (RecipeErrorKind::Runtime, format!("stopped: {v}")),
+        },
         EvalAltResult::ErrorRuntime(v, _) => (RecipeErrorKind::Runtime, v.to_string()),
         other => (RecipeErrorKind::Runtime, strip_position(other)),
     };
@@ -263,5 +303,125 @@ fn strip_position(e: &EvalAltResult) -> String {
     match text.rfind(" (line ") {
         Some(i) if text.ends_with(')') => text[..i].to_string(),
         _ => text,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::edit::ShapeModel;
+    use crate::limits::Limit;
+    use crate::model::train::TrainConfig;
+
+    /// A host that accepts every report, or refuses every one with the error `refuse` makes.
+    struct TestHost(Option<fn() -> HostError>);
+
+    impl TestHost {
+        fn answer(&self) -> Result<(), HostError> {
+            self.0.map_or(Ok(()), |refuse| Err(refuse()))
+        }
+    }
+
+    impl RecipeHost for TestHost {
+        fn operation(&self, _: &Operation) -> Result<(), HostError> {
+            self.answer()
+        }
+        fn log(&self, _: &str) -> Result<(), HostError> {
+            self.answer()
+        }
+        fn progress(&self, _: f64, _: &str) -> Result<(), HostError> {
+            self.answer()
+        }
+        fn artifact(&self, _: &Artifact) -> Result<(), HostError> {
+            self.answer()
+        }
+        fn load_shape(&self, name: &str) -> Result<StoredShape, HostError> {
+            self.answer()?;
+            Err(HostError::NoSuchShape(name.into()))
+        }
+        fn save_shape(&self, _: &str, _: &StoredShape) -> Result<(), HostError> {
+            self.answer()
+        }
+    }
+
+    fn run_with(text: &str, refuse: Option<fn() -> HostError>) -> RecipeError {
+        let config = TrainConfig::read_preset(std::path::Path::new("tiny")).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let ctx = RecipeContext {
+            worker: ModelWorker::start(ShapeModel::untrained(config, 1)),
+            sandbox: Sandbox::new(&[dir.path().to_path_buf()], &dir.path().join("out")).unwrap(),
+            host: Arc::new(TestHost(refuse)),
+            params: serde_json::Map::new(),
+            limits: Limits::default(),
+            cancel: CancelToken::default(),
+        };
+        let recipe = Recipe {
+            name: "t.rhai".into(),
+            text: text.into(),
+        };
+        run(&recipe, ctx).unwrap_err()
+    }
+
+    /// What the host refuses decides whose failure it is: a lost lease and a broken store
+    /// stop the run without blaming the recipe; a limit and a missing name are its errors.
+    #[test]
+    fn host_refusals_keep_their_kind() {
+        let e = run_with("log(\"a\");", Some(|| HostError::LeaseLost));
+        assert_eq!(e.kind, RecipeErrorKind::LeaseLost, "{e}");
+        let e = run_with(
+            "progress(0.5);",
+            Some(|| HostError::Store("disk full".into())),
+        );
+        assert_eq!(e.kind, RecipeErrorKind::Store, "{e}");
+        assert!(e.message.contains("disk full"), "{e}");
+        let e = run_with(
+            "log(\"a\");",
+            Some(|| {
+                let over = Budget::default().check(Limit::Events, "log", u64::MAX);
+                HostError::Limit(over.unwrap_err())
+            }),
+        );
+        assert_eq!(e.kind, RecipeErrorKind::Runtime, "{e}");
+        assert!(e.message.contains("--max-events"), "{e}");
+        assert_eq!(e.line, Some(1));
+        let e = run_with("let s = load_shape(\"x\");", None);
+        assert_eq!(e.kind, RecipeErrorKind::Runtime, "{e}");
+        assert!(
+            e.message.contains("no shape is saved under the name 'x'"),
+            "{e}"
+        );
+    }
+
+    /// Option maps are structs: unknown keys, wrong types and non-finite numbers are refused
+    /// with the function's name, before any work.
+    #[test]
+    fn options_refuse_unknown_keys_and_bad_values() {
+        for (text, needle) in [
+            (
+                "export_mesh(generate(1), \"x\", #{ colour: \"parts\" });",
+                "unknown field `colour`",
+            ),
+            (
+                "export_mesh(generate(1), \"x\", #{ format: \"stl\" });",
+                "unknown variant `stl`",
+            ),
+            (
+                "export_mesh(generate(1), \"x\", #{ resolution: \"big\" });",
+                "invalid type",
+            ),
+            (
+                "export_mesh(generate(1), \"x\", #{ band: parse_float(\"NaN\") });",
+                "finite",
+            ),
+            ("invert(\"m.obj\", #{ seed: -1 });", "invert: invalid value"),
+            (
+                "let s = generate(1); s.translate([0], [0, 1, 0], #{ pivot: [0, 0, 0] });",
+                "unknown field `pivot`",
+            ),
+        ] {
+            let e = run_with(text, None);
+            assert_eq!(e.kind, RecipeErrorKind::Runtime, "{text}: {e}");
+            assert!(e.message.contains(needle), "{text}: {e}");
+        }
     }
 }

@@ -51,8 +51,8 @@ pub const MAX_CONCURRENT_REQUESTS: usize = 256;
 pub struct ApiState {
     /// The runner (and through it the store and the model).
     pub runner: Arc<Runner<SqliteStore>>,
-    /// Folder of named recipes (`{"recipe": "demo.rhai"}`).
-    pub recipes: PathBuf,
+    /// Folder of named recipes (`{"recipe": "demo.rhai"}`); `None`: the bundled ones.
+    pub recipes: Option<PathBuf>,
     /// Input roots given to submitted jobs.
     pub input_roots: Vec<PathBuf>,
     /// Bearer token required on every request, if set.
@@ -343,7 +343,7 @@ fn recipe_of(s: &ApiState, body: &SubmitBody) -> ApiResult<Recipe> {
                     "recipe '{name}': expected a file name in the recipe folder"
                 )));
             }
-            Recipe::read(&s.recipes.join(name))
+            Recipe::named(s.recipes.as_deref(), name)
                 .map_err(|e| bad_request(format!("recipe '{name}': {e}")))
         }
         (None, Some(text)) => Ok(Recipe {
