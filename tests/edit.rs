@@ -3,92 +3,15 @@
 //! coarse-to-fine meshing.
 
 use glam::Vec3;
-use spaghetti::data::dataset::record_path;
-use spaghetti::data::prepare::{PrepareOptions, prepare_one};
 use spaghetti::data::samples::ShapeSamples;
-use spaghetti::data::synth::{Category, PrimitiveRecord, ProceduralShape};
-use spaghetti::edit::{self, Affine, Coloring, PartSet, PreparedShape, ShapeModel, select_where};
-use spaghetti::geometry::{GridSpec, RefineOptions, SeededRng, TriMesh, marching_cubes};
+use spaghetti::edit::{self, Affine, Coloring, PartSet, select_where};
+use spaghetti::eval::probes;
+use spaghetti::geometry::{RefineOptions, TriMesh, marching_cubes};
 use spaghetti::mesh_io::{read_mesh, write_mesh};
 use spaghetti::model::InversionConfig;
-use std::sync::OnceLock;
 
-fn model() -> &'static ShapeModel {
-    static MODEL: OnceLock<ShapeModel> = OnceLock::new();
-    MODEL.get_or_init(|| ShapeModel::bundled().expect("the bundled model loads"))
-}
-
-fn iou(a: &[bool], b: &[bool]) -> f64 {
-    let i = a.iter().zip(b).filter(|(x, y)| **x && **y).count();
-    let u = a.iter().zip(b).filter(|(x, y)| **x || **y).count();
-    if u == 0 { 1.0 } else { i as f64 / u as f64 }
-}
-
-/// A regular grid of points over the shape's bounding cube.
-fn grid_points(n: u32) -> Vec<[f32; 3]> {
-    let g = GridSpec::cube(n, 1.0);
-    let mut points = Vec::with_capacity(g.len());
-    for k in 0..n {
-        for j in 0..n {
-            for i in 0..n {
-                points.push(g.position(i, j, k));
-            }
-        }
-    }
-    points
-}
-
-fn inside(shape: &PreparedShape, points: &[[f32; 3]]) -> Vec<bool> {
-    model()
-        .occupancy(shape, points)
-        .into_iter()
-        .map(|l| l > 0.0)
-        .collect()
-}
-
-/// For each point, its dominant part where it is inside the shape (one pass of the model).
-fn owners(shape: &PreparedShape, points: &[[f32; 3]]) -> Vec<Option<usize>> {
-    let (logits, parts) = model().occupancy_and_parts(shape, points);
-    logits
-        .iter()
-        .zip(parts)
-        .map(|(&l, j)| (l > 0.0).then_some(j as usize))
-        .collect()
-}
-
-/// The points (by their [`owners`]) inside the shape whose dominant part is one of `parts`.
-fn region(owners: &[Option<usize>], parts: &[usize]) -> Vec<bool> {
-    owners
-        .iter()
-        .map(|o| o.is_some_and(|j| parts.contains(&j)))
-        .collect()
-}
-
-fn prepare(set: &PartSet) -> PreparedShape {
-    model().prepare(set).unwrap()
-}
-
-/// The first `count` chairs far beyond the 256 training shapes of the bundled model's data
-/// set, written as meshes with their records and prepared as `unseen_{i}` (with the sample
-/// counts `spaghetti invert` and recipes use).
-fn unseen_chairs(dir: &std::path::Path, count: u64) -> (Vec<ProceduralShape>, Vec<ShapeSamples>) {
-    let options = PrepareOptions::default();
-    let shapes: Vec<ProceduralShape> = (0..count)
-        .map(|i| ProceduralShape::generate(Category::Chair, 7, 5000 + i))
-        .collect();
-    let samples = shapes
-        .iter()
-        .enumerate()
-        .map(|(i, s)| {
-            let path = dir.join(format!("unseen_{i}.ply"));
-            write_mesh(&path, &s.mesh()).unwrap();
-            let record = serde_json::to_vec(&s.record()).unwrap();
-            std::fs::write(record_path(&path), record).unwrap();
-            prepare_one(&path, &options).unwrap()
-        })
-        .collect();
-    (shapes, samples)
-}
+mod common;
+use common::*;
 
 #[test]
 fn inversion_weighs_the_gmm_term_as_training_did_unless_told() {
@@ -148,97 +71,32 @@ fn a_shapes_inversion_does_not_depend_on_its_batch() {
 }
 
 #[test]
-fn unseen_chairs_invert_to_their_exact_occupancy() {
-    // Sixteen held-out chairs in one batch with the default settings, as `spaghetti invert`
-    // runs them; the settings were chosen on other chairs (`bench invert`'s 9000..9016).
-    let count = 16;
-    let dir = tempfile::tempdir().unwrap();
-    let (shapes, samples) = unseen_chairs(dir.path(), count);
-    let names: Vec<String> = (0..count).map(|i| format!("unseen_{i}")).collect();
-    let (sets, results) = model()
-        .invert(&samples, &names, &InversionConfig::new(), |_| {
-            std::ops::ControlFlow::Continue(())
-        })
-        .unwrap();
-    for r in &results {
-        assert!(r.steps.iter().all(|&n| n > 0), "{:?}", r.steps);
-    }
-    let mut rng = SeededRng::new(11);
-    let mut scores = Vec::new();
-    for ((set, shape), s) in sets.iter().zip(&shapes).zip(&samples) {
-        let record: PrimitiveRecord = shape.record();
-        let points: Vec<[f32; 3]> = (0..30_000)
-            .map(|_| {
-                [
-                    rng.range(-1.0, 1.0),
-                    rng.range(-1.0, 1.0),
-                    rng.range(-1.0, 1.0),
-                ]
-            })
-            .collect();
-        let truth: Vec<bool> = points
-            .iter()
-            .map(|&p| record.contains(s.header.normalization.invert(p)))
-            .collect();
-        let score = iou(&inside(&prepare(set), &points), &truth);
-        eprintln!("inversion {}: IoU {score:.3}", set.parts[0].origin.shape);
-        assert_eq!(
-            set.parts[0].origin.shape,
-            s.header.source.trim_end_matches(".ply")
-        );
-        scores.push(score);
-    }
-    let mean = scores.iter().sum::<f64>() / scores.len() as f64;
-    eprintln!("inversion: mean IoU {mean:.3}");
-    // The target; README, "Editing status", gives the measured mean.
-    assert!(mean >= 0.85, "mean IoU {mean:.3} of {scores:.3?}");
-    // Even the hardest chair (a slatted back filled in) keeps its shape.
-    assert!(
-        scores.iter().all(|&x| x >= 0.6),
-        "every chair fits: {scores:.3?}"
-    );
-}
-
-#[test]
-fn translating_a_part_moves_its_region_and_leaves_the_others() {
-    // The largest leg part (centre below the seat) of each of the first eight training chairs,
-    // moved 0.15 sideways and 0.15 forward on its own. Legs are one to three cells thick here
-    // and stay joined to the seat (the mixing network bends them rather than cut them off), so
-    // a region is followed by its centroid (`PartMove::followed`: more than half the way, its
-    // size and the rest of the chair kept). The bundled model follows 15 of these 16 moves;
-    // the miss (chair 4, along z) drifts 0.10 sideways and keeps half its leg's size.
-    let distance = 0.15;
-    let mut moves = Vec::new();
-    for i in 0..8 {
-        let set = model().training_shape(i).unwrap();
-        let sizes = model().region_sizes(&set, 48).unwrap();
-        let leg = select_where(&set, |g| g.mu[1] < -0.2)
-            .into_iter()
-            .max_by_key(|&j| sizes[j])
-            .unwrap();
-        let shifts = [Vec3::X * distance, Vec3::Z * distance];
-        let measured = model().part_moves(&set, leg, &shifts, 48).unwrap();
-        for (shift, m) in shifts.iter().zip(measured) {
-            eprintln!("chair {i}, leg {leg}, {shift}: {m:?}");
-            assert!(
-                m.along > 0.4 * distance,
-                "chair {i}: the leg stays behind: {m:?}"
-            );
-            assert!(m.rest > 0.75, "chair {i}: the other parts change: {m:?}");
-            moves.push(m);
-        }
-    }
-    let followed = moves.iter().filter(|m| m.followed(distance)).count();
-    eprintln!("{followed} of 16 moves followed");
-    assert!(followed >= 12, "{followed} of 16 moves followed");
-    // A part that is not there (or moved by nothing) is an error or no move, not a panic.
+fn part_moves_measure_one_part_and_refuse_a_missing_one() {
+    // The measurement behind `eval moves` (how closely a part's region follows its Gaussian:
+    // the acceptance suite holds the bundled model to a count of followed moves).
     let set = model().training_shape(0).unwrap();
-    assert!(model().part_moves(&set, 99, &[Vec3::X], 16).is_err());
-    let sizes = model().region_sizes(&set, 16).unwrap();
+    let sizes = probes::region_sizes(model(), &set, 16).unwrap();
+    assert_eq!(sizes.len(), set.len());
     let largest = (0..sizes.len()).max_by_key(|&j| sizes[j]).unwrap();
-    let still = model()
-        .part_moves(&set, largest, &[Vec3::ZERO], 16)
-        .unwrap()[0];
+    let measured = probes::part_moves(
+        model(),
+        &set,
+        largest,
+        &[Vec3::X * 0.15, Vec3::Z * 0.15],
+        16,
+    )
+    .unwrap();
+    assert_eq!(measured.len(), 2);
+    for m in &measured {
+        assert!(
+            m.along.is_finite() && m.across.is_finite() && m.kept.is_finite(),
+            "{m:?}"
+        );
+        assert!((0.0..=1.0).contains(&m.rest), "{m:?}");
+    }
+    // A part that is not there (or moved by nothing) is an error or no move, not a panic.
+    assert!(probes::part_moves(model(), &set, 99, &[Vec3::X], 16).is_err());
+    let still = probes::part_moves(model(), &set, largest, &[Vec3::ZERO], 16).unwrap()[0];
     assert_eq!(
         (still.along, still.across, still.kept, still.rest),
         (0.0, 0.0, 1.0, 1.0)
@@ -246,35 +104,25 @@ fn translating_a_part_moves_its_region_and_leaves_the_others() {
 }
 
 #[test]
-fn whole_chairs_moved_or_scaled_decode_moved_or_scaled() {
-    // Training moves and scales Gaussians and points together (the bundled preset: translations
-    // up to 0.15, scales 0.9 to 1.1), so the decoder follows its Gaussians rather than fixed
-    // positions.
-    let cases = [
-        ("x + 0.1", Affine::translate(Vec3::new(0.1, 0.0, 0.0))),
-        ("scale 1.1", Affine::scale(Vec3::splat(1.1), Vec3::ZERO)),
-    ];
-    for (name, map) in cases {
-        let agreement: Vec<f64> = (0..4)
-            .map(|i| {
-                let set = model().training_shape(i).unwrap();
-                model().transform_agreement(&set, &map, 32).unwrap()
-            })
-            .collect();
-        let mean = agreement.iter().sum::<f64>() / agreement.len() as f64;
-        eprintln!("{name}: {agreement:.3?}");
-        assert!(mean > 0.85, "{name}: mean agreement {mean:.3}");
-    }
+fn transform_agreement_is_a_fraction_and_refuses_singular_maps() {
+    // The measurement behind `eval transforms` (the acceptance suite holds the bundled model to
+    // its agreement).
     let set = model().training_shape(0).unwrap();
+    let moved = Affine::translate(Vec3::new(0.1, 0.0, 0.0));
+    let agreement = probes::transform_agreement(model(), &set, &moved, 16).unwrap();
+    assert!((0.0..=1.0).contains(&agreement), "{agreement}");
+    let none =
+        probes::transform_agreement(model(), &set, &Affine::translate(Vec3::ZERO), 16).unwrap();
+    assert_eq!(none, 1.0, "the identity agrees everywhere");
     let flat = Affine::scale(Vec3::new(1.0, 0.0, 1.0), Vec3::ZERO);
     assert!(matches!(
-        model().transform_agreement(&set, &flat, 8),
+        probes::transform_agreement(model(), &set, &flat, 8),
         Err(edit::EditError::Singular(_))
     ));
 }
 
 #[test]
-fn swapped_legs_match_the_donor_and_the_rest_stays() {
+fn swapped_legs_come_from_the_donor_and_are_marked_edited() {
     let (a, b) = (
         model().training_shape(0).unwrap(),
         model().training_shape(9).unwrap(),
@@ -301,16 +149,10 @@ fn swapped_legs_match_the_donor_and_the_rest_stays() {
         &region(&in_mixed, &kept_in_mixed),
         &region(&in_a, &kept_in_a),
     );
-    // The legs are one to three cells thick on this grid, so a one-cell shift halves their
-    // IoU: require a clear match with the donor's legs and a clear mismatch with the
-    // recipient's own.
-    let recipient = iou(&donated, &region(&in_a, &legs_a));
-    eprintln!("legs {legs:.3} (recipient's {recipient:.3}), rest {rest:.3}");
-    assert!(
-        legs > 0.25 && legs > 2.0 * recipient,
-        "legs come from the donor: IoU {legs:.3}, with the recipient's {recipient:.3}"
-    );
-    assert!(rest > 0.7, "the rest of the chair stays: IoU {rest:.3}");
+    // The decoded regions of the donated parts exist; how well they match the donor's legs is
+    // the bundled model's quality (the acceptance suite).
+    assert!(donated.iter().any(|&x| x), "the donated parts own a region");
+    assert!((0.0..=1.0).contains(&legs) && (0.0..=1.0).contains(&rest));
     assert!(mixed.parts[donor_in_mixed[0]].edited && !mixed.parts[0].edited);
 }
 

@@ -5,8 +5,8 @@ use serde_json::{Value, json};
 use spaghetti::edit::{ModelWorker, ShapeModel};
 use spaghetti::jobs::lineage::{self, InputLineage};
 use spaghetti::jobs::{
-    Finish, JobRequest, JobState, JobStore, NewJob, Runner, RunnerConfig, SqliteStore, StoreError,
-    prepare_job,
+    Clock, Finish, JobRequest, JobState, JobStore, NewJob, Runner, RunnerConfig, SqliteStore,
+    StoreError, prepare_job,
 };
 use spaghetti::recipe::{Limits, Recipe, RecipeErrorKind};
 use std::path::{Path, PathBuf};
@@ -397,7 +397,13 @@ fn plain_job(runner: &Runner<SqliteStore>, max_attempts: i64) -> NewJob {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_stale_attempt_cannot_write_after_a_takeover() {
-    let (dir, runner) = setup(Limits::default()).await;
+    let dir = tempfile::tempdir().unwrap();
+    let clock = Clock::manual(1_000_000);
+    let store = SqliteStore::open(&dir.path().join("data"))
+        .await
+        .unwrap()
+        .with_clock(clock.clone());
+    let runner = Runner::new(store, worker(), config(Limits::default()));
     let store = runner.store();
     let id = store.submit(&plain_job(&runner, 3)).await.unwrap().job.id;
     let old = store
@@ -412,7 +418,17 @@ async fn a_stale_attempt_cannot_write_after_a_takeover() {
             .unwrap()
             .is_none()
     );
-    tokio::time::sleep(Duration::from_millis(120)).await;
+    // The lease runs out on the store's clock, not on a sleep.
+    clock.advance(Duration::from_millis(49));
+    assert!(
+        store
+            .claim("b", Duration::from_secs(5), None)
+            .await
+            .unwrap()
+            .is_none(),
+        "the lease has 1 ms left"
+    );
+    clock.advance(Duration::from_millis(2));
     let new = store
         .claim("b", Duration::from_secs(5), None)
         .await
@@ -468,10 +484,12 @@ async fn a_stale_attempt_cannot_write_after_a_takeover() {
 #[tokio::test(flavor = "multi_thread")]
 async fn retryable_failures_back_off_then_fail_for_good() {
     let dir = tempfile::tempdir().unwrap();
+    let clock = Clock::manual(1_000_000);
     let store = SqliteStore::open(dir.path())
         .await
         .unwrap()
-        .with_backoff(Duration::from_millis(150));
+        .with_backoff(Duration::from_secs(60))
+        .with_clock(clock.clone());
     let runner = Runner::new(store.clone(), worker(), config(Limits::default()));
     let id = store.submit(&plain_job(&runner, 2)).await.unwrap().job.id;
     let failing = Finish::Failed {
@@ -499,7 +517,16 @@ async fn retryable_failures_back_off_then_fail_for_good() {
             .is_none(),
         "backing off"
     );
-    tokio::time::sleep(Duration::from_millis(200)).await;
+    clock.advance(Duration::from_secs(59));
+    assert!(
+        store
+            .claim("w", Duration::from_secs(5), None)
+            .await
+            .unwrap()
+            .is_none(),
+        "still backing off a second before the retry is due"
+    );
+    clock.advance(Duration::from_secs(1));
     let lease = store
         .claim("w", Duration::from_secs(5), None)
         .await

@@ -8,7 +8,8 @@ use clap::{Args, Subcommand};
 use glam::Vec3;
 use spaghetti::checkpoint::{ModelSource, load_model};
 use spaghetti::data::samples::ShapeSamples;
-use spaghetti::edit::{Affine, PartMove, ShapeModel};
+use spaghetti::edit::{Affine, ShapeModel};
+use spaghetti::eval::probes::{self, PartMove};
 use spaghetti::model::metrics::{PartDetail, PartGroundTruth, mean_scores, part_scores};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -176,7 +177,7 @@ fn transforms(a: TransformsArgs) -> Result<()> {
         for (_, map) in &maps {
             let mut sum = 0.0;
             for set in &shapes {
-                sum += model.transform_agreement(set, map, a.resolution)?;
+                sum += probes::transform_agreement(&model, set, map, a.resolution)?;
             }
             means.push(sum / shapes.len().max(1) as f64);
         }
@@ -306,7 +307,7 @@ fn moves(a: MovesArgs) -> Result<()> {
         let (mut legs, mut largest) = (MoveSummary::default(), MoveSummary::default());
         for i in 0..a.shapes.min(model.training_shapes().len()) {
             let set = model.training_shape(i)?;
-            let sizes = model.region_sizes(&set, a.resolution)?;
+            let sizes = probes::region_sizes(&model, &set, a.resolution)?;
             let biggest = |candidates: &mut dyn Iterator<Item = usize>| {
                 candidates
                     .max_by_key(|&j| sizes[j])
@@ -316,7 +317,8 @@ fn moves(a: MovesArgs) -> Result<()> {
             let top = biggest(&mut (0..set.len()));
             for (kind, part, summary) in [("leg", leg, &mut legs), ("largest", top, &mut largest)] {
                 let Some(part) = part else { continue };
-                let moves = model.part_moves(&set, part, &shifts.map(|(_, s)| s), a.resolution)?;
+                let moves =
+                    probes::part_moves(&model, &set, part, &shifts.map(|(_, s)| s), a.resolution)?;
                 for ((axis, _), m) in shifts.iter().zip(&moves) {
                     if a.each && !a.json {
                         println!(

@@ -5,17 +5,19 @@
 //! Architecture invariant: reads checkpoints and part-set files but writes nothing; callers
 //! decide where part sets and meshes go.
 
+pub mod decode;
 pub mod error;
 pub mod ops;
 pub mod part_set;
 pub mod shape_model;
 pub mod worker;
 
+pub use decode::{Coloring, PreparedShape};
 pub use error::EditError;
 pub use ops::{
     Affine, add, centroid, interpolation_target, remove, replace, select_labelled, select_where,
     transform, twin,
 };
 pub use part_set::{Part, PartOrigin, PartSet, PartSetFileError};
-pub use shape_model::{Coloring, PartMove, PreparedShape, ShapeModel};
+pub use shape_model::ShapeModel;
 pub use worker::{ModelWorker, WorkerError, WorkerStats};

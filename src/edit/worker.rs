@@ -8,9 +8,10 @@
 //! a time (each is batched over its own shapes and uses every core); batching inversions of
 //! different jobs together would make one job's result depend on what else was running.
 
+use super::decode::{CHUNK, Coloring, PreparedShape};
 use super::error::EditError;
 use super::part_set::PartSet;
-use super::shape_model::{CHUNK, Coloring, PreparedShape, ShapeModel};
+use super::shape_model::ShapeModel;
 use crate::data::samples::ShapeSamples;
 use crate::geometry::{ExtractionStats, RefineOptions, TriMesh, extract_labelled_coarse_to_fine};
 use crate::histogram::Histogram;

@@ -2,11 +2,12 @@
 //! (Chamfer, EMD, accuracy, F-score, IoU, normal consistency, pieces, closedness; Table 2),
 //! generation against a reference set (JSD, MMD, COV, 1-NNA with CD and EMD; Table 3) and a
 //! battery of edits (pieces, closedness, symmetry, the mixing measures of Table 5, part
-//! consistency). Reports are plain serialisable values; the CLI writes them.
+//! consistency); and probes of how decodes follow their Gaussians (`probes`). Reports are plain serialisable values; the CLI writes them.
 
 pub mod edits;
 pub mod generation;
 pub mod inversion;
+pub mod probes;
 
 use crate::checkpoint::CheckpointError;
 use crate::edit::{EditError, PartSetFileError};

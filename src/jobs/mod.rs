@@ -17,7 +17,7 @@ mod staging;
 pub mod submit;
 
 pub use runner::{Runner, RunnerConfig, RunnerMetrics};
-pub use sqlite::SqliteStore;
+pub use sqlite::{Clock, SqliteStore};
 pub use submit::{JobRequest, prepare_job};
 
 use serde::Serialize;

@@ -8,7 +8,7 @@
 //! listed in `pruned_jobs`, and each prune is a row of `prunes` naming its archive, a JSON-lines
 //! file with every removed job, its events, artifacts and inputs.
 
-use super::sqlite::{SqliteStore, now_ms};
+use super::sqlite::SqliteStore;
 use super::{JobId, StoreError};
 use crate::mesh_io::write_atomically;
 use serde::Serialize;
@@ -163,7 +163,7 @@ impl SqliteStore {
             return Ok(report);
         }
 
-        let at = now_ms();
+        let at = self.clock.now_ms();
         let prune: i64 = sqlx::query(
             "INSERT INTO prunes (at_ms, rule, jobs, events) VALUES (?, ?, ?, 0) RETURNING id",
         )

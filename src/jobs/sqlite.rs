@@ -17,13 +17,47 @@ use sqlx::sqlite::{
 };
 use sqlx::{Row, SqliteConnection};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicI64, Ordering};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-/// Milliseconds since the Unix epoch.
-pub fn now_ms() -> i64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_millis() as i64)
+/// Where the store reads the time: every lease, deadline, backoff and timestamp comes from
+/// it, so tests of expiry and backoff move a [`Clock::manual`] instead of sleeping.
+#[derive(Clone, Debug, Default)]
+pub struct Clock(Option<Arc<AtomicI64>>);
+
+impl Clock {
+    /// The system clock.
+    pub fn system() -> Self {
+        Self(None)
+    }
+
+    /// A clock that stands at `at_ms` until [`Clock::advance`] moves it.
+    pub fn manual(at_ms: i64) -> Self {
+        Self(Some(Arc::new(AtomicI64::new(at_ms))))
+    }
+
+    /// Milliseconds since the Unix epoch.
+    pub fn now_ms(&self) -> i64 {
+        match &self.0 {
+            Some(t) => t.load(Ordering::SeqCst),
+            None => SystemTime::now()
+                .duration_since(UNIX_EPOCH)
+                .map_or(0, |d| d.as_millis() as i64),
+        }
+    }
+
+    /// Moves a manual clock on by `by` (every copy of it sees the change).
+    ///
+    /// # Panics
+    /// On the system clock, which only time moves.
+    pub fn advance(&self, by: Duration) {
+        let t = self
+            .0
+            .as_ref()
+            .expect("only a manual clock can be advanced");
+        t.fetch_add(ms(by), Ordering::SeqCst);
+    }
 }
 
 fn ms(d: Duration) -> i64 {
@@ -38,6 +72,8 @@ pub struct SqliteStore {
     data_dir: PathBuf,
     /// First retry delay after a retryable failure (doubles per attempt).
     backoff: Duration,
+    /// Where the time comes from.
+    pub(super) clock: Clock,
 }
 
 const JOB_COLUMNS: &str = "id, recipe_name, recipe_text, params, model_id, input_roots, \
@@ -115,6 +151,7 @@ fn fenced(rows: u64, lease: &Lease) -> Result<(), StoreError> {
 /// Appends a store-written event inside an open transaction.
 async fn store_event(
     conn: &mut SqliteConnection,
+    at_ms: i64,
     job: JobId,
     fence: i64,
     kind: &str,
@@ -123,7 +160,7 @@ async fn store_event(
     sqlx::query("INSERT INTO events (job_id, fence, at_ms, kind, data) VALUES (?, ?, ?, ?, ?)")
         .bind(job)
         .bind(fence)
-        .bind(now_ms())
+        .bind(at_ms)
         .bind(kind)
         .bind(data.to_string())
         .execute(conn)
@@ -160,6 +197,7 @@ impl SqliteStore {
             reader,
             data_dir: data_dir.to_path_buf(),
             backoff: Duration::from_secs(2),
+            clock: Clock::system(),
         })
     }
 
@@ -174,7 +212,7 @@ impl SqliteStore {
             "SELECT state, COUNT(*) AS n, SUM(state = 'queued' AND run_after_ms <= ?) AS due \
              FROM jobs GROUP BY state",
         )
-        .bind(now_ms())
+        .bind(self.clock.now_ms())
         .fetch_all(&self.reader)
         .await?;
         let mut counts: Vec<(JobState, i64)> = JobState::ALL.iter().map(|&s| (s, 0)).collect();
@@ -189,9 +227,15 @@ impl SqliteStore {
         Ok((counts, due))
     }
 
-    /// Sets the first retry delay (tests use short ones).
+    /// Sets the first retry delay.
     pub fn with_backoff(mut self, backoff: Duration) -> Self {
         self.backoff = backoff;
+        self
+    }
+
+    /// Reads the time from `clock` (tests use a manual one).
+    pub fn with_clock(mut self, clock: Clock) -> Self {
+        self.clock = clock;
         self
     }
 
@@ -293,7 +337,7 @@ impl JobStore for SqliteStore {
                 });
             }
         }
-        let now = now_ms();
+        let now = self.clock.now_ms();
         let id: JobId = sqlx::query(
             "INSERT INTO jobs (recipe_name, recipe_text, params, model_id, input_roots, \
              output_dir, fingerprint, idempotency_key, priority, max_attempts, run_after_ms, \
@@ -333,7 +377,15 @@ impl JobStore for SqliteStore {
                 .execute(&mut *tx)
                 .await?;
         }
-        store_event(&mut tx, id, 0, "state", &json!({ "state": "queued" })).await?;
+        store_event(
+            &mut tx,
+            self.clock.now_ms(),
+            id,
+            0,
+            "state",
+            &json!({ "state": "queued" }),
+        )
+        .await?;
         let job = Self::job_in(&mut tx, id)
             .await?
             .ok_or(StoreError::NoSuchJob(id))?;
@@ -347,7 +399,7 @@ impl JobStore for SqliteStore {
         lease: Duration,
         only: Option<JobId>,
     ) -> Result<Option<Lease>, StoreError> {
-        let now = now_ms();
+        let now = self.clock.now_ms();
         let mut tx = self.begin().await?;
         // Expired leases (the worker stopped mid-attempt: a crash): cancelled if a cancel was
         // asked, quarantined after MAX_CRASHES crashes (a job that takes its worker down would
@@ -391,7 +443,7 @@ impl JobStore for SqliteStore {
             for r in rows {
                 let (id, fence): (JobId, i64) = (r.try_get("id")?, r.try_get("fence")?);
                 let data = json!({ "state": state, "reason": reason });
-                store_event(&mut tx, id, fence, "state", &data).await?;
+                store_event(&mut tx, self.clock.now_ms(), id, fence, "state", &data).await?;
                 reaped.push((id, PathBuf::from(r.try_get::<String, _>("output_dir")?)));
             }
         }
@@ -437,7 +489,7 @@ impl JobStore for SqliteStore {
             "worker": owner,
             "took_over": was == "running",
         });
-        store_event(&mut tx, id, job.fence, "state", &data).await?;
+        store_event(&mut tx, self.clock.now_ms(), id, job.fence, "state", &data).await?;
         tx.commit().await?;
         remove_staging_of(&reaped);
         Ok(Some(Lease {
@@ -452,7 +504,7 @@ impl JobStore for SqliteStore {
             "UPDATE jobs SET lease_until_ms = ? WHERE id = ? AND fence = ? AND state = 'running' \
              RETURNING cancel_requested",
         )
-        .bind(now_ms() + ms(extend))
+        .bind(self.clock.now_ms() + ms(extend))
         .bind(lease.job.id)
         .bind(lease.fence)
         .fetch_optional(&self.writer)
@@ -471,7 +523,7 @@ impl JobStore for SqliteStore {
         )
         .bind(lease.job.id)
         .bind(lease.fence)
-        .bind(now_ms())
+        .bind(self.clock.now_ms())
         .bind(kind)
         .bind(data.to_string())
         .execute(&self.writer)
@@ -496,7 +548,7 @@ impl JobStore for SqliteStore {
         .bind(lease.fence)
         .bind(sha256)
         .bind(bytes)
-        .bind(now_ms())
+        .bind(self.clock.now_ms())
         .execute(&self.writer)
         .await?;
         fenced(done.rows_affected(), lease)
@@ -528,7 +580,7 @@ impl JobStore for SqliteStore {
         publish: Box<dyn FnOnce() -> std::io::Result<()> + Send>,
     ) -> Result<(), StoreError> {
         let id = lease.job.id;
-        let now = now_ms();
+        let now = self.clock.now_ms();
         let mut tx = self.begin().await?;
         Self::check_fence(&mut tx, lease).await?;
         let data = match &finish {
@@ -608,7 +660,15 @@ impl JobStore for SqliteStore {
                 json!({ "state": "queued", "reason": "handed back at shutdown" })
             }
         };
-        store_event(&mut tx, id, lease.fence, "state", &data).await?;
+        store_event(
+            &mut tx,
+            self.clock.now_ms(),
+            id,
+            lease.fence,
+            "state",
+            &data,
+        )
+        .await?;
         tx.commit().await?;
         Ok(())
     }
@@ -624,18 +684,34 @@ impl JobStore for SqliteStore {
                     "UPDATE jobs SET state = 'cancelled', cancel_requested = 1, finished_ms = ? \
                      WHERE id = ?",
                 )
-                .bind(now_ms())
+                .bind(self.clock.now_ms())
                 .bind(id)
                 .execute(&mut *tx)
                 .await?;
-                store_event(&mut tx, id, 0, "state", &json!({ "state": "cancelled" })).await?;
+                store_event(
+                    &mut tx,
+                    self.clock.now_ms(),
+                    id,
+                    0,
+                    "state",
+                    &json!({ "state": "cancelled" }),
+                )
+                .await?;
             }
             JobState::Running => {
                 sqlx::query("UPDATE jobs SET cancel_requested = 1 WHERE id = ?")
                     .bind(id)
                     .execute(&mut *tx)
                     .await?;
-                store_event(&mut tx, id, 0, "cancel_requested", &json!({})).await?;
+                store_event(
+                    &mut tx,
+                    self.clock.now_ms(),
+                    id,
+                    0,
+                    "cancel_requested",
+                    &json!({}),
+                )
+                .await?;
             }
             s => {
                 return Err(StoreError::WrongState {
@@ -668,12 +744,13 @@ impl JobStore for SqliteStore {
             "UPDATE jobs SET state = 'queued', cancel_requested = 0, run_after_ms = ?, \
              finished_ms = NULL, max_attempts = MAX(max_attempts, attempts + 1) WHERE id = ?",
         )
-        .bind(now_ms())
+        .bind(self.clock.now_ms())
         .bind(id)
         .execute(&mut *tx)
         .await?;
         store_event(
             &mut tx,
+            self.clock.now_ms(),
             id,
             0,
             "state",

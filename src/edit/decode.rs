@@ -1,0 +1,227 @@
+//! Decoding with a [`ShapeModel`]: a part set (or an attention blend of several) prepared once
+//! into a [`PreparedShape`], then occupancy logits, dominant parts and labelled meshes at any
+//! points, in blocks of the decoder's rows.
+
+use super::error::EditError;
+use super::part_set::PartSet;
+use super::shape_model::{ShapeModel, to_vec};
+use crate::geometry::{
+    ExtractionStats, RefineOptions, TriMesh, extract_labelled_coarse_to_fine, part_color,
+};
+use crate::model::{BLOCK_ROWS, FoldedShape};
+use burn::tensor::{Tensor, TensorData};
+use rayon::prelude::*;
+
+/// Points per request chunk in the model worker's shared batches: a multiple of
+/// [`BLOCK_ROWS`], so a worker's answers equal direct calls bit for bit.
+pub(crate) const CHUNK: usize = 16 * BLOCK_ROWS;
+
+/// A part set (or an attention blend of several) ready to decode: keys and values of every
+/// occupancy layer computed once.
+pub struct PreparedShape {
+    folded: FoldedShape,
+    parts: usize,
+    edited: Vec<bool>,
+    names: Vec<String>,
+}
+
+impl PreparedShape {
+    /// Number of parts (labels are indices below this).
+    pub fn parts(&self) -> usize {
+        self.parts
+    }
+}
+
+/// How exported meshes are coloured.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Coloring {
+    /// One colour per part.
+    #[default]
+    Parts,
+    /// Part colours for edited parts, grey for the rest.
+    HighlightEdited,
+    /// No colours (labels are still stored per face).
+    None,
+}
+
+impl ShapeModel {
+    fn check(&self, set: &PartSet) -> Result<(), EditError> {
+        if set.model != self.id {
+            return Err(EditError::ModelMismatch {
+                expected: self.id.clone(),
+                found: set.model.clone(),
+            });
+        }
+        if set.is_empty() {
+            return Err(EditError::Empty);
+        }
+        if set.dim_h != self.config.model.dim_h {
+            return Err(EditError::CodeWidth {
+                expected: self.config.model.dim_h,
+                found: set.dim_h,
+            });
+        }
+        Ok(())
+    }
+
+    /// Runs the mixing network and computes keys and values for one part set.
+    pub fn prepare(&self, set: &PartSet) -> Result<PreparedShape, EditError> {
+        self.prepare_blend(&[(set, 1.0)])
+    }
+
+    /// Prepares an attention blend (I-Attention): every cross-attention layer attends to each
+    /// set with its weight. Sets with weight zero are skipped, so a blend with weights 1 and 0
+    /// decodes exactly as the first set alone. Labels refer to the first set's parts.
+    pub fn prepare_blend(&self, sets: &[(&PartSet, f64)]) -> Result<PreparedShape, EditError> {
+        let counts: Vec<usize> = sets.iter().map(|(s, _)| s.len()).collect();
+        if counts.windows(2).any(|w| w[0] != w[1]) {
+            return Err(EditError::BlendMismatch(counts));
+        }
+        let first = sets.first().ok_or(EditError::Empty)?.0;
+        let mut contextual = Vec::new();
+        for &(set, weight) in sets {
+            self.check(set)?;
+            if weight == 0.0 {
+                continue;
+            }
+            let m = set.len();
+            let codes = Tensor::<3>::from_data(
+                TensorData::new(set.codes(), [1, m, set.dim_h]),
+                &self.device,
+            );
+            let gaussians =
+                crate::model::gaussians::GaussianSet::from_canonical(Tensor::from_data(
+                    TensorData::new(set.canonical_gaussians(), [1, m, 16]),
+                    &self.device,
+                ));
+            contextual.push((
+                to_vec(self.network.mix(codes, &gaussians, None)),
+                weight as f32,
+            ));
+        }
+        if contextual.is_empty() {
+            return Err(EditError::Empty);
+        }
+        let sources: Vec<(&[f32], f32)> =
+            contextual.iter().map(|(c, w)| (c.as_slice(), *w)).collect();
+        Ok(PreparedShape {
+            folded: self.fast.fold(&sources),
+            parts: first.len(),
+            edited: sets.iter().fold(vec![false; first.len()], |acc, (s, w)| {
+                acc.iter()
+                    .zip(&s.parts)
+                    .map(|(&a, p)| a || (*w > 0.0 && p.edited))
+                    .collect()
+            }),
+            names: first
+                .parts
+                .iter()
+                .map(|p| format!("{}#{}", p.origin.shape, p.origin.index))
+                .collect(),
+        })
+    }
+
+    /// Occupancy logits (inside where positive) at `points`.
+    pub fn occupancy(&self, shape: &PreparedShape, points: &[[f32; 3]]) -> Vec<f32> {
+        points
+            .par_chunks(BLOCK_ROWS)
+            .map(|chunk| self.fast.forward(&shape.folded, chunk))
+            .collect::<Vec<_>>()
+            .concat()
+    }
+
+    /// For each point, the part that receives the most attention summed over layers and heads.
+    pub fn dominant_parts(&self, shape: &PreparedShape, points: &[[f32; 3]]) -> Vec<u16> {
+        points
+            .par_chunks(BLOCK_ROWS)
+            .map(|chunk| dominant(&self.fast.attention(&shape.folded, chunk), shape.parts))
+            .collect::<Vec<_>>()
+            .concat()
+    }
+
+    /// [`ShapeModel::occupancy`] and [`ShapeModel::dominant_parts`] in one pass (the same
+    /// values, at about the cost of the logits alone).
+    pub fn occupancy_and_parts(
+        &self,
+        shape: &PreparedShape,
+        points: &[[f32; 3]],
+    ) -> (Vec<f32>, Vec<u16>) {
+        let blocks: Vec<(Vec<f32>, Vec<u16>)> = points
+            .par_chunks(BLOCK_ROWS)
+            .map(|chunk| {
+                let (logits, attention) = self.fast.forward_with_attention(&shape.folded, chunk);
+                (logits, dominant(&attention, shape.parts))
+            })
+            .collect();
+        let (mut logits, mut parts) = (Vec::new(), Vec::new());
+        for (l, p) in blocks {
+            logits.extend(l);
+            parts.extend(p);
+        }
+        (logits, parts)
+    }
+
+    /// Extracts the surface coarse-to-fine and colours it: every vertex takes the dominant
+    /// part of the inside end of its grid edge (at most one final cell away; evaluated with
+    /// the occupancy, so labelling costs no extra pass), faces the label most of their
+    /// vertices carry.
+    pub fn mesh(
+        &self,
+        shape: &PreparedShape,
+        options: &RefineOptions,
+        coloring: Coloring,
+    ) -> Result<(TriMesh, ExtractionStats), EditError> {
+        let (mesh, labels, stats) =
+            extract_labelled_coarse_to_fine(options, |p| self.occupancy_and_parts(shape, p))?;
+        Ok((shape.label_mesh(mesh, &labels, coloring), stats))
+    }
+}
+
+impl PreparedShape {
+    /// Attaches vertex labels (one dominant part per vertex) to an extracted mesh: face labels
+    /// by majority, part names, and colours as `coloring` asks.
+    pub fn label_mesh(&self, mut mesh: TriMesh, labels: &[u16], coloring: Coloring) -> TriMesh {
+        if mesh.faces.is_empty() {
+            return mesh;
+        }
+        mesh.face_parts = Some(
+            mesh.faces
+                .iter()
+                .map(|f| {
+                    let [a, b, c] = f.map(|v| labels[v as usize]);
+                    if b == c { b } else { a }
+                })
+                .collect(),
+        );
+        mesh.part_names = self.names.clone();
+        mesh.colors = match coloring {
+            Coloring::None => None,
+            Coloring::Parts => Some(labels.iter().map(|&l| part_color(l)).collect()),
+            Coloring::HighlightEdited => Some(
+                labels
+                    .iter()
+                    .map(|&l| {
+                        if self.edited[l as usize] {
+                            part_color(l)
+                        } else {
+                            [0.72, 0.72, 0.72]
+                        }
+                    })
+                    .collect(),
+            ),
+        };
+        mesh
+    }
+}
+
+/// The part with the most attention in each row of `attention` (`[points, parts]` row-major).
+fn dominant(attention: &[f32], parts: usize) -> Vec<u16> {
+    attention
+        .chunks_exact(parts)
+        .map(|row| {
+            (0..parts)
+                .max_by(|&a, &b| row[a].total_cmp(&row[b]))
+                .expect("at least one part") as u16
+        })
+        .collect()
+}
