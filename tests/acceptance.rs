@@ -6,10 +6,11 @@
 use burn::tensor::{Device, Tensor, TensorData};
 use glam::Vec3;
 use spaghetti::data::synth::PrimitiveRecord;
-use spaghetti::edit::{self, Affine, PartSet, select_where};
+use spaghetti::edit::{Affine, select_where};
 use spaghetti::eval::probes;
 use spaghetti::geometry::SeededRng;
 use spaghetti::model::InversionConfig;
+use spaghetti::model::decoder::Chunking;
 use spaghetti::model::metrics::{PartGroundTruth, PartScores, mean_scores, part_scores};
 use spaghetti::model::train::{TrainConfig, Trainer};
 use std::path::Path;
@@ -128,43 +129,21 @@ fn whole_chairs_moved_or_scaled_decode_moved_or_scaled() {
 
 #[test]
 fn swapped_legs_match_the_donor_and_the_rest_stays() {
-    let (a, b) = (
-        model().training_shape(0).unwrap(),
-        model().training_shape(9).unwrap(),
-    );
-    let below = |s: &PartSet| select_where(s, |g| g.mu[1] < -0.2);
-    let (legs_a, legs_b) = (below(&a), below(&b));
-    assert!(!legs_a.is_empty() && !legs_b.is_empty());
-    let mut mixed = a.clone();
-    edit::replace(&mut mixed, &legs_a, &b, &legs_b).unwrap();
-    assert_eq!(mixed.len(), a.len() - legs_a.len() + legs_b.len());
-    let kept_in_mixed: Vec<usize> = (0..a.len() - legs_a.len()).collect();
-    let donor_in_mixed: Vec<usize> = (a.len() - legs_a.len()..mixed.len()).collect();
-    let kept_in_a: Vec<usize> = (0..a.len()).filter(|j| !legs_a.contains(j)).collect();
-
-    let points = grid_points(56);
-    let (in_mixed, in_a, in_b) = (
-        owners(&prepare(&mixed), &points),
-        owners(&prepare(&a), &points),
-        owners(&prepare(&b), &points),
-    );
-    let donated = region(&in_mixed, &donor_in_mixed);
-    let legs = iou(&donated, &region(&in_b, &legs_b));
-    let rest = iou(
-        &region(&in_mixed, &kept_in_mixed),
-        &region(&in_a, &kept_in_a),
-    );
+    let LegSwap {
+        legs,
+        recipient,
+        rest,
+        ..
+    } = swap_legs();
     // The legs are one to three cells thick on this grid, so a one-cell shift halves their
     // IoU: require a clear match with the donor's legs and a clear mismatch with the
     // recipient's own.
-    let recipient = iou(&donated, &region(&in_a, &legs_a));
     eprintln!("legs {legs:.3} (recipient's {recipient:.3}), rest {rest:.3}");
     assert!(
         legs > 0.25 && legs > 2.0 * recipient,
         "legs come from the donor: IoU {legs:.3}, with the recipient's {recipient:.3}"
     );
     assert!(rest > 0.7, "the rest of the chair stays: IoU {rest:.3}");
-    assert!(mixed.parts[donor_in_mixed[0]].edited && !mixed.parts[0].edited);
 }
 
 #[test]
@@ -189,7 +168,7 @@ fn the_tiny_preset_reconstructs_its_training_shapes() {
         let flat: Vec<f32> = d.points.iter().flatten().copied().collect();
         let pts = Tensor::<3>::from_data(TensorData::new(flat, [1, n, 3]), &device);
         let logits: Vec<f32> = model
-            .occupancy(pts, contextual, None)
+            .occupancy(pts, contextual, None, Chunking::Balanced)
             .into_data()
             .try_into_vec::<f32>()
             .unwrap();

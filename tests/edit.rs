@@ -4,7 +4,7 @@
 
 use glam::Vec3;
 use spaghetti::data::samples::ShapeSamples;
-use spaghetti::edit::{self, Affine, Coloring, PartSet, select_where};
+use spaghetti::edit::{self, Affine, Coloring, PartSet};
 use spaghetti::eval::probes;
 use spaghetti::geometry::{RefineOptions, TriMesh, marching_cubes};
 use spaghetti::mesh_io::{read_mesh, write_mesh};
@@ -123,37 +123,12 @@ fn transform_agreement_is_a_fraction_and_refuses_singular_maps() {
 
 #[test]
 fn swapped_legs_come_from_the_donor_and_are_marked_edited() {
-    let (a, b) = (
-        model().training_shape(0).unwrap(),
-        model().training_shape(9).unwrap(),
-    );
-    let below = |s: &PartSet| select_where(s, |g| g.mu[1] < -0.2);
-    let (legs_a, legs_b) = (below(&a), below(&b));
-    assert!(!legs_a.is_empty() && !legs_b.is_empty());
-    let mut mixed = a.clone();
-    edit::replace(&mut mixed, &legs_a, &b, &legs_b).unwrap();
-    assert_eq!(mixed.len(), a.len() - legs_a.len() + legs_b.len());
-    let kept_in_mixed: Vec<usize> = (0..a.len() - legs_a.len()).collect();
-    let donor_in_mixed: Vec<usize> = (a.len() - legs_a.len()..mixed.len()).collect();
-    let kept_in_a: Vec<usize> = (0..a.len()).filter(|j| !legs_a.contains(j)).collect();
-
-    let points = grid_points(56);
-    let (in_mixed, in_a, in_b) = (
-        owners(&prepare(&mixed), &points),
-        owners(&prepare(&a), &points),
-        owners(&prepare(&b), &points),
-    );
-    let donated = region(&in_mixed, &donor_in_mixed);
-    let legs = iou(&donated, &region(&in_b, &legs_b));
-    let rest = iou(
-        &region(&in_mixed, &kept_in_mixed),
-        &region(&in_a, &kept_in_a),
-    );
+    let swap = swap_legs();
     // The decoded regions of the donated parts exist; how well they match the donor's legs is
     // the bundled model's quality (the acceptance suite).
-    assert!(donated.iter().any(|&x| x), "the donated parts own a region");
-    assert!((0.0..=1.0).contains(&legs) && (0.0..=1.0).contains(&rest));
-    assert!(mixed.parts[donor_in_mixed[0]].edited && !mixed.parts[0].edited);
+    assert!(swap.donated_region, "the donated parts own a region");
+    assert!((0.0..=1.0).contains(&swap.legs) && (0.0..=1.0).contains(&swap.rest));
+    assert!(swap.mixed.parts[swap.first_donated].edited && !swap.mixed.parts[0].edited);
 }
 
 #[test]

@@ -389,6 +389,15 @@ async fn lineage_follows_saved_shapes_back_to_input_files() {
     );
 }
 
+/// Asserts that `owner` finds no job to claim, for `why`.
+async fn nothing_to_claim(store: &SqliteStore, owner: &str, why: &str) {
+    let claimed = store
+        .claim(owner, Duration::from_secs(5), None)
+        .await
+        .unwrap();
+    assert!(claimed.is_none(), "{why}");
+}
+
 fn plain_job(runner: &Runner<SqliteStore>, max_attempts: i64) -> NewJob {
     let mut req = request(runner, recipe("log.rhai", "log(\"hi\");"), json!({}));
     req.max_attempts = max_attempts;
@@ -411,23 +420,10 @@ async fn a_stale_attempt_cannot_write_after_a_takeover() {
         .await
         .unwrap()
         .unwrap();
-    assert!(
-        store
-            .claim("b", Duration::from_secs(5), None)
-            .await
-            .unwrap()
-            .is_none()
-    );
+    nothing_to_claim(store, "b", "the job is not claimable yet").await;
     // The lease runs out on the store's clock, not on a sleep.
     clock.advance(Duration::from_millis(49));
-    assert!(
-        store
-            .claim("b", Duration::from_secs(5), None)
-            .await
-            .unwrap()
-            .is_none(),
-        "the lease has 1 ms left"
-    );
+    nothing_to_claim(store, "b", "the lease has 1 ms left").await;
     clock.advance(Duration::from_millis(2));
     let new = store
         .claim("b", Duration::from_secs(5), None)
@@ -509,23 +505,14 @@ async fn retryable_failures_back_off_then_fail_for_good() {
         store.get(id).await.unwrap().unwrap().state,
         JobState::Queued
     );
-    assert!(
-        store
-            .claim("w", Duration::from_secs(5), None)
-            .await
-            .unwrap()
-            .is_none(),
-        "backing off"
-    );
+    nothing_to_claim(&store, "w", "backing off").await;
     clock.advance(Duration::from_secs(59));
-    assert!(
-        store
-            .claim("w", Duration::from_secs(5), None)
-            .await
-            .unwrap()
-            .is_none(),
-        "still backing off a second before the retry is due"
-    );
+    nothing_to_claim(
+        &store,
+        "w",
+        "still backing off a second before the retry is due",
+    )
+    .await;
     clock.advance(Duration::from_secs(1));
     let lease = store
         .claim("w", Duration::from_secs(5), None)

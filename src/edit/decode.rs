@@ -105,7 +105,7 @@ impl ShapeModel {
         let sources: Vec<(&[f32], f32)> =
             contextual.iter().map(|(c, w)| (c.as_slice(), *w)).collect();
         Ok(PreparedShape {
-            folded: self.fast.fold(&sources),
+            folded: self.decoder.fold(&sources),
             parts: first.len(),
             edited: sets.iter().fold(vec![false; first.len()], |acc, (s, w)| {
                 acc.iter()
@@ -125,7 +125,7 @@ impl ShapeModel {
     pub fn occupancy(&self, shape: &PreparedShape, points: &[[f32; 3]]) -> Vec<f32> {
         points
             .par_chunks(BLOCK_ROWS)
-            .map(|chunk| self.fast.forward(&shape.folded, chunk))
+            .map(|chunk| self.decoder.forward(&shape.folded, chunk))
             .collect::<Vec<_>>()
             .concat()
     }
@@ -134,7 +134,7 @@ impl ShapeModel {
     pub fn dominant_parts(&self, shape: &PreparedShape, points: &[[f32; 3]]) -> Vec<u16> {
         points
             .par_chunks(BLOCK_ROWS)
-            .map(|chunk| dominant(&self.fast.attention(&shape.folded, chunk), shape.parts))
+            .map(|chunk| dominant(&self.decoder.attention(&shape.folded, chunk), shape.parts))
             .collect::<Vec<_>>()
             .concat()
     }
@@ -149,7 +149,7 @@ impl ShapeModel {
         let blocks: Vec<(Vec<f32>, Vec<u16>)> = points
             .par_chunks(BLOCK_ROWS)
             .map(|chunk| {
-                let (logits, attention) = self.fast.forward_with_attention(&shape.folded, chunk);
+                let (logits, attention) = self.decoder.forward_with_attention(&shape.folded, chunk);
                 (logits, dominant(&attention, shape.parts))
             })
             .collect();

@@ -10,6 +10,7 @@ pub mod error;
 pub mod ops;
 pub mod part_set;
 pub mod shape_model;
+pub mod sources;
 pub mod worker;
 
 pub use decode::{Coloring, PreparedShape};

@@ -1,10 +1,11 @@
-//! The fused occupancy decoder ([`fused_decoder`]) as a burn operation on the `flex` backend,
-//! with its hand-written backward pass registered with burn's autodiff, so training and
-//! inversion run f_c as one operation instead of a few hundred small generic ones.
+//! The CPU decoder ([`decoder`]) on burn's side: a custom operation on the `flex` backend with
+//! its hand-written backward pass registered with burn's autodiff, so training and inversion
+//! run f_c as one operation instead of a few hundred small generic ones; and
+//! [`OccupancyDecoder::compile`], the same weights for inference.
 //!
 //! Other backends (the optional GPU one) keep the module's generic forward pass.
 
-use super::fused_decoder::{self, Chunking, DecoderInputs, DecoderLayout, SavedForward};
+use super::decoder::{self, Chunking, Decoder, DecoderInputs, DecoderLayout, SavedForward};
 use super::layers::OccupancyDecoder;
 use burn::backend::autodiff::Autodiff;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -85,7 +86,7 @@ impl FusedDecoderBackend for Flex {
         call: DecoderCall,
     ) -> FloatTensor<Self> {
         let inputs = inputs(points, contextual, bias, params, &call);
-        let (logits, _) = fused_decoder::forward(&call.layout, &inputs, false);
+        let (logits, _) = decoder::forward(&call.layout, &inputs, false);
         tensor(logits, &[call.shapes, call.points])
     }
 }
@@ -114,7 +115,7 @@ impl Backward<Flex, 2> for FusedDecoderBackward {
         let [node_contextual, node_params] = ops.parents;
         let dlogits = floats(grads.consume::<Flex>(&ops.node));
         let state = ops.state;
-        let g = fused_decoder::backward(
+        let g = decoder::backward(
             &state.call.layout,
             &state.inputs,
             &state.saved,
@@ -155,7 +156,7 @@ impl<C: CheckpointStrategy> FusedDecoderBackend for Autodiff<Flex, C> {
         let shape = [call.shapes, call.points];
         match prepared {
             OpsKind::Tracked(prep) => {
-                let (logits, saved) = fused_decoder::forward(&call.layout, &inputs, true);
+                let (logits, saved) = decoder::forward(&call.layout, &inputs, true);
                 let state = FusedState {
                     call: Arc::new(call),
                     inputs: Arc::new(inputs),
@@ -164,7 +165,7 @@ impl<C: CheckpointStrategy> FusedDecoderBackend for Autodiff<Flex, C> {
                 prep.finish(state, tensor(logits, &shape))
             }
             OpsKind::UnTracked(prep) => {
-                let (logits, _) = fused_decoder::forward(&call.layout, &inputs, false);
+                let (logits, _) = decoder::forward(&call.layout, &inputs, false);
                 prep.finish(tensor(logits, &shape))
             }
         }
@@ -178,6 +179,10 @@ pub fn supported(device: &Device) -> bool {
 
 impl OccupancyDecoder {
     /// The decoder's sizes for contextual codes of width `dim_h`.
+    ///
+    /// It reads the parameters in the order training always has: burn initialises a parameter
+    /// when it is first read, from the seeded device's random stream, so a fresh network's
+    /// weights depend on that order (and the bundled model reproduces only with this one).
     pub fn layout(&self, dim_h: usize) -> DecoderLayout {
         let first = self.blocks.first().expect("at least one occupancy layer");
         DecoderLayout {
@@ -222,24 +227,27 @@ impl OccupancyDecoder {
         Tensor::cat(parts, 0)
     }
 
-    /// A decoder whose parameters train cuts rows as training always did; a frozen one
-    /// balances them (see [`Chunking`]).
-    fn chunking(&self) -> Chunking {
-        if self.encoding.weight.val().is_require_grad() {
-            Chunking::Fixed
-        } else {
-            Chunking::Balanced
-        }
+    /// The same weights for inference, as plain buffers.
+    pub fn compile(&self) -> Decoder {
+        let params = self
+            .flat_parameters()
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .expect("f32 weights");
+        let dim_h = self.blocks[0].key.weight.val().dims()[0];
+        Decoder::new(self.layout(dim_h), params)
     }
 
     /// Occupancy logits `[B, N]` for points `[B, N, 3]` and contextual codes `[B, m, dim_h]`
-    /// through the fused operation; `bias` `[B, m]` masks parts (0 kept, very negative
-    /// dropped). The device must be [`supported`].
+    /// through the fused operation, rows cut into tasks as `chunking` says; `bias` `[B, m]`
+    /// masks parts (0 kept, very negative dropped). The device must be [`supported`].
     pub fn forward_fused(
         &self,
         points: Tensor<3>,
         contextual: Tensor<3>,
         bias: Option<Tensor<2>>,
+        chunking: Chunking,
     ) -> Tensor<2> {
         let [shapes, n, _] = points.dims();
         let [_, parts, dim_h] = contextual.dims();
@@ -249,7 +257,7 @@ impl OccupancyDecoder {
             shapes,
             points: n,
             parts,
-            chunking: self.chunking(),
+            chunking,
         };
         let params = self.flat_parameters();
         debug_assert_eq!(params.dims()[0], call.layout.parameters());
@@ -266,7 +274,8 @@ impl OccupancyDecoder {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::config::tiny_for_tests as config;
+    use crate::model::config::{SpaghettiConfig, tiny_for_tests as config};
+    use crate::model::layers::BlendSource;
     use crate::model::network::{keep_bias, mask_bias};
     use burn::module::Module;
     use burn::tensor::Distribution;
@@ -315,17 +324,33 @@ mod tests {
             .fold(0.0, f32::max)
     }
 
+    /// The tiny preset's decoder (head skip `skip`) on the autodiff CPU device seeded with
+    /// `seed`, random contextual codes `[b, m, dim_h]` and points `[b, n, 3]`.
+    fn random_decoder(
+        skip: Option<usize>,
+        seed: u64,
+        b: usize,
+        n: usize,
+    ) -> (SpaghettiConfig, OccupancyDecoder, Tensor<3>, Tensor<3>) {
+        let c = config(skip);
+        let device = Device::flex().autodiff();
+        device.seed(seed);
+        let decoder = OccupancyDecoder::new(&c, &device);
+        let contextual = Tensor::<3>::random(
+            [b, c.parts, c.dim_h],
+            Distribution::Normal(0.0, 1.0),
+            &device,
+        );
+        let points = Tensor::<3>::random([b, n, 3], Distribution::Uniform(-1.0, 1.0), &device);
+        (c, decoder, contextual, points)
+    }
+
     #[test]
-    fn fused_decoder_matches_burn_values_and_gradients() {
+    fn the_cpu_decoder_matches_burn_values_and_gradients() {
         for skip in [None, Some(1)] {
-            let c = config(skip);
-            let device = Device::flex().autodiff();
-            device.seed(5);
-            let decoder = OccupancyDecoder::new(&c, &device);
-            let (b, n, m) = (3, 300, c.parts);
-            let contextual =
-                Tensor::<3>::random([b, m, c.dim_h], Distribution::Normal(0.0, 1.0), &device);
-            let points = Tensor::<3>::random([b, n, 3], Distribution::Uniform(-1.0, 1.0), &device);
+            let (b, n) = (3, 300);
+            let (c, decoder, contextual, points) = random_decoder(skip, 5, b, n);
+            let (device, m) = (points.device(), c.parts);
             let weights = Tensor::<2>::random([b, n], Distribution::Normal(0.0, 1.0), &device);
             let keep: Vec<f32> = (0..b * m).map(|i| f32::from(i % 3 != 1)).collect();
             let keep = Tensor::<2>::from_data(TensorData::new(keep, [b, m]), &device);
@@ -337,6 +362,7 @@ mod tests {
                         points.clone(),
                         ctx.clone(),
                         Some(keep_bias(keep.clone())),
+                        Chunking::Fixed,
                     )
                 } else {
                     let kv = decoder.keys_values(ctx.clone());
@@ -367,32 +393,72 @@ mod tests {
 
     #[test]
     fn frozen_decoder_gives_the_same_code_gradients_without_parameter_gradients() {
-        let c = config(None);
-        let device = Device::flex().autodiff();
-        device.seed(9);
-        let decoder = OccupancyDecoder::new(&c, &device);
-        let (b, n, m) = (2, 200, c.parts);
-        let contextual =
-            Tensor::<3>::random([b, m, c.dim_h], Distribution::Normal(0.0, 1.0), &device);
-        let points = Tensor::<3>::random([b, n, 3], Distribution::Uniform(-1.0, 1.0), &device);
-        let run = |decoder: &OccupancyDecoder| {
+        let (_, decoder, contextual, points) = random_decoder(None, 9, 2, 200);
+        let run = |decoder: &OccupancyDecoder, chunking: Chunking| {
             let ctx = contextual.clone().detach().require_grad();
             let grads = decoder
-                .forward_fused(points.clone(), ctx.clone(), None)
+                .forward_fused(points.clone(), ctx.clone(), None, chunking)
                 .sum()
                 .backward();
             let dctx = values(ctx.grad(&grads).expect("contextual gradient"));
             let has_weight_gradient = decoder.head[0].weight.val().grad(&grads).is_some();
             (dctx, has_weight_gradient)
         };
-        let (full, trained) = run(&decoder);
-        let frozen_decoder = decoder.clone().no_grad();
-        let (frozen, tracked) = run(&frozen_decoder);
+        // Training keeps its row chunks (and so its rounding); inversion's frozen decoder cuts
+        // the rows to keep every worker busy, which changes only the order of the sums.
+        let (full, trained) = run(&decoder, Chunking::Fixed);
+        let (frozen, tracked) = run(&decoder.clone().no_grad(), Chunking::Balanced);
         assert!(trained && !tracked);
-        // Training keeps its row chunks (and so its rounding); the frozen decoder may cut the
-        // rows differently, which changes only the order of the sums.
-        assert_eq!(decoder.chunking(), Chunking::Fixed);
-        assert_eq!(frozen_decoder.chunking(), Chunking::Balanced);
         assert!(worst_relative(&frozen, &full) < 1e-5);
+    }
+
+    /// Inference ([`OccupancyDecoder::compile`]) computes burn's generic decoder, attention
+    /// blends and attention read-outs included, with its faster exponential.
+    #[test]
+    fn the_compiled_decoder_matches_burn_with_blends_and_attention() {
+        for skip in [None, Some(1)] {
+            let c = config(skip);
+            let device = Device::flex();
+            device.seed(3);
+            let decoder = OccupancyDecoder::new(&c, &device);
+            let compiled = decoder.compile();
+            let m = c.parts;
+            let codes: Vec<Tensor<3>> = (0..2)
+                .map(|_| Tensor::random([1, m, c.dim_h], Distribution::Normal(0.0, 1.0), &device))
+                .collect();
+            let points =
+                Tensor::<3>::random([1, 300, 3], Distribution::Uniform(-1.0, 1.0), &device);
+            let p: Vec<[f32; 3]> = values(points.clone())
+                .chunks_exact(3)
+                .map(|c| [c[0], c[1], c[2]])
+                .collect();
+            let flat: Vec<Vec<f32>> = codes.iter().map(|t| values(t.clone())).collect();
+            let sources: Vec<BlendSource> = codes
+                .iter()
+                .zip([0.3, 0.7])
+                .map(|(z, w)| BlendSource {
+                    kv: decoder.keys_values(z.clone()),
+                    bias: None,
+                    weight: w,
+                })
+                .collect();
+            let reference = decoder.forward_blend(points, &sources);
+            let folded = compiled.fold(&[(&flat[0], 0.3), (&flat[1], 0.7)]);
+            let logits = compiled.forward(&folded, &p);
+            let attention = compiled.attention(&folded, &p);
+            assert!(
+                worst_relative(&logits, &values(reference.logits)) < 1e-4,
+                "logits, skip {skip:?}"
+            );
+            assert!(
+                worst_relative(&attention, &values(reference.attention)) < 1e-4,
+                "attention, skip {skip:?}"
+            );
+            // The combined pass gives exactly what the two passes give.
+            assert_eq!(
+                compiled.forward_with_attention(&folded, &p),
+                (logits, attention)
+            );
+        }
     }
 }

@@ -10,6 +10,7 @@
 //! "Editing"). The network stays frozen throughout. Each stage stops early once its loss
 //! stops improving. Works on a batch of shapes at once.
 
+use super::decoder::Chunking;
 use super::gaussians::GaussianSet;
 use super::losses::bce_with_logits;
 use super::network::{Parts, Spaghetti};
@@ -307,7 +308,7 @@ pub fn invert(
                 return loss;
             }
             let contextual = model.mix(parts.codes, &parts.gaussians, None);
-            let logits = model.occupancy(batch.points, contextual, None);
+            let logits = model.occupancy(batch.points, contextual, None, Chunking::Balanced);
             loss * gmm_weight + bce_with_logits(logits, batch.labels)
         },
     );
@@ -331,7 +332,7 @@ pub fn invert(
                 * gmm_weight;
             let contextual = model.mix(parts.codes, &parts.gaussians, None);
             bce_with_logits(
-                model.occupancy(batch.points, contextual, None),
+                model.occupancy(batch.points, contextual, None, Chunking::Balanced),
                 batch.labels,
             ) + gmm
         },
@@ -356,7 +357,7 @@ pub fn invert(
             let batch = sample_batch(shapes, &all, occupancy_only, &mut rng, device);
             let contextual = model.mix(codes.value.val(), &gaussians, None);
             bce_with_logits(
-                model.occupancy(batch.points, contextual, None),
+                model.occupancy(batch.points, contextual, None, Chunking::Balanced),
                 batch.labels,
             )
         },

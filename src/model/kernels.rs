@@ -249,6 +249,32 @@ pub fn matmul(
     );
 }
 
+/// `dst += a^T b` for row-major `a` `[n, r]`, `b` `[n, c]`, `dst` `[r, c]`: a weight's
+/// gradient from a layer's inputs and output gradients.
+#[inline(always)]
+pub fn add_transposed_product(dst: &mut [f32], a: &[f32], b: &[f32], n: usize, r: usize, c: usize) {
+    gemm(
+        MatMut::new(dst, r, c),
+        MatRef::new(a, n, r).t(),
+        MatRef::new(b, n, c),
+        true,
+        1.0,
+    );
+}
+
+/// `dst = a w^T` for row-major `a` `[n, c]`, `w` `[k, c]`, `dst` `[n, k]`: an input's gradient
+/// from a layer's output gradients and its weight.
+#[inline(always)]
+pub fn product_transposed(dst: &mut [f32], a: &[f32], w: &[f32], n: usize, k: usize, c: usize) {
+    gemm(
+        MatMut::new(dst, n, k),
+        MatRef::new(a, n, c),
+        MatRef::new(w, k, c).t(),
+        false,
+        1.0,
+    );
+}
+
 /// `sum f(v)` over `row` in 16 independent lanes, so the compiler can vectorise it.
 #[inline(always)]
 pub fn lane_sum(row: &[f32], f: impl Fn(f32) -> f32) -> f32 {
@@ -334,6 +360,19 @@ pub fn row_statistics(row: &[f32]) -> (f32, f32) {
     let mean = lane_sum(row, |v| v) / d;
     let var = lane_sum(row, |v| (v - mean) * (v - mean)) / d;
     (mean, 1.0 / (var + LAYER_NORM_EPSILON).sqrt())
+}
+
+/// Layer norm with its affine part, `out = (x - mean) rstd gamma + beta` per row, in one pass:
+/// the same values as [`normalize`] followed by the affine map, for passes that keep nothing.
+#[inline(always)]
+pub fn layer_norm(x: &[f32], gamma: &[f32], beta: &[f32], out: &mut [f32]) {
+    let d = gamma.len();
+    for (row, o) in x.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
+        let (mean, rstd) = row_statistics(row);
+        for (((o, &v), &g), &b) in o.iter_mut().zip(row).zip(gamma).zip(beta) {
+            *o = (v - mean) * rstd * g + b;
+        }
+    }
 }
 
 /// Layer norm without the affine part: `xh = (x - mean) rstd` per row.

@@ -3,6 +3,7 @@
 //! together.
 
 use super::config::{DisentangleSubsets, LossConfig};
+use super::decoder::Chunking;
 use super::gaussians::{GaussianSet, Similarity};
 use super::network::Spaghetti;
 use crate::geometry::SeededRng;
@@ -165,7 +166,7 @@ pub fn losses(
     let moved = parts.gaussians.transformed(&sim);
     let points = sim.apply(batch.points.clone());
     let contextual = model.mix(parts.codes.clone(), &moved, None);
-    let logits = model.occupancy(points.clone(), contextual, None);
+    let logits = model.occupancy(points.clone(), contextual, None, Chunking::Fixed);
     let occupancy = bce_with_logits(logits, batch.labels.clone());
 
     let disentangle = if c.disentangle {
@@ -195,7 +196,10 @@ pub fn losses(
         let owner_kept = per_point(&keep, &moved, &points);
         let labels = labels * owner_kept;
         let contextual = model.mix(parts.codes.clone(), &moved, Some(keep.clone()));
-        bce_with_logits(model.occupancy(points, contextual, Some(keep)), labels)
+        bce_with_logits(
+            model.occupancy(points, contextual, Some(keep), Chunking::Fixed),
+            labels,
+        )
     } else {
         Tensor::zeros([1], &device)
     };
@@ -215,7 +219,10 @@ pub fn losses(
         shifted.mu = moved.mu.clone() + moving.reshape([b, m, 1]) * shift.clone();
         let contextual = model.mix(parts.codes, &shifted, None);
         let query = points + carried * shift;
-        bce_with_logits(model.occupancy(query, contextual, None), labels)
+        bce_with_logits(
+            model.occupancy(query, contextual, None, Chunking::Fixed),
+            labels,
+        )
     } else {
         Tensor::zeros([1], &device)
     };
@@ -436,7 +443,11 @@ mod tests {
         let parts = model.decompose(z_a.clone());
         let full_decode = |points: Tensor<3>, labels: Tensor<2>| {
             let contextual = model.mix(parts.codes.clone(), &parts.gaussians, None);
-            bce_with_logits(model.occupancy(points, contextual, None), labels).into_scalar::<f32>()
+            bce_with_logits(
+                model.occupancy(points, contextual, None, Chunking::Fixed),
+                labels,
+            )
+            .into_scalar::<f32>()
         };
         for (share, occupancy) in [(0.0, n), (0.5, n / 2), (1.0, 0)] {
             let c = LossConfig::new()

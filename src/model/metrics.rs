@@ -1,6 +1,7 @@
 //! Part metrics of the paper's ablation (section 4.4, Table 4): reconstruction IoU,
 //! latent-to-part correspondence (Cor.) and coverage (Cov.), from ground-truth part labels.
 
+use super::decoder::Chunking;
 use super::network::Spaghetti;
 use crate::data::samples::ShapeSamples;
 use burn::tensor::{Device, Int, Tensor, TensorData};
@@ -143,7 +144,7 @@ pub fn part_scores(
         let keep = keep.map(|k| Tensor::<2>::from_data(TensorData::new(k, [1, m]), device));
         let contextual = model.mix(parts.codes.clone(), &parts.gaussians, keep.clone());
         let logits: Vec<f32> = model
-            .occupancy(query.clone(), contextual, keep)
+            .occupancy(query.clone(), contextual, keep, Chunking::Balanced)
             .into_data()
             .try_into_vec::<f32>()
             .expect("f32 logits");

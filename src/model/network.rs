@@ -1,6 +1,7 @@
 //! The SPAGHETTI network: decomposition into parts, mixing, and occupancy.
 
 use super::config::SpaghettiConfig;
+use super::decoder::Chunking;
 use super::gaussians::GaussianSet;
 use super::layers::{Decomposition, OccupancyDecoder, set_transformer};
 use burn::module::Module;
@@ -121,16 +122,19 @@ impl Spaghetti {
 
     /// f_c: occupancy logits `[B, N]` at points `[B, N, 3]` for contextual codes
     /// `[B, m, dim_h]`; `keep` `[B, m]` masks parts out of the attention. On the CPU backend
-    /// this is one fused operation with a hand-written backward pass (`decoder_op`).
+    /// this is one fused operation with a hand-written backward pass (`decoder_op`), its rows
+    /// cut into tasks as `chunking` says (training: [`Chunking::Fixed`]; inversion and
+    /// evaluation: [`Chunking::Balanced`]).
     pub fn occupancy(
         &self,
         points: Tensor<3>,
         contextual: Tensor<3>,
         keep: Option<Tensor<2>>,
+        chunking: Chunking,
     ) -> Tensor<2> {
         if super::decoder_op::supported(&points.device()) {
             self.occupancy
-                .forward_fused(points, contextual, keep.map(keep_bias))
+                .forward_fused(points, contextual, keep.map(keep_bias), chunking)
         } else {
             let kv = self.occupancy.keys_values(contextual);
             self.occupancy.forward(points, &kv, keep.map(mask_bias))

@@ -6,7 +6,7 @@ use spaghetti::data::dataset::{record_path, write_dataset};
 use spaghetti::data::prepare::{PrepareOptions, list_meshes, prepare_one};
 use spaghetti::data::samples::ShapeSamples;
 use spaghetti::data::synth::{Category, ProceduralShape};
-use spaghetti::edit::{PartSet, PreparedShape, ShapeModel};
+use spaghetti::edit::{self, PartSet, PreparedShape, ShapeModel, select_where};
 use spaghetti::geometry::GridSpec;
 use spaghetti::mesh_io::write_mesh;
 use std::sync::OnceLock;
@@ -107,4 +107,55 @@ pub fn tiny_samples(count: u64) -> Vec<ShapeSamples> {
         .iter()
         .map(|p| prepare_one(p, &options).unwrap())
         .collect()
+}
+
+/// Training shape 0 given the parts below the seat of training shape 9, decoded on a 56^3
+/// grid: how its regions compare with the two chairs'.
+pub struct LegSwap {
+    /// The mixed part set.
+    pub mixed: PartSet,
+    /// Index in `mixed` of the first donated part.
+    pub first_donated: usize,
+    /// Whether the donated parts own any region of the mixed chair.
+    pub donated_region: bool,
+    /// IoU of the donated parts' region with the donor's legs' region.
+    pub legs: f64,
+    /// IoU of the donated parts' region with the recipient's own legs' region.
+    pub recipient: f64,
+    /// IoU of the kept parts' region with the same parts' region before the swap.
+    pub rest: f64,
+}
+
+pub fn swap_legs() -> LegSwap {
+    let (a, b) = (
+        model().training_shape(0).unwrap(),
+        model().training_shape(9).unwrap(),
+    );
+    let below = |s: &PartSet| select_where(s, |g| g.mu[1] < -0.2);
+    let (legs_a, legs_b) = (below(&a), below(&b));
+    assert!(!legs_a.is_empty() && !legs_b.is_empty());
+    let mut mixed = a.clone();
+    edit::replace(&mut mixed, &legs_a, &b, &legs_b).unwrap();
+    assert_eq!(mixed.len(), a.len() - legs_a.len() + legs_b.len());
+    let kept_in_mixed: Vec<usize> = (0..a.len() - legs_a.len()).collect();
+    let donor_in_mixed: Vec<usize> = (a.len() - legs_a.len()..mixed.len()).collect();
+    let kept_in_a: Vec<usize> = (0..a.len()).filter(|j| !legs_a.contains(j)).collect();
+    let points = grid_points(56);
+    let (in_mixed, in_a, in_b) = (
+        owners(&prepare(&mixed), &points),
+        owners(&prepare(&a), &points),
+        owners(&prepare(&b), &points),
+    );
+    let donated = region(&in_mixed, &donor_in_mixed);
+    LegSwap {
+        first_donated: donor_in_mixed[0],
+        donated_region: donated.iter().any(|&x| x),
+        legs: iou(&donated, &region(&in_b, &legs_b)),
+        recipient: iou(&donated, &region(&in_a, &legs_a)),
+        rest: iou(
+            &region(&in_mixed, &kept_in_mixed),
+            &region(&in_a, &kept_in_a),
+        ),
+        mixed,
+    }
 }

@@ -1,26 +1,37 @@
-//! The occupancy decoder f_c for training: one fused forward pass that keeps what the backward
-//! pass needs, and the hand-written backward pass, on row-major `f32` buffers.
+//! The occupancy decoder f_c on the CPU: one weights layout and one block implementation for
+//! training (which keeps the activations its hand-written backward pass needs), inversion and
+//! inference, on row-major `f32` buffers. The burn side is `decoder_op` (training and
+//! inversion, as a custom operation with autodiff) and [`Decoder`] (inference); burn's
+//! generic layers (`layers.rs`) run only on other backends.
 //!
-//! Same function as [`OccupancyDecoder::forward`](super::layers::OccupancyDecoder::forward)
-//! with the keys and values computed inside. As in the inference path, the query projection is
-//! folded into the keys (`A_h = W_q,h K_h^T / sqrt(d_h)`, `d x m`) and the output projection into
-//! the values (`C_h = V_h W_o,h`, `m x d`) once per shape, so a layer costs `2 d H m` per query
-//! instead of `4 d^2`; the backward pass accumulates the gradients of `A` and `C` per shape and
-//! unfolds them into `W_q`, `W_o`, the keys and the values at the end. Rows are processed in
-//! chunks on the rayon pool, each chunk single-threaded; parameter gradients are summed per
-//! worker and then summed in a fixed order.
+//! Same function as [`OccupancyDecoder::forward`](super::layers::OccupancyDecoder::forward).
+//! Per shape the query projection is folded into the keys (`A_h = W_q,h K_h^T / sqrt(d_h)`,
+//! `d x m`) and the output projection into the values (`C_h = V_h W_o,h`, `m x d`), so a layer
+//! costs `2 d H m` per query instead of `4 d^2`; all heads (and all shapes of an attention
+//! blend, their weights folded into `C`) go through one product each way. The backward pass
+//! accumulates the gradients of `A` and `C` per shape and unfolds them into `W_q`, `W_o`, the
+//! keys and the values at the end. Training's rows are cut into chunks on the rayon pool
+//! ([`Chunking`], each chunk single-threaded; parameter gradients are summed per worker and
+//! then in a fixed order); inference decodes blocks of [`BLOCK_ROWS`] that its callers spread
+//! over threads. What differs between the uses is explicit: [`Exponential`] (exact for
+//! training and inversion, faster for inference), [`Output`] and whether to save activations.
 //!
 //! All weights travel as one flat vector in the order of [`DecoderLayout`]; the burn side
-//! (`decoder_op`) concatenates the module's parameters in that order.
+//! concatenates the module's parameters in that order.
 
 use super::kernels::{
-    MatMut, MatRef, add_column_sums, add_rows, dispatch_simd, fast_sin, gemm, join_columns,
-    lane_sum, normalize, relu_gradient, relu_in_place, softmax_in_place,
+    MatMut, MatRef, add_column_sums, add_rows, add_transposed_product, dispatch_simd, fast_sin,
+    fast_softmax_in_place, gemm, join_columns, lane_sum, layer_norm, normalize, product_transposed,
+    relu_gradient, relu_in_place, softmax_in_place,
 };
 use rayon::prelude::*;
 
-/// Rows per task (at most, with [`Chunking::Balanced`]).
-const CHUNK: usize = 256;
+/// Rows decoded together through all layers: inference's blocks and training's chunks (at
+/// most, with [`Chunking::Balanced`]). Measured: 256 keeps a block's activations in the L2
+/// cache on the development machine; 4096 was 1.4x slower at the paper's sizes. Callers that
+/// spread points over threads split them at multiples of it, so a point's value never depends
+/// on how a batch was split.
+pub const BLOCK_ROWS: usize = 256;
 /// Fewest rows of a balanced task: smaller ones would cost more in overhead than they save.
 const MIN_BALANCED_ROWS: usize = 32;
 
@@ -217,11 +228,11 @@ pub enum Chunking {
 /// Rows per task of a shape with `points` rows in a batch of `shapes`.
 fn chunk_rows(chunking: Chunking, points: usize, shapes: usize) -> usize {
     match chunking {
-        Chunking::Fixed => CHUNK,
+        Chunking::Fixed => BLOCK_ROWS,
         Chunking::Balanced => {
             let workers = rayon::current_num_threads().max(1);
             let chunks = points
-                .div_ceil(CHUNK)
+                .div_ceil(BLOCK_ROWS)
                 .max(workers.div_ceil(shapes.max(1)))
                 .min(points.div_ceil(MIN_BALANCED_ROWS))
                 .max(1);
@@ -230,15 +241,65 @@ fn chunk_rows(chunking: Chunking, points: usize, shapes: usize) -> usize {
     }
 }
 
-/// One shape's keys and values and their folded forms, per layer.
+/// Keys and values of one shape (or an attention blend of several) folded into every layer.
 #[derive(Clone, Debug)]
-struct ShapeFold {
+pub struct FoldedShape {
+    /// Per layer `A` `[d, G m]`, `G` groups: each source's heads.
+    scores: Vec<Vec<f32>>,
+    /// Per layer `C` `[G m, d]`, each source's rows times its weight.
+    mix: Vec<Vec<f32>>,
+    /// Per layer the keys and values `[m, d]` of a single source, kept for the backward pass
+    /// (empty for inference).
     keys: Vec<Vec<f32>>,
     values: Vec<Vec<f32>>,
-    /// `A` `[d, H m]`.
-    scores: Vec<Vec<f32>>,
-    /// `C` `[H m, d]`.
-    mix: Vec<Vec<f32>>,
+    /// Parts per source.
+    parts: usize,
+    /// The weight of each group's source.
+    group_weight: Vec<f32>,
+}
+
+impl FoldedShape {
+    /// Parts per source (attention read-outs have this many columns).
+    pub fn parts(&self) -> usize {
+        self.parts
+    }
+}
+
+/// How a pass computes the softmax's exponential.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Exponential {
+    /// `f32::exp`: training and inversion, so a committed model reproduces bit for bit.
+    Exact,
+    /// [`fast_exp`](super::kernels::fast_exp) (relative error below 1e-6): inference.
+    Fast,
+}
+
+/// What a pass computes per row.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Output {
+    /// The occupancy logit.
+    Logit,
+    /// The attention each part receives, summed over layers and heads (weighted by source);
+    /// the pass stops after the last layer's attention.
+    Attention,
+    /// Both.
+    LogitAndAttention,
+}
+
+/// How one pass runs: its exponential, its outputs, and whether it keeps the activations the
+/// backward pass needs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Pass {
+    exponential: Exponential,
+    output: Output,
+    save: bool,
+}
+
+/// What one pass over some rows computed; fields it was not asked for are empty.
+struct Rows {
+    logits: Vec<f32>,
+    attention: Vec<f32>,
+    saved: Option<ChunkSaved>,
 }
 
 /// What one block's backward pass needs for a chunk of rows.
@@ -271,7 +332,7 @@ struct Task {
 /// The forward pass's saved state.
 #[derive(Clone, Debug)]
 pub struct SavedForward {
-    folds: Vec<ShapeFold>,
+    folds: Vec<FoldedShape>,
     tasks: Vec<Task>,
     chunks: Vec<ChunkSaved>,
 }
@@ -350,8 +411,97 @@ fn layer_norm_backward(
     }
 }
 
-/// Forward pass over a batch: logits `[shapes, points]` and, with `save`, what
-/// [`backward`] needs.
+/// Adds `LN(x)^T dy` to `dst` `[d, k]`, rebuilding `LN(x)` in `u` from the saved `xh`
+/// (`[n, d]`) and the norm's gamma and beta at offsets `norm.1` and `norm.2` of `p`.
+#[inline(always)]
+fn add_norm_product(
+    dst: MatMut<'_>,
+    p: &[f32],
+    norm: (&[f32], usize, usize),
+    d: usize,
+    u: &mut [f32],
+    dy: MatRef<'_>,
+) {
+    let (xh, gamma, beta) = norm;
+    affine(xh, &p[gamma..gamma + d], &p[beta..beta + d], u);
+    gemm(dst, MatRef::new(u, xh.len() / d, d).t(), dy, true, 1.0);
+}
+
+/// [`layer_norm_backward`] of the norm whose gamma and beta sit at `at` in the flat
+/// parameters, accumulating their gradients into `params` when those are computed.
+#[inline(always)]
+fn norm_backward(
+    du: &[f32],
+    saved: (&[f32], &[f32]),
+    p: &[f32],
+    at: (usize, usize),
+    params: &mut Option<Vec<f32>>,
+    dx: &mut [f32],
+) {
+    let ((xh, rstd), (gamma, beta)) = (saved, at);
+    let d = dx.len() / rstd.len().max(1);
+    let grads = params.as_mut().map(|params| {
+        let (head, tail) = params.split_at_mut(beta);
+        (&mut head[gamma..gamma + d], &mut tail[..d])
+    });
+    layer_norm_backward(du, xh, rstd, &p[gamma..gamma + d], grads, dx);
+}
+
+/// The attention weights from the scores `attn` (`[rows, G m]`) in place: each group's `bias`
+/// added, then its softmax; with `totals` (`[rows, m]`), each part's attention summed over the
+/// groups, weighted by their source's weight. `softmax` is chosen once per pass, not per
+/// group.
+#[inline(always)]
+fn attend(
+    attn: &mut [f32],
+    fold: &FoldedShape,
+    bias: Option<&[f32]>,
+    mut totals: Option<&mut [f32]>,
+    softmax: impl Fn(&mut [f32]),
+) {
+    let m = fold.parts;
+    let gm = fold.group_weight.len() * m;
+    for (r, row) in attn.chunks_exact_mut(gm).enumerate() {
+        for (group, &w) in row.chunks_exact_mut(m).zip(&fold.group_weight) {
+            if let Some(bias) = bias {
+                for (v, b) in group.iter_mut().zip(bias) {
+                    *v += b;
+                }
+            }
+            softmax(group);
+            if let Some(totals) = totals.as_deref_mut() {
+                for (a, &v) in totals[r * m..(r + 1) * m].iter_mut().zip(group.iter()) {
+                    *a += w * v;
+                }
+            }
+        }
+    }
+}
+
+/// `u = LN(x)` with the norm's gamma and beta at `at` in `p`; with `save`, through `xh` and
+/// `rstd`, which the backward pass needs (the same values either way).
+#[inline(always)]
+fn norm(
+    x: &[f32],
+    p: &[f32],
+    at: (usize, usize),
+    save: bool,
+    xh: &mut [f32],
+    rstd: &mut [f32],
+    u: &mut [f32],
+) {
+    let d = xh.len() / rstd.len().max(1);
+    let (gamma, beta) = (&p[at.0..at.0 + d], &p[at.1..at.1 + d]);
+    if save {
+        normalize(x, d, xh, rstd);
+        affine(xh, gamma, beta, u);
+    } else {
+        layer_norm(x, gamma, beta, u);
+    }
+}
+
+/// Training's and inversion's forward pass over a batch: logits `[shapes, points]` and, with
+/// `save`, what [`backward`] needs.
 pub fn forward(
     layout: &DecoderLayout,
     inputs: &DecoderInputs,
@@ -359,20 +509,35 @@ pub fn forward(
 ) -> (Vec<f32>, Option<SavedForward>) {
     let off = layout.offsets();
     assert_eq!(inputs.params.len(), off.total, "flat decoder parameters");
-    let folds: Vec<ShapeFold> = (0..inputs.shapes)
+    let (m, dim_h) = (inputs.parts, layout.dim_h);
+    let folds: Vec<FoldedShape> = (0..inputs.shapes)
         .into_par_iter()
-        .map(|s| fold_shape(layout, &off, inputs, s))
+        .map(|s| {
+            let codes = &inputs.contextual[s * m * dim_h..(s + 1) * m * dim_h];
+            fold(layout, &off, &inputs.params, &[(codes, 1.0)], save)
+        })
         .collect();
     let tasks = tasks(inputs);
-    let results: Vec<(Vec<f32>, Option<ChunkSaved>)> = tasks
+    let pass = Pass {
+        exponential: Exponential::Exact,
+        output: Output::Logit,
+        save,
+    };
+    let results: Vec<Rows> = tasks
         .par_iter()
-        .map(|t| forward_chunk(layout, &off, inputs, &folds[t.shape], *t, save))
+        .map(|t| {
+            let first = t.shape * inputs.points_per_shape + t.start;
+            let points = &inputs.points[3 * first..3 * (first + t.rows)];
+            let bias = &inputs.bias[t.shape * m..(t.shape + 1) * m];
+            let fold = &folds[t.shape];
+            forward_rows(layout, &off, &inputs.params, fold, points, Some(bias), pass)
+        })
         .collect();
     let mut logits = Vec::with_capacity(inputs.shapes * inputs.points_per_shape);
     let mut chunks = Vec::with_capacity(if save { tasks.len() } else { 0 });
-    for (l, saved) in results {
-        logits.extend(l);
-        chunks.extend(saved);
+    for rows in results {
+        logits.extend(rows.logits);
+        chunks.extend(rows.saved);
     }
     let saved = save.then_some(SavedForward {
         folds,
@@ -382,67 +547,78 @@ pub fn forward(
     (logits, saved)
 }
 
-fn fold_shape(
+/// Folds contextual part codes (`[m, dim_h]` row-major, one entry per source with its weight,
+/// all with the same `m`) into every layer; `keep` keeps a single source's keys and values
+/// for the backward pass.
+fn fold(
     layout: &DecoderLayout,
     off: &Offsets,
-    inputs: &DecoderInputs,
-    s: usize,
-) -> ShapeFold {
-    let (d, m, dh_all) = (layout.d, inputs.parts, layout.dim_h);
-    let heads = layout.heads;
+    p: &[f32],
+    sources: &[(&[f32], f32)],
+    keep: bool,
+) -> FoldedShape {
+    let (d, dim_h, heads) = (layout.d, layout.dim_h, layout.heads);
+    let m = sources.first().map_or(0, |(c, _)| c.len() / dim_h.max(1));
     let dh = d / heads;
     let scale = 1.0 / (dh as f32).sqrt();
-    let p = &inputs.params;
-    let ctx = MatRef::new(
-        &inputs.contextual[s * m * dh_all..(s + 1) * m * dh_all],
-        m,
-        dh_all,
-    );
-    let mut fold = ShapeFold {
-        keys: Vec::new(),
-        values: Vec::new(),
+    let gm = sources.len() * heads * m;
+    let keep = keep && sources.len() == 1;
+    let mut fold = FoldedShape {
         scores: Vec::new(),
         mix: Vec::new(),
+        keys: Vec::new(),
+        values: Vec::new(),
+        parts: m,
+        group_weight: sources
+            .iter()
+            .flat_map(|&(_, w)| std::iter::repeat_n(w, heads))
+            .collect(),
     };
     for b in &off.blocks {
-        let mut keys = vec![0.0f32; m * d];
-        let mut values = vec![0.0f32; m * d];
-        gemm(
-            MatMut::new(&mut keys, m, d),
-            ctx,
-            MatRef::new(&p[b.key..], dh_all, d),
-            false,
-            1.0,
-        );
-        gemm(
-            MatMut::new(&mut values, m, d),
-            ctx,
-            MatRef::new(&p[b.value..], dh_all, d),
-            false,
-            1.0,
-        );
-        let mut scores = vec![0.0f32; d * heads * m];
-        let mut mix = vec![0.0f32; heads * m * d];
+        let mut scores = vec![0.0f32; d * gm];
+        let mut mix = vec![0.0f32; gm * d];
         let wq = MatRef::new(&p[b.query..], d, d);
         let wo = MatRef::new(&p[b.out..], d, d);
-        for h in 0..heads {
+        for (s, &(codes, weight)) in sources.iter().enumerate() {
+            let ctx = MatRef::new(codes, m, dim_h);
+            let mut keys = vec![0.0f32; m * d];
+            let mut values = vec![0.0f32; m * d];
             gemm(
-                MatMut::columns(&mut scores, d, heads * m, h * m, m),
-                wq.columns(h * dh, dh),
-                MatRef::new(&keys, m, d).columns(h * dh, dh).t(),
-                false,
-                scale,
-            );
-            gemm(
-                MatMut::new(&mut mix[h * m * d..(h + 1) * m * d], m, d),
-                MatRef::new(&values, m, d).columns(h * dh, dh),
-                wo.rows(h * dh, dh),
+                MatMut::new(&mut keys, m, d),
+                ctx,
+                MatRef::new(&p[b.key..], dim_h, d),
                 false,
                 1.0,
             );
+            gemm(
+                MatMut::new(&mut values, m, d),
+                ctx,
+                MatRef::new(&p[b.value..], dim_h, d),
+                false,
+                1.0,
+            );
+            for h in 0..heads {
+                let g = s * heads + h;
+                gemm(
+                    MatMut::columns(&mut scores, d, gm, g * m, m),
+                    wq.columns(h * dh, dh),
+                    MatRef::new(&keys, m, d).columns(h * dh, dh).t(),
+                    false,
+                    scale,
+                );
+                gemm(
+                    MatMut::new(&mut mix[g * m * d..(g + 1) * m * d], m, d),
+                    MatRef::new(&values, m, d).columns(h * dh, dh),
+                    wo.rows(h * dh, dh),
+                    false,
+                    weight,
+                );
+            }
+            if keep {
+                fold.keys.push(keys);
+                fold.values.push(values);
+            }
         }
-        fold.keys.push(keys);
-        fold.values.push(values);
         fold.scores.push(scores);
         fold.mix.push(mix);
     }
@@ -474,89 +650,93 @@ fn encoding_arguments(
 }
 
 dispatch_simd! {
-    /// One task's forward pass ([`forward_chunk_portable`], in its AVX-512 or AVX2 build where
+    /// One pass over some rows ([`forward_rows_portable`], in its AVX-512 or AVX2 build where
     /// the CPU has it).
-    fn forward_chunk / forward_chunk_avx512, forward_chunk_avx2 => forward_chunk_portable(
+    fn forward_rows / forward_rows_avx512, forward_rows_avx2 => forward_rows_portable(
         layout: &DecoderLayout,
         off: &Offsets,
-        inputs: &DecoderInputs,
-        fold: &ShapeFold,
-        task: Task,
-        save: bool,
-    ) -> (Vec<f32>, Option<ChunkSaved>)
+        p: &[f32],
+        fold: &FoldedShape,
+        points: &[f32],
+        bias: Option<&[f32]>,
+        pass: Pass,
+    ) -> Rows
 }
 
+/// The decoder for `points` (`[rows, 3]`): the encoding, every block, the head. `bias` (one
+/// per part, 0 kept, very negative masked) is added to every group's attention scores.
 #[inline(always)]
-fn forward_chunk_portable(
+fn forward_rows_portable(
     layout: &DecoderLayout,
     off: &Offsets,
-    inputs: &DecoderInputs,
-    fold: &ShapeFold,
-    task: Task,
-    save: bool,
-) -> (Vec<f32>, Option<ChunkSaved>) {
-    let (d, m, heads, f) = (layout.d, inputs.parts, layout.heads, layout.ffn);
-    let hm = heads * m;
-    let n = task.rows;
-    let p = &inputs.params;
-    let first = task.shape * inputs.points_per_shape + task.start;
-    let pts = &inputs.points[3 * first..3 * (first + n)];
-    let bias = &inputs.bias[task.shape * m..(task.shape + 1) * m];
+    p: &[f32],
+    fold: &FoldedShape,
+    points: &[f32],
+    bias: Option<&[f32]>,
+    pass: Pass,
+) -> Rows {
+    let (d, m, f) = (layout.d, fold.parts, layout.ffn);
+    let groups = fold.group_weight.len();
+    let gm = groups * m;
+    let n = points.len() / 3;
 
-    let z = encoding_arguments(layout, off, p, pts);
+    let z = encoding_arguments(layout, off, p, points);
     let mut pe = vec![0.0f32; n * d];
     for r in 0..n {
         let row = &mut pe[r * d..(r + 1) * d];
-        row[..3].copy_from_slice(&pts[3 * r..3 * r + 3]);
+        row[..3].copy_from_slice(&points[3 * r..3 * r + 3]);
         for (o, &v) in row[3..].iter_mut().zip(&z[r * (d - 3)..(r + 1) * (d - 3)]) {
             *o = fast_sin(layout.frequency * v);
         }
     }
     let mut x = pe.clone();
     let mut u = vec![0.0f32; n * d];
-    let mut blocks = Vec::with_capacity(if save { off.blocks.len() } else { 0 });
+    let (mut xh, mut rstd) = (vec![0.0f32; n * d], vec![0.0f32; n]);
+    let mut attn = vec![0.0f32; n * gm];
+    let mut hidden = vec![0.0f32; n * f];
+    let read_attention = pass.output != Output::Logit;
+    let mut totals = if read_attention {
+        vec![0.0f32; n * m]
+    } else {
+        Vec::new()
+    };
+    // What a saved buffer leaves behind: a fresh one (the pass without saving reuses them).
+    let take = |v: &mut Vec<f32>| std::mem::replace(v, vec![0.0f32; v.len()]);
+    let mut blocks = Vec::with_capacity(if pass.save { off.blocks.len() } else { 0 });
+    let last_block = off.blocks.len() - 1;
     for (l, b) in off.blocks.iter().enumerate() {
-        let mut xh1 = vec![0.0f32; n * d];
-        let mut rstd1 = vec![0.0f32; n];
-        normalize(&x, d, &mut xh1, &mut rstd1);
-        affine(
-            &xh1,
-            &p[b.norm_attn_gamma..b.norm_attn_gamma + d],
-            &p[b.norm_attn_beta..b.norm_attn_beta + d],
-            &mut u,
-        );
-        let mut attn = vec![0.0f32; n * hm];
+        let gamma_beta = (b.norm_attn_gamma, b.norm_attn_beta);
+        norm(&x, p, gamma_beta, pass.save, &mut xh, &mut rstd, &mut u);
         gemm(
-            MatMut::new(&mut attn, n, hm),
+            MatMut::new(&mut attn, n, gm),
             MatRef::new(&u, n, d),
-            MatRef::new(&fold.scores[l], d, hm),
+            MatRef::new(&fold.scores[l], d, gm),
             false,
             1.0,
         );
-        for group in attn.chunks_exact_mut(m) {
-            for (v, b) in group.iter_mut().zip(bias) {
-                *v += b;
-            }
-            softmax_in_place(group);
+        let sums = read_attention.then_some(totals.as_mut_slice());
+        match pass.exponential {
+            Exponential::Exact => attend(&mut attn, fold, bias, sums, softmax_in_place),
+            Exponential::Fast => attend(&mut attn, fold, bias, sums, fast_softmax_in_place),
+        }
+        if pass.output == Output::Attention && l == last_block {
+            return Rows {
+                logits: Vec::new(),
+                attention: totals,
+                saved: None,
+            };
         }
         add_rows(&mut x, &p[b.out_bias..b.out_bias + d]);
         gemm(
             MatMut::new(&mut x, n, d),
-            MatRef::new(&attn, n, hm),
-            MatRef::new(&fold.mix[l], hm, d),
+            MatRef::new(&attn, n, gm),
+            MatRef::new(&fold.mix[l], gm, d),
             true,
             1.0,
         );
-        let mut xh2 = vec![0.0f32; n * d];
-        let mut rstd2 = vec![0.0f32; n];
-        normalize(&x, d, &mut xh2, &mut rstd2);
-        affine(
-            &xh2,
-            &p[b.norm_ffn_gamma..b.norm_ffn_gamma + d],
-            &p[b.norm_ffn_beta..b.norm_ffn_beta + d],
-            &mut u,
-        );
-        let mut hidden = vec![0.0f32; n * f];
+        let attention_saved = pass.save.then(|| (take(&mut xh), take(&mut rstd)));
+        let gamma_beta = (b.norm_ffn_gamma, b.norm_ffn_beta);
+        norm(&x, p, gamma_beta, pass.save, &mut xh, &mut rstd, &mut u);
         for row in hidden.chunks_exact_mut(f) {
             row.copy_from_slice(&p[b.ffn_in_bias..b.ffn_in_bias + f]);
         }
@@ -576,14 +756,14 @@ fn forward_chunk_portable(
             true,
             1.0,
         );
-        if save {
+        if let Some((norm_attn, rstd_attn)) = attention_saved {
             blocks.push(BlockSaved {
-                norm_attn: xh1,
-                rstd_attn: rstd1,
-                attention: attn,
-                norm_ffn: xh2,
-                rstd_ffn: rstd2,
-                hidden,
+                norm_attn,
+                rstd_attn,
+                attention: take(&mut attn),
+                norm_ffn: take(&mut xh),
+                rstd_ffn: take(&mut rstd),
+                hidden: take(&mut hidden),
             });
         }
     }
@@ -592,7 +772,7 @@ fn forward_chunk_portable(
         input[r * 2 * d..r * 2 * d + d].copy_from_slice(&pe[r * d..(r + 1) * d]);
         input[r * 2 * d + d..(r + 1) * 2 * d].copy_from_slice(&x[r * d..(r + 1) * d]);
     }
-    let mut head_inputs = Vec::with_capacity(off.head.len());
+    let mut head_inputs = Vec::with_capacity(if pass.save { off.head.len() } else { 0 });
     let mut current = input.clone();
     let last = off.head.len() - 1;
     for (i, h) in off.head.iter().enumerate() {
@@ -614,15 +794,95 @@ fn forward_chunk_portable(
             relu_in_place(&mut next);
         }
         let consumed = std::mem::replace(&mut current, next);
-        if save {
+        if pass.save {
             head_inputs.push(consumed);
         }
     }
-    let saved = save.then_some(ChunkSaved {
-        blocks,
-        head_inputs,
-    });
-    (current, saved)
+    Rows {
+        logits: current,
+        attention: totals,
+        saved: pass.save.then_some(ChunkSaved {
+            blocks,
+            head_inputs,
+        }),
+    }
+}
+
+/// The decoder's weights for inference (a trained network's, frozen): its layout and flat
+/// parameters, from [`OccupancyDecoder::compile`](super::layers::OccupancyDecoder::compile).
+#[derive(Clone, Debug)]
+pub struct Decoder {
+    layout: DecoderLayout,
+    off: Offsets,
+    params: Vec<f32>,
+}
+
+impl Decoder {
+    /// A decoder of `layout` with flat parameters `params` (in [`DecoderLayout`] order).
+    pub fn new(layout: DecoderLayout, params: Vec<f32>) -> Self {
+        let off = layout.offsets();
+        assert_eq!(params.len(), off.total, "flat decoder parameters");
+        Self {
+            layout,
+            off,
+            params,
+        }
+    }
+
+    /// Folds contextual part codes (`[m, dim_h]` row-major, one entry per blended shape with
+    /// its weight; all with the same `m`) into every layer.
+    pub fn fold(&self, sources: &[(&[f32], f32)]) -> FoldedShape {
+        fold(&self.layout, &self.off, &self.params, sources, false)
+    }
+
+    /// Occupancy logits for `points`, in blocks of [`BLOCK_ROWS`] rows so each block's
+    /// activations stay in cache through all layers.
+    pub fn forward(&self, shape: &FoldedShape, points: &[[f32; 3]]) -> Vec<f32> {
+        self.blocks(shape, points, Output::Logit).0
+    }
+
+    /// The attention each part receives at `points`, summed over layers and heads, row-major
+    /// `[points, parts]`; skips the last feed-forward layer and the head.
+    pub fn attention(&self, shape: &FoldedShape, points: &[[f32; 3]]) -> Vec<f32> {
+        self.blocks(shape, points, Output::Attention).1
+    }
+
+    /// [`Decoder::forward`] and [`Decoder::attention`] in one pass.
+    pub fn forward_with_attention(
+        &self,
+        shape: &FoldedShape,
+        points: &[[f32; 3]],
+    ) -> (Vec<f32>, Vec<f32>) {
+        self.blocks(shape, points, Output::LogitAndAttention)
+    }
+
+    fn blocks(
+        &self,
+        shape: &FoldedShape,
+        points: &[[f32; 3]],
+        output: Output,
+    ) -> (Vec<f32>, Vec<f32>) {
+        let pass = Pass {
+            exponential: Exponential::Fast,
+            output,
+            save: false,
+        };
+        let (mut logits, mut attention) = (Vec::new(), Vec::new());
+        for block in points.as_flattened().chunks(3 * BLOCK_ROWS) {
+            let rows = forward_rows(
+                &self.layout,
+                &self.off,
+                &self.params,
+                shape,
+                block,
+                None,
+                pass,
+            );
+            logits.extend(rows.logits);
+            attention.extend(rows.attention);
+        }
+        (logits, attention)
+    }
 }
 
 /// Gradient sums of one worker: the flat parameters (when asked for) and, per shape and layer,
@@ -730,23 +990,11 @@ fn backward_chunk_portable(
     for (i, h) in off.head.iter().enumerate().rev() {
         let input = &chunk.head_inputs[i];
         if let Some(params) = acc.params.as_mut() {
-            gemm(
-                MatMut::new(&mut params[h.weight..], h.input, h.output),
-                MatRef::new(input, n, h.input).t(),
-                MatRef::new(&grad, n, h.output),
-                true,
-                1.0,
-            );
+            add_transposed_product(&mut params[h.weight..], input, &grad, n, h.input, h.output);
             add_column_sums(&mut params[h.bias..h.bias + h.output], &grad, h.output);
         }
         let mut din = vec![0.0f32; n * h.input];
-        gemm(
-            MatMut::new(&mut din, n, h.input),
-            MatRef::new(&grad, n, h.output),
-            MatRef::new(&p[h.weight..], h.input, h.output).t(),
-            false,
-            1.0,
-        );
+        product_transposed(&mut din, &grad, &p[h.weight..], n, h.input, h.output);
         let own = if layout.head_skip == Some(i) {
             h.input - 2 * d
         } else {
@@ -797,57 +1045,24 @@ fn backward_chunk_portable(
         // Feed-forward: x3 = x2 + relu(LN(x2) W1 + b1) W2 + b2.
         if let Some(params) = acc.params.as_mut() {
             add_column_sums(&mut params[b.ffn_out_bias..b.ffn_out_bias + d], &dx, d);
-            gemm(
-                MatMut::new(&mut params[b.ffn_out..], f, d),
-                MatRef::new(&s.hidden, n, f).t(),
-                MatRef::new(&dx, n, d),
-                true,
-                1.0,
-            );
+            add_transposed_product(&mut params[b.ffn_out..], &s.hidden, &dx, n, f, d);
         }
-        gemm(
-            MatMut::new(&mut dh, n, f),
-            MatRef::new(&dx, n, d),
-            MatRef::new(&p[b.ffn_out..], f, d).t(),
-            false,
-            1.0,
-        );
+        product_transposed(&mut dh, &dx, &p[b.ffn_out..], n, f, d);
         relu_gradient(&mut dh, &s.hidden);
         if let Some(params) = acc.params.as_mut() {
             add_column_sums(&mut params[b.ffn_in_bias..b.ffn_in_bias + f], &dh, f);
-            affine(
-                &s.norm_ffn,
-                &p[b.norm_ffn_gamma..b.norm_ffn_gamma + d],
-                &p[b.norm_ffn_beta..b.norm_ffn_beta + d],
-                &mut u,
-            );
-            gemm(
-                MatMut::new(&mut params[b.ffn_in..], d, f),
-                MatRef::new(&u, n, d).t(),
-                MatRef::new(&dh, n, f),
-                true,
-                1.0,
-            );
+            let norm = (s.norm_ffn.as_slice(), b.norm_ffn_gamma, b.norm_ffn_beta);
+            let dw = MatMut::new(&mut params[b.ffn_in..], d, f);
+            add_norm_product(dw, p, norm, d, &mut u, MatRef::new(&dh, n, f));
         }
-        gemm(
-            MatMut::new(&mut du, n, d),
-            MatRef::new(&dh, n, f),
-            MatRef::new(&p[b.ffn_in..], d, f).t(),
-            false,
-            1.0,
-        );
-        layer_norm_backward(
+        product_transposed(&mut du, &dh, &p[b.ffn_in..], n, d, f);
+        let saved = (s.norm_ffn.as_slice(), s.rstd_ffn.as_slice());
+        norm_backward(
             &du,
-            &s.norm_ffn,
-            &s.rstd_ffn,
-            &p[b.norm_ffn_gamma..b.norm_ffn_gamma + d],
-            acc.params.as_mut().map(|params| {
-                let (head, tail) = params.split_at_mut(b.norm_ffn_beta);
-                (
-                    &mut head[b.norm_ffn_gamma..b.norm_ffn_gamma + d],
-                    &mut tail[..d],
-                )
-            }),
+            saved,
+            p,
+            (b.norm_ffn_gamma, b.norm_ffn_beta),
+            &mut acc.params,
             &mut dx,
         );
 
@@ -857,60 +1072,27 @@ fn backward_chunk_portable(
         }
         let base = (task.shape * layout.layers + l) * 2 * d * hm;
         let (da, dc) = acc.folded[base..base + 2 * d * hm].split_at_mut(d * hm);
-        gemm(
-            MatMut::new(dc, hm, d),
-            MatRef::new(&s.attention, n, hm).t(),
-            MatRef::new(&dx, n, d),
-            true,
-            1.0,
-        );
-        gemm(
-            MatMut::new(&mut dp, n, hm),
-            MatRef::new(&dx, n, d),
-            MatRef::new(&fold.mix[l], hm, d).t(),
-            false,
-            1.0,
-        );
+        add_transposed_product(dc, &s.attention, &dx, n, hm, d);
+        product_transposed(&mut dp, &dx, &fold.mix[l], n, hm, d);
         for (g, pr) in dp.chunks_exact_mut(m).zip(s.attention.chunks_exact(m)) {
             let dot = g.iter().zip(pr).fold(0.0f32, |acc, (a, b)| acc + a * b);
             for (g, &pv) in g.iter_mut().zip(pr) {
                 *g = pv * (*g - dot);
             }
         }
-        affine(
-            &s.norm_attn,
-            &p[b.norm_attn_gamma..b.norm_attn_gamma + d],
-            &p[b.norm_attn_beta..b.norm_attn_beta + d],
-            &mut u,
-        );
-        gemm(
+        let norm = (s.norm_attn.as_slice(), b.norm_attn_gamma, b.norm_attn_beta);
+        add_norm_product(
             MatMut::new(da, d, hm),
-            MatRef::new(&u, n, d).t(),
+            p,
+            norm,
+            d,
+            &mut u,
             MatRef::new(&dp, n, hm),
-            true,
-            1.0,
         );
-        gemm(
-            MatMut::new(&mut du, n, d),
-            MatRef::new(&dp, n, hm),
-            MatRef::new(&fold.scores[l], d, hm).t(),
-            false,
-            1.0,
-        );
-        layer_norm_backward(
-            &du,
-            &s.norm_attn,
-            &s.rstd_attn,
-            &p[b.norm_attn_gamma..b.norm_attn_gamma + d],
-            acc.params.as_mut().map(|params| {
-                let (head, tail) = params.split_at_mut(b.norm_attn_beta);
-                (
-                    &mut head[b.norm_attn_gamma..b.norm_attn_gamma + d],
-                    &mut tail[..d],
-                )
-            }),
-            &mut dx,
-        );
+        product_transposed(&mut du, &dp, &fold.scores[l], n, d, hm);
+        let saved = (s.norm_attn.as_slice(), s.rstd_attn.as_slice());
+        let at = (b.norm_attn_gamma, b.norm_attn_beta);
+        norm_backward(&du, saved, p, at, &mut acc.params, &mut dx);
     }
 
     // Encoding: pe = [p, sin(f z)], z = p W_e + b_e; only its weights need this.
@@ -929,13 +1111,7 @@ fn backward_chunk_portable(
             *dz = g * freq * fast_sin(freq * *dz + std::f32::consts::FRAC_PI_2);
         }
     }
-    gemm(
-        MatMut::new(&mut params[off.encoding..], 3, w),
-        MatRef::new(pts, n, 3).t(),
-        MatRef::new(&dz, n, w),
-        true,
-        1.0,
-    );
+    add_transposed_product(&mut params[off.encoding..], pts, &dz, n, 3, w);
     add_column_sums(
         &mut params[off.encoding_bias..off.encoding_bias + w],
         &dz,
@@ -1089,11 +1265,37 @@ mod tests {
         #[cfg(not(target_arch = "x86_64"))]
         let avx2 = false;
         let (mut dispatched, mut portable, mut avx2_built) = (zero(), zero(), zero());
+        let passes = [
+            // Training's and inversion's.
+            Pass {
+                exponential: Exponential::Exact,
+                output: Output::Logit,
+                save: false,
+            },
+            // Inference's.
+            Pass {
+                exponential: Exponential::Fast,
+                output: Output::LogitAndAttention,
+                save: false,
+            },
+        ];
         for (task, chunk) in saved.tasks.iter().zip(&saved.chunks) {
             let fold = &saved.folds[task.shape];
-            let (a, _) = forward_chunk(&layout, &off, &inputs, fold, *task, false);
-            let (b, _) = forward_chunk_portable(&layout, &off, &inputs, fold, *task, false);
-            assert_eq!(a, b);
+            let first = task.shape * points + task.start;
+            let rows = &inputs.points[3 * first..3 * (first + task.rows)];
+            let bias = Some(&inputs.bias[task.shape * parts..(task.shape + 1) * parts]);
+            let p = &inputs.params;
+            for pass in passes {
+                let a = forward_rows(&layout, &off, p, fold, rows, bias, pass);
+                let b = forward_rows_portable(&layout, &off, p, fold, rows, bias, pass);
+                assert_eq!((&a.logits, &a.attention), (&b.logits, &b.attention));
+                #[cfg(target_arch = "x86_64")]
+                if avx2 {
+                    // SAFETY: the CPU runs AVX2, checked where `avx2` is set.
+                    let c = unsafe { forward_rows_avx2(&layout, &off, p, fold, rows, bias, pass) };
+                    assert_eq!((&a.logits, &a.attention), (&c.logits, &c.attention));
+                }
+            }
             for (build, acc) in [
                 (backward_chunk as BackwardChunk, &mut dispatched),
                 (backward_chunk_portable, &mut portable),
@@ -1102,12 +1304,8 @@ mod tests {
             }
             #[cfg(target_arch = "x86_64")]
             if avx2 {
-                // SAFETY: the CPU runs AVX2, checked where `avx2` is set.
-                let (c, _) =
-                    unsafe { forward_chunk_avx2(&layout, &off, &inputs, fold, *task, false) };
-                assert_eq!(a, c);
                 let acc = &mut avx2_built;
-                // SAFETY: as above.
+                // SAFETY: the CPU runs AVX2, checked where `avx2` is set.
                 unsafe {
                     backward_chunk_avx2(&layout, &off, &inputs, &saved, *task, chunk, &dlogits, acc)
                 };
@@ -1128,12 +1326,12 @@ mod tests {
         let workers = rayon::current_num_threads().max(1);
         // Training's sizes: 1000 and 500 rows per shape in batches of 16.
         for n in [1000, 500, 300] {
-            assert_eq!(chunk_rows(Chunking::Fixed, n, 16), CHUNK);
+            assert_eq!(chunk_rows(Chunking::Fixed, n, 16), BLOCK_ROWS);
         }
         for (n, shapes) in [(300, 1), (300, 3), (1000, 16), (40, 1), (5000, 2)] {
             let rows = chunk_rows(Chunking::Balanced, n, shapes);
             let chunks = n.div_ceil(rows);
-            assert!(rows <= CHUNK, "{n} x {shapes}: {rows} rows");
+            assert!(rows <= BLOCK_ROWS, "{n} x {shapes}: {rows} rows");
             // Equal up to rounding: the last chunk is short by less than one row per chunk.
             assert!(
                 chunks * rows - n < chunks,
