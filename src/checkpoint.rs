@@ -159,6 +159,8 @@ pub struct CheckpointManifest {
 
 /// A model loaded from a checkpoint folder.
 pub struct Checkpoint {
+    /// The model's identifier ([`ModelSource::id`]), from the weights as read.
+    pub id: String,
     /// The resolved training config.
     pub config: TrainConfig,
     /// The network.
@@ -333,8 +335,13 @@ impl ModelSource {
 
     /// The model's identifier without loading it: the SHA-256 of its weights, hex.
     pub fn id(&self) -> Result<String, CheckpointError> {
-        Ok(hex::encode(Sha256::digest(self.read("model.bpk")?)))
+        Ok(weights_id(&self.read("model.bpk")?))
     }
+}
+
+/// A model's identifier: the SHA-256 of its `model.bpk` bytes, hex.
+fn weights_id(weights: &[u8]) -> String {
+    hex::encode(Sha256::digest(weights))
 }
 
 /// Loads a checkpoint folder onto `device`, checking that the weights match the config.
@@ -366,12 +373,14 @@ pub fn load_model(source: &ModelSource, device: &Device) -> Result<Checkpoint, C
     let distribution: LatentDistribution =
         serde_json::from_slice(&read("latent_distribution.json")?)
             .map_err(|e| fail(&at("latent_distribution.json"), e))?;
-    let record = |file: &str| {
-        ModuleRecord::from_bytes(Bytes::from_bytes_vec(read(file)?))
+    let record = |file: &str, bytes: Vec<u8>| {
+        ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes))
             .map_err(|e| fail(&at(file), format!("{e:?}")))
     };
+    let weights = read("model.bpk")?;
+    let id = weights_id(&weights);
     let model = Spaghetti::new(&config.model, device)
-        .try_load_record(record("model.bpk")?)
+        .try_load_record(record("model.bpk", weights)?)
         .map_err(|e| {
             fail(
                 &at("model.bpk"),
@@ -379,7 +388,7 @@ pub fn load_model(source: &ModelSource, device: &Device) -> Result<Checkpoint, C
             )
         })?;
     let latents = LatentTable::new(shapes.len(), config.model.dim_z, device)
-        .try_load_record(record("latents.bpk")?)
+        .try_load_record(record("latents.bpk", read("latents.bpk")?)?)
         .map_err(|e| {
             fail(
                 &at("latents.bpk"),
@@ -391,6 +400,7 @@ pub fn load_model(source: &ModelSource, device: &Device) -> Result<Checkpoint, C
         ModelSource::Bundled(_) => None,
     };
     Ok(Checkpoint {
+        id,
         config,
         model,
         latents,

@@ -29,7 +29,6 @@ impl ShapeModel {
     pub fn load(source: &ModelSource) -> Result<Self, CheckpointError> {
         let device = Device::flex();
         let ckpt = load_model(source, &device)?;
-        let id = source.id()?;
         let latents = ckpt
             .latents
             .codes
@@ -38,7 +37,7 @@ impl ShapeModel {
             .try_into_vec::<f32>()
             .expect("f32 latent table");
         Ok(Self {
-            id,
+            id: ckpt.id,
             source: source.clone(),
             config: ckpt.config,
             decoder: ckpt.model.decoder().compile(),
