@@ -31,6 +31,8 @@ macro_rules! embed {
 pub struct BundledModel {
     /// The name `--model` takes, e.g. `chairs-small`.
     pub name: &'static str,
+    /// The category it models, which `--model` also takes (`chair`).
+    pub category: &'static str,
     /// The checkpoint's files (no training state: a bundled model is for use, not for resuming).
     pub files: &'static [BundledFile],
 }
@@ -51,6 +53,7 @@ pub const DEFAULT_MODEL: &str = "chairs-small";
 /// The models embedded in the binary.
 pub static MODELS: &[BundledModel] = &[BundledModel {
     name: "chairs-small",
+    category: "chair",
     files: embed!(
         "models/chairs-small/checkpoint.json",
         "models/chairs-small/config.json",
@@ -66,9 +69,12 @@ pub fn default_model() -> &'static BundledModel {
     model(DEFAULT_MODEL).expect("DEFAULT_MODEL names a bundled model")
 }
 
-/// The bundled model called `name`.
+/// The bundled model called `name`, or the one for the category `name` (`chair`).
 pub fn model(name: &str) -> Option<&'static BundledModel> {
-    MODELS.iter().find(|m| m.name == name)
+    MODELS
+        .iter()
+        .find(|m| m.name == name)
+        .or_else(|| MODELS.iter().find(|m| m.category == name))
 }
 
 /// The training presets (`configs/*.yaml`), which `--config` may name without the folder.
@@ -187,6 +193,12 @@ mod tests {
             }
         }
         assert!(preset("small").is_some() && preset("tiny.yaml").is_some());
+        // A model is found by its name and by its category's.
+        for m in MODELS {
+            assert_eq!(model(m.name).unwrap().name, m.name);
+            assert_eq!(model(m.category).unwrap().category, m.category);
+        }
+        assert_eq!(model("chair").unwrap().name, DEFAULT_MODEL);
         assert!(script("demo.rhai").unwrap().contains("invert_all"));
     }
 

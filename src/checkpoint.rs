@@ -282,7 +282,7 @@ impl Default for ModelSource {
 impl std::str::FromStr for ModelSource {
     type Err = String;
 
-    /// A folder that exists, else the name of a bundled model.
+    /// A folder that exists, else the name or the category of a bundled model.
     fn from_str(s: &str) -> Result<Self, String> {
         if Path::new(s).is_dir() {
             return Ok(Self::Folder(PathBuf::from(s)));
@@ -290,7 +290,10 @@ impl std::str::FromStr for ModelSource {
         if let Some(m) = bundled::model(s) {
             return Ok(Self::Bundled(m));
         }
-        let names: Vec<&str> = bundled::MODELS.iter().map(|m| m.name).collect();
+        let names: Vec<String> = bundled::MODELS
+            .iter()
+            .map(|m| format!("{} or {}", m.name, m.category))
+            .collect();
         Err(format!(
             "'{s}' is neither a checkpoint folder nor a bundled model (bundled: {})",
             names.join(", ")

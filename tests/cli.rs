@@ -259,6 +259,65 @@ fn a_closed_stdout_is_not_a_panic() {
 }
 
 #[test]
+fn styles_can_be_chosen_and_left_out_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let listing = ok(&["data", "styles"]);
+    for style in ["classic", "office", "shell", "desk", "arc", "glider"] {
+        assert!(listing.contains(style), "{listing}");
+    }
+    let out = dir.path().join("no-shells");
+    ok(&[
+        "data",
+        "synth",
+        "--category",
+        "chair",
+        "--count",
+        "40",
+        "--exclude-styles",
+        "shell,office",
+        "--sheet",
+        "0",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("manifest.json")).unwrap()).unwrap();
+    let styles: Vec<&str> = manifest["styles"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_str().unwrap().split(':').next().unwrap())
+        .collect();
+    assert_eq!(styles.len(), 40);
+    assert!(
+        styles.iter().all(|s| *s != "shell" && *s != "office"),
+        "{styles:?}"
+    );
+    assert!(styles.iter().any(|s| *s != "classic"), "{styles:?}");
+    assert_eq!(
+        manifest["filter"]["exclude"],
+        serde_json::json!(["shell", "office"])
+    );
+    let record: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("chair_00000.parts.json")).unwrap())
+            .unwrap();
+    assert_eq!(record["style_name"], styles[0]);
+    fails(
+        &[
+            "data",
+            "synth",
+            "--category",
+            "lamp",
+            "--styles",
+            "shell",
+            "--out",
+            dir.path().join("x").to_str().unwrap(),
+        ],
+        "lamp has no style 'shell'",
+    );
+}
+
+#[test]
 fn every_category_synthesises_with_a_contact_sheet() {
     let dir = tempfile::tempdir().unwrap();
     for category in ["chair", "table", "airplane", "lamp"] {
@@ -818,11 +877,13 @@ fn nested_catalogs_give_one_named_shape_per_folder() {
     let d = |s: &str| dir.path().join(s);
     // A ShapeNet-style layout: CATEGORY/ID/models/model_normalized.obj. The second model is a
     // scene of two loose objects (a chair and a separate cushion): one shape.
-    let chair = spaghetti::data::synth::ProceduralShape::generate(
+    let chair = spaghetti::data::synth::ProceduralShape::regenerate(
         spaghetti::data::synth::Category::Chair,
         7,
         1,
+        "classic",
     )
+    .unwrap()
     .mesh();
     let mut with_cushion = chair.clone();
     let mut cushion = chair.clone();

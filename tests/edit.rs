@@ -166,11 +166,18 @@ fn coarse_to_fine_meshes_equal_dense_marching_cubes() {
     let options = RefineOptions {
         resolution: 128,
         vertex_steps: 0,
+        min_piece: 0.0,
         ..RefineOptions::default()
     };
     let (mesh, stats) = model().mesh(&shape, &options, Coloring::None).unwrap();
+    // A training shape's parts come in mirror pairs, so the half x <= 0 is extracted and
+    // mirrored: the reference is the same function made symmetric, x -> -|x|.
+    assert!(stats.mirrored, "{stats:?}");
+    let symmetric = |points: &[[f32; 3]]| -> Vec<[f32; 3]> {
+        points.iter().map(|p| [-p[0].abs(), p[1], p[2]]).collect()
+    };
     let grid = options.grid();
-    let dense_points: Vec<[f32; 3]> = grid_points(grid.dims[0]);
+    let dense_points = symmetric(&grid_points(grid.dims[0]));
     let dense = marching_cubes(&model().occupancy(&shape, &dense_points), &grid, 0.0);
     // Every vertex the refinement produced lies on the dense mesh (the same cells; values can
     // differ in the last bits between batch sizes); what it can miss are small pieces of
@@ -206,7 +213,7 @@ fn coarse_to_fine_meshes_equal_dense_marching_cubes() {
     );
     assert!(covered > 0.98, "{covered:.4} of the dense area");
     assert!(mesh.is_watertight());
-    assert!(stats.queries * 5 < stats.dense_queries, "{stats:?}");
+    assert!(stats.queries * 10 < stats.dense_queries, "{stats:?}");
     assert!(mesh.face_parts.is_some() && mesh.colors.is_none());
 
     // The default vertex step keeps the faces and every vertex within a cell of the dense
@@ -225,7 +232,7 @@ fn coarse_to_fine_meshes_equal_dense_marching_cubes() {
         "a settled vertex {worst} away from the dense mesh"
     );
     let off_surface = |m: &TriMesh| {
-        let logits = model().occupancy(&shape, &m.positions);
+        let logits = model().occupancy(&shape, &symmetric(&m.positions));
         logits.iter().map(|l| l.abs()).sum::<f32>() / logits.len() as f32
     };
     let (before, after) = (off_surface(&mesh), off_surface(&settled));

@@ -325,6 +325,20 @@ async fn lineage_follows_saved_shapes_back_to_input_files() {
     .await;
     assert_eq!(second.state, JobState::Succeeded, "{:?}", second.error);
 
+    // The export records how the mesh was extracted: an inverted shape keeps its parts in
+    // mirror pairs, and a translation of every leg keeps them, so it was mirrored.
+    let events = runner.store().events(second.id, 0).await.unwrap();
+    let export = events
+        .iter()
+        .find(|e| e.kind == "operation" && e.data["name"] == "export_mesh")
+        .unwrap();
+    let args = &export.data["args"];
+    assert_eq!(args["mirrored"], true, "{args}");
+    assert!(
+        (args["min_piece"].as_f64().unwrap() - 0.005).abs() < 1e-9,
+        "{args}"
+    );
+    assert!(args["dropped_pieces"].is_u64(), "{args}");
     let moved = runner.store().artifacts(second.id).await.unwrap();
     let glb = moved.iter().find(|a| a.name == "moved.glb").unwrap();
     let l = lineage::lineage_of(runner.store(), &glb.sha256)

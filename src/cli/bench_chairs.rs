@@ -16,7 +16,9 @@ pub fn prepared_chairs(
     std::fs::create_dir_all(&dir)?;
     let samples = (first..first + count as u64)
         .map(|i| {
-            let s = ProceduralShape::generate(Category::Chair, seed, i);
+            // The style the bundled chair model and the benchmark history use.
+            let s = ProceduralShape::regenerate(Category::Chair, seed, i, "classic")
+                .expect("chairs have the classic style");
             let path = dir.join(format!("chair_{i}.ply"));
             spaghetti::mesh_io::write_mesh(&path, &s.mesh())?;
             let record = spaghetti::data::dataset::record_path(&path);

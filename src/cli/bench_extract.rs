@@ -78,14 +78,15 @@ pub fn run(a: ExtractArgs) -> Result<()> {
     let mut queries: Vec<[f32; 3]> = Vec::new();
     let mut eval_s = 0.0;
     let mut batches = 0usize;
-    let (mesh, labels, stats) = extract_labelled_coarse_to_fine(&options, |p| {
-        queries.extend_from_slice(p);
-        batches += 1;
-        let t = Instant::now();
-        let answer = model.occupancy_and_parts(&shape, p);
-        eval_s += t.elapsed().as_secs_f64();
-        answer
-    })?;
+    let (mesh, labels, stats) =
+        extract_labelled_coarse_to_fine(&options, shape.mirror_twins(), |p| {
+            queries.extend_from_slice(p);
+            batches += 1;
+            let t = Instant::now();
+            let answer = model.occupancy_and_parts(&shape, p);
+            eval_s += t.elapsed().as_secs_f64();
+            answer
+        })?;
     let extract_s = t.elapsed().as_secs_f64();
     let faces = mesh.faces.len();
     let t = Instant::now();
@@ -145,6 +146,26 @@ pub fn run(a: ExtractArgs) -> Result<()> {
         "    dense {res}^3      {dense_s:.1} s estimated from the dense rate: coarse-to-fine is {:.1}x faster",
         dense_s / (prepare_s + full_s)
     );
+
+    if stats.mirrored {
+        let t = Instant::now();
+        let (whole, _, whole_stats) = extract_labelled_coarse_to_fine(&options, None, |p| {
+            model.occupancy_and_parts(&shape, p)
+        })?;
+        let whole_s = t.elapsed().as_secs_f64();
+        println!(
+            "    mirror pairs     half the grid extracted and mirrored: {} queries against {} for the whole grid ({:.2}), {extract_s:.2} s against {whole_s:.2} s ({:.2}x faster; {} faces against {})",
+            stats.queries + stats.vertex_queries,
+            whole_stats.queries + whole_stats.vertex_queries,
+            (stats.queries + stats.vertex_queries) as f64
+                / (whole_stats.queries + whole_stats.vertex_queries) as f64,
+            whole_s / extract_s,
+            faces,
+            whole.faces.len(),
+        );
+    } else {
+        println!("    mirror pairs     none (an edit broke them): the whole grid extracted");
+    }
 
     let paper = TrainConfig::read_preset(&a.paper)?;
     let big = ShapeModel::untrained(paper, 1);

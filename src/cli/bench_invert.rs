@@ -82,7 +82,9 @@ pub fn run(a: InvertArgs) -> Result<()> {
     let mut rng = SeededRng::new(11);
     let points = spaghetti::geometry::sampling::uniform_cube(a.iou_points, 1.0, &mut rng);
     let chairs: Vec<ProceduralShape> = (a.first..a.first + a.count as u64)
-        .map(|i| ProceduralShape::generate(Category::Chair, a.data_seed, i))
+        .map(|i| // The bundled model's style.
+            ProceduralShape::regenerate(Category::Chair, a.data_seed, i, "classic")
+                .expect("chairs have the classic style"))
         .collect();
     let mut scores = Vec::with_capacity(sets.len());
     for ((set, s), chair) in sets.iter().zip(&samples).zip(&chairs) {

@@ -9,7 +9,7 @@ use spaghetti::data::degrade::{Damage, write_degraded};
 use spaghetti::data::prepare::{
     Front, PrepareOptions, ShapeOutcome, UpAxis, find_meshes, prepare_all,
 };
-use spaghetti::data::synth::Category;
+use spaghetti::data::synth::{Category, StyleFilter};
 use spaghetti::geometry::SolidifyOptions;
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -30,6 +30,9 @@ pub struct OrientationArgs {
 pub enum DataCommand {
     /// Generate procedural part-labelled shapes (PLY + primitive records + contact sheet).
     Synth(SynthArgs),
+    /// List each category's named styles (what `data synth --styles` and
+    /// `--exclude-styles` take), with their share of a data set drawing from all of them.
+    Styles,
     /// Draw labelled training samples for every mesh in a folder.
     Prepare(PrepareArgs),
     /// Break procedural shapes the ways real files are broken (one folder per kind, each
@@ -74,6 +77,13 @@ pub struct SynthArgs {
     /// Shapes on the contact sheet (0: none).
     #[arg(long, default_value_t = 16)]
     sheet: usize,
+    /// Draw only from these styles (comma-separated; `spaghetti data styles` lists them).
+    #[arg(long, value_delimiter = ',')]
+    styles: Vec<String>,
+    /// Leave these styles out (comma-separated), e.g. to measure a model on kinds of shape it
+    /// has never seen.
+    #[arg(long, value_delimiter = ',')]
+    exclude_styles: Vec<String>,
 }
 
 #[derive(Args)]
@@ -119,6 +129,22 @@ pub struct PrepareArgs {
 pub fn run(command: DataCommand) -> Result<()> {
     match command {
         DataCommand::Synth(a) => synth(&a),
+        DataCommand::Styles => {
+            for category in Category::ALL {
+                let styles = category.styles();
+                let total: u32 = styles.iter().map(|s| s.weight).sum();
+                println!("{}:", category.name());
+                for s in styles {
+                    println!(
+                        "  {:<11} {:>3.0}%  {}",
+                        s.name,
+                        100.0 * f64::from(s.weight) / f64::from(total),
+                        s.about
+                    );
+                }
+            }
+            Ok(())
+        }
         DataCommand::Degrade(a) => {
             let kinds = if a.kinds.is_empty() {
                 Damage::ALL.to_vec()
@@ -159,7 +185,13 @@ pub fn run(command: DataCommand) -> Result<()> {
 }
 
 fn synth(a: &SynthArgs) -> Result<()> {
-    let manifest = write_dataset(a.category, a.first, a.count, a.seed, &a.out, a.sheet)?;
+    let filter = StyleFilter {
+        only: a.styles.clone(),
+        exclude: a.exclude_styles.clone(),
+    };
+    let manifest = write_dataset(
+        a.category, a.first, a.count, a.seed, &filter, &a.out, a.sheet,
+    )?;
     let distinct: std::collections::BTreeSet<&String> = manifest.styles.iter().collect();
     println!(
         "wrote {} {} shapes ({} distinct styles) to {}",

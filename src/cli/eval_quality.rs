@@ -102,6 +102,11 @@ pub struct EditsArgs {
     /// Seed of the generated shapes and the point draws.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Pieces enclosing less than this fraction of a mesh's volume are dropped (0 keeps every
+    /// piece, to see what the decoder itself leaves).
+    #[arg(long, default_value_t = EditEvalOptions::default().min_piece,
+          value_parser = crate::cli::limits::fraction_f32)]
+    min_piece: f32,
     /// Also write the report here as `edits.json`.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -116,6 +121,7 @@ pub fn edits(a: EditsArgs) -> Result<()> {
         shapes: a.shapes,
         resolution: a.resolution,
         seed: a.seed,
+        min_piece: a.min_piece,
         ..EditEvalOptions::default()
     };
     let report = evaluate_edits(&model, &a.data, &options, |stage| tracing::info!("{stage}"))?;
@@ -129,18 +135,20 @@ pub fn edits(a: EditsArgs) -> Result<()> {
         return Ok(());
     }
     println!(
-        "| edit | shapes | pieces | one piece % | closed % | symmetry x1e3 | Seg. x1e2 | area % |"
+        "| edit | shapes | pieces | one piece % | at most two % | closed % | mirrored % | symmetry x1e3 | Seg. x1e2 | area % |"
     );
-    println!("|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     let opt = |x: Option<f64>, digits: usize| x.map_or("-".into(), |x| format!("{x:.digits$}"));
     for s in &report.summary {
         println!(
-            "| {} | {} | {:.2} | {:.0} | {:.0} | {:.3} | {} | {} |",
+            "| {} | {} | {:.2} | {:.0} | {:.0} | {:.0} | {:.0} | {:.3} | {} | {} |",
             s.edit,
             s.count,
             s.pieces,
             100.0 * s.single_piece,
+            100.0 * s.at_most_two,
             100.0 * s.closed,
+            100.0 * s.mirrored,
             s.symmetry_x1e3,
             opt(s.seg_x1e2, 2),
             opt(s.area_error_percent, 1)

@@ -69,6 +69,16 @@ pub fn finite_non_negative_f32(s: &str) -> Result<f32, String> {
     }
 }
 
+/// A fraction in `[0, 1)` (clap value parser).
+pub fn fraction_f32(s: &str) -> Result<f32, String> {
+    let x = finite_f32(s)?;
+    if (0.0..1.0).contains(&x) {
+        Ok(x)
+    } else {
+        Err(format!("{s} must lie in [0, 1)"))
+    }
+}
+
 /// A preview size in `render::SIZES` (clap value parser).
 pub fn preview_size(s: &str) -> Result<u32, String> {
     let range = spaghetti::render::SIZES;

@@ -60,6 +60,11 @@ pub struct OutputArgs {
     #[arg(long, default_value_t = RefineOptions::default().vertex_steps,
           value_parser = clap::value_parser!(u32).range(0..=i64::from(MAX_VERTEX_STEPS)))]
     pub vertex_steps: u32,
+    /// Pieces enclosing less than this fraction of the shape's volume are dropped (0 keeps
+    /// every piece).
+    #[arg(long, default_value_t = RefineOptions::default().min_piece,
+          value_parser = crate::cli::limits::fraction_f32)]
+    pub min_piece: f32,
     /// Pixels of the PNG previews (16 to 4096).
     #[arg(long, default_value_t = 512, value_parser = preview_size)]
     pub preview: u32,
@@ -77,6 +82,7 @@ impl OutputArgs {
             resolution: self.resolution,
             band: self.band,
             vertex_steps: self.vertex_steps,
+            min_piece: self.min_piece,
             budget: self.budget.budget(),
             ..RefineOptions::default()
         }

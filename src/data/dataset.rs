@@ -1,7 +1,7 @@
 //! Writing a procedural data set to a folder: one binary PLY mesh (with face part labels) and
 //! one `*.parts.json` primitive record per shape, a `manifest.json`, and a contact sheet PNG.
 
-use super::synth::{Category, ProceduralShape};
+use super::synth::{Category, ProceduralShape, StyleFilter};
 use crate::mesh_io::{self, MeshIoError};
 use crate::render;
 use rayon::prelude::*;
@@ -22,6 +22,9 @@ pub enum DatasetError {
     /// A mesh could not be written.
     #[error(transparent)]
     Mesh(#[from] MeshIoError),
+    /// The style filter names a style the category does not have, or leaves none.
+    #[error("{0}")]
+    Styles(String),
 }
 
 /// What a synthesised folder holds (`manifest.json`).
@@ -42,6 +45,9 @@ pub struct Manifest {
     pub meshes: Vec<String>,
     /// Style summary per shape.
     pub styles: Vec<String>,
+    /// The styles drawn from (all when empty).
+    #[serde(default)]
+    pub filter: StyleFilter,
 }
 
 /// File stem of shape `index`.
@@ -54,16 +60,20 @@ pub fn record_path(mesh: &Path) -> PathBuf {
     mesh.with_extension("parts.json")
 }
 
-/// Generates shapes `first..first + count` of `category` with `seed` into `out` (created if
-/// missing), with a contact sheet of the first `sheet` of them. Returns the manifest.
+/// Generates shapes `first..first + count` of `category` with `seed`, in the styles `filter`
+/// lets through, into `out` (created if missing), with a contact sheet of the first `sheet` of
+/// them. Returns the manifest.
 pub fn write_dataset(
     category: Category,
     first: u64,
     count: u64,
     seed: u64,
+    filter: &StyleFilter,
     out: &Path,
     sheet: usize,
 ) -> Result<Manifest, DatasetError> {
+    let styles = filter.styles(category).map_err(DatasetError::Styles)?;
+    let generate = |index| ProceduralShape::generate_from(category, seed, index, &styles);
     let io = |path: &Path| {
         let path = path.to_path_buf();
         move |source| DatasetError::Io { path, source }
@@ -72,7 +82,7 @@ pub fn write_dataset(
     let shapes: Vec<(String, String)> = (first..first + count)
         .into_par_iter()
         .map(|index| {
-            let shape = ProceduralShape::generate(category, seed, index);
+            let shape = generate(index);
             let name = format!("{}.ply", shape_stem(category, index));
             let mesh_path = out.join(&name);
             mesh_io::write_mesh(&mesh_path, &shape.mesh())?;
@@ -94,6 +104,7 @@ pub fn write_dataset(
             .collect(),
         meshes: shapes.iter().map(|(n, _)| n.clone()).collect(),
         styles: shapes.into_iter().map(|(_, s)| s).collect(),
+        filter: filter.clone(),
     };
     let path = out.join("manifest.json");
     mesh_io::write_atomically(
@@ -103,7 +114,7 @@ pub fn write_dataset(
     .map_err(io(&path))?;
     if sheet > 0 && count > 0 {
         let meshes: Vec<_> = (first..first + count.min(sheet as u64))
-            .map(|i| ProceduralShape::generate(category, seed, i).mesh())
+            .map(|i| generate(i).mesh())
             .collect();
         let columns = (meshes.len() as f64).sqrt().ceil() as u32;
         let path = out.join("contact_sheet.png");

@@ -307,7 +307,15 @@ pub fn write_degraded(
             let bytes = std::fs::read(path).map_err(|e| fail(e.to_string()))?;
             let r: PrimitiveRecord =
                 serde_json::from_slice(&bytes).map_err(|e| fail(e.to_string()))?;
-            Ok(ProceduralShape::generate(r.category, r.seed, r.index))
+            ProceduralShape::regenerate(r.category, r.seed, r.index, &r.style_name).ok_or_else(
+                || {
+                    fail(format!(
+                        "{} has no style '{}'",
+                        r.category.name(),
+                        r.style_name
+                    ))
+                },
+            )
         })
         .collect::<Result<Vec<_>, DegradeError>>()?;
     for &kind in kinds {

@@ -23,12 +23,20 @@ pub struct PreparedShape {
     parts: usize,
     edited: Vec<bool>,
     names: Vec<String>,
+    mirror: Option<Vec<u16>>,
 }
 
 impl PreparedShape {
     /// Number of parts (labels are indices below this).
     pub fn parts(&self) -> usize {
         self.parts
+    }
+
+    /// Each part's mirror twin (in the first set, whose parts the labels name) when every
+    /// set decoded comes in mirror pairs ([`PartSet::mirror_twins`]): its meshes are
+    /// extracted from the half `x <= 0` and mirrored, exactly symmetric.
+    pub fn mirror_twins(&self) -> Option<&[u16]> {
+        self.mirror.as_deref()
     }
 }
 
@@ -78,6 +86,10 @@ impl ShapeModel {
             return Err(EditError::BlendMismatch(counts));
         }
         let first = sets.first().ok_or(EditError::Empty)?.0;
+        let mirror = first.mirror_twins().filter(|_| {
+            sets.iter()
+                .all(|(s, w)| *w == 0.0 || s.mirror_twins().is_some())
+        });
         let mut contextual = Vec::new();
         for &(set, weight) in sets {
             self.check(set)?;
@@ -118,6 +130,7 @@ impl ShapeModel {
                 .iter()
                 .map(|p| format!("{}#{}", p.origin.shape, p.origin.index))
                 .collect(),
+            mirror,
         })
     }
 
@@ -164,7 +177,7 @@ impl ShapeModel {
     /// Extracts the surface coarse-to-fine and colours it: every vertex takes the dominant
     /// part of the inside end of its grid edge (at most one final cell away; evaluated with
     /// the occupancy, so labelling costs no extra pass), faces the label most of their
-    /// vertices carry.
+    /// vertices carry. A shape in mirror pairs is extracted from one half and mirrored.
     pub fn mesh(
         &self,
         shape: &PreparedShape,
@@ -172,7 +185,9 @@ impl ShapeModel {
         coloring: Coloring,
     ) -> Result<(TriMesh, ExtractionStats), EditError> {
         let (mesh, labels, stats) =
-            extract_labelled_coarse_to_fine(options, |p| self.occupancy_and_parts(shape, p))?;
+            extract_labelled_coarse_to_fine(options, shape.mirror_twins(), |p| {
+                self.occupancy_and_parts(shape, p)
+            })?;
         Ok((shape.label_mesh(mesh, &labels, coloring), stats))
     }
 }

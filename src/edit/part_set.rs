@@ -11,6 +11,9 @@ use std::path::Path;
 
 const MAGIC: &[u8; 8] = b"SPGPART1";
 const MAX_HEADER: usize = 16 << 20;
+/// How far (in the unit frame, and relative to a covariance's largest entry) a mirrored
+/// Gaussian may lie from its twin: rounding of mirror-aware edits, not a moved part.
+const MIRROR_TOLERANCE: f32 = 1e-4;
 
 /// Where a part came from: a shape and the part's index in it.
 #[derive(Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -107,6 +110,34 @@ impl PartSet {
             .iter()
             .flat_map(|p| p.gaussian.to_canonical())
             .collect()
+    }
+
+    /// The mirror twin of every part under `x -> -x`, when the parts come in mirror pairs as a
+    /// symmetric model makes them (each part's Gaussian, mirrored, is another's, or its own
+    /// for a part on the plane): the shape may then be decoded as exactly symmetric. `None`
+    /// once an edit broke a pair.
+    pub fn mirror_twins(&self) -> Option<Vec<u16>> {
+        let close = |a: &Gaussian, b: &Gaussian| {
+            let (sa, sb) = (a.covariance(), b.covariance());
+            let scale = sa.iter().flatten().fold(0f32, |m, x| m.max(x.abs()));
+            (0..3).all(|i| (a.mu[i] - b.mu[i]).abs() <= MIRROR_TOLERANCE)
+                && (a.phi - b.phi).abs() <= MIRROR_TOLERANCE
+                && (0..9).all(|e| {
+                    (sa[e / 3][e % 3] - sb[e / 3][e % 3]).abs() <= MIRROR_TOLERANCE * scale
+                })
+        };
+        let mut twins = vec![u16::MAX; self.len()];
+        for (i, p) in self.parts.iter().enumerate() {
+            if twins[i] != u16::MAX {
+                continue;
+            }
+            let image = p.gaussian.mirrored_x();
+            let j = (i..self.len())
+                .find(|&j| twins[j] == u16::MAX && close(&image, &self.parts[j].gaussian))?;
+            twins[i] = j as u16;
+            twins[j] = i as u16;
+        }
+        Some(twins)
     }
 
     /// Marks every part as not edited.
@@ -265,6 +296,24 @@ mod tests {
             dim_h: 4,
             parts,
         }
+    }
+
+    #[test]
+    fn mirror_pairs_are_found_until_an_edit_breaks_one() {
+        let mut set = sample();
+        let images: Vec<Part> = set
+            .parts
+            .iter()
+            .map(|p| Part {
+                gaussian: p.gaussian.mirrored_x(),
+                ..p.clone()
+            })
+            .collect();
+        set.parts.extend(images);
+        assert_eq!(set.mirror_twins(), Some(vec![3, 4, 5, 0, 1, 2]));
+        set.parts[4].gaussian.mu[1] += 0.01;
+        assert_eq!(set.mirror_twins(), None);
+        assert_eq!(sample().mirror_twins(), None);
     }
 
     #[test]

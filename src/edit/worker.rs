@@ -195,14 +195,15 @@ impl ModelWorker {
     ) -> Result<(TriMesh, ExtractionStats), WorkerError> {
         // Once cancelled, every query reads "outside": no cell crosses the surface, so the
         // refinement ends at once and the result is discarded below.
-        let (mesh, labels, stats) = extract_labelled_coarse_to_fine(options, |p| {
-            if cancel.is_cancelled() {
-                (vec![-1.0; p.len()], vec![0; p.len()])
-            } else {
-                self.occupancy_and_parts(shape, p)
-            }
-        })
-        .map_err(EditError::from)?;
+        let (mesh, labels, stats) =
+            extract_labelled_coarse_to_fine(options, shape.mirror_twins(), |p| {
+                if cancel.is_cancelled() {
+                    (vec![-1.0; p.len()], vec![0; p.len()])
+                } else {
+                    self.occupancy_and_parts(shape, p)
+                }
+            })
+            .map_err(EditError::from)?;
         if cancel.is_cancelled() {
             return Err(WorkerError::Cancelled);
         }

@@ -12,7 +12,8 @@ use crate::edit::{
     Affine, Coloring, PartSet, PreparedShape, ShapeModel, interpolation_target, replace,
     select_labelled, transform,
 };
-use crate::geometry::{OrientedPoints, RefineOptions, SeededRng, TriMesh, chamfer};
+use crate::geometry::closest::TriangleTree;
+use crate::geometry::{OrientedPoints, RefineOptions, SeededRng, TriMesh};
 use glam::Vec3;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -33,6 +34,9 @@ pub struct EditEvalOptions {
     pub back_shift: f32,
     /// Seed of the generated shapes and the point draws.
     pub seed: u64,
+    /// Pieces under this fraction of the volume are dropped from the meshes
+    /// ([`RefineOptions::min_piece`]).
+    pub min_piece: f32,
 }
 
 impl Default for EditEvalOptions {
@@ -44,6 +48,7 @@ impl Default for EditEvalOptions {
             stretch: 1.3,
             back_shift: 0.1,
             seed: 0,
+            min_piece: RefineOptions::default().min_piece,
         }
     }
 }
@@ -57,6 +62,8 @@ pub struct EditedShape {
     pub inputs: Vec<String>,
     /// Connected pieces of the mesh.
     pub pieces: usize,
+    /// Whether it was decoded from half the grid and mirrored.
+    pub mirrored: bool,
     /// Whether the mesh is closed.
     pub closed: bool,
     /// Chamfer distance x 1e3 between the mesh and its mirror image under `x -> -x`.
@@ -78,6 +85,10 @@ pub struct EditSummary {
     pub pieces: f64,
     /// Share in one piece.
     pub single_piece: f64,
+    /// Share in at most two pieces.
+    pub at_most_two: f64,
+    /// Share decoded from half the grid and mirrored (the parts still in mirror pairs).
+    pub mirrored: f64,
     /// Share closed.
     pub closed: f64,
     /// Mean mirror-symmetry error x 1e3.
@@ -158,14 +169,20 @@ fn mixing_measures(
     )
 }
 
-/// Chamfer distance x 1e3 between a mesh and its mirror image under `x -> -x`.
+/// How far a mesh is from mirror-symmetric under `x -> -x`, on the Chamfer scale (x 1e3): the
+/// mean squared distance from the mirror images of `points` surface samples to the surface
+/// itself (two-sided by symmetry: the mirrored surface has the same samples mirrored). 0 up to
+/// rounding for a mesh that is its own mirror image, without the sampling floor a Chamfer
+/// distance between two point sets has.
 pub fn mirror_error(mesh: &TriMesh, points: usize, seed: u64) -> f64 {
     let drawn = OrientedPoints::sample(mesh, points, &mut SeededRng::new(seed)).points;
     if drawn.is_empty() {
         return f64::NAN;
     }
+    let tree = TriangleTree::new((0..mesh.faces.len()).map(|f| mesh.triangle(f)).collect());
     let mirrored: Vec<[f32; 3]> = drawn.iter().map(|p| [-p[0], p[1], p[2]]).collect();
-    1e3 * chamfer(&drawn, &mirrored)
+    let distances = tree.distances(&mirrored);
+    1e3 * distances.iter().map(|&d| f64::from(d).powi(2)).sum::<f64>() / distances.len() as f64
 }
 
 /// The part consistency of `sets` (labelled): per index, the share of sets where it carries
@@ -212,6 +229,7 @@ pub fn evaluate_edits(
     }
     let refine = RefineOptions {
         resolution: options.resolution,
+        min_piece: options.min_piece,
         ..RefineOptions::default()
     };
     refine.check().map_err(crate::edit::EditError::from)?;
@@ -225,24 +243,27 @@ pub fn evaluate_edits(
         set.assign_labels(&samples);
         sets.push(set);
     }
-    let decode = |shape: &PreparedShape| -> Result<TriMesh, EvalError> {
-        Ok(model.mesh(shape, &refine, Coloring::None)?.0)
+    let decode = |shape: &PreparedShape| -> Result<(TriMesh, bool), EvalError> {
+        let (mesh, stats) = model.mesh(shape, &refine, Coloring::None)?;
+        Ok((mesh, stats.mirrored))
     };
-    let measure = |edit: &str, inputs: Vec<String>, mesh: &TriMesh| EditedShape {
-        edit: edit.to_string(),
-        inputs,
-        pieces: mesh.component_count(),
-        closed: mesh.is_watertight(),
-        symmetry_x1e3: mirror_error(mesh, options.symmetry_points, options.seed),
-        seg_x1e2: None,
-        area_error_percent: None,
-    };
+    let measure =
+        |edit: &str, inputs: Vec<String>, (mesh, mirrored): &(TriMesh, bool)| EditedShape {
+            edit: edit.to_string(),
+            inputs,
+            pieces: mesh.component_count(),
+            mirrored: *mirrored,
+            closed: mesh.is_watertight(),
+            symmetry_x1e3: mirror_error(mesh, options.symmetry_points, options.seed),
+            seg_x1e2: None,
+            area_error_percent: None,
+        };
     let name = |s: &PartSet| s.parts[0].origin.shape.clone();
     let mut shapes = Vec::new();
     let originals: Vec<TriMesh> = sets
         .iter()
-        .map(|s| decode(&model.prepare(s)?))
-        .collect::<Result<_, _>>()?;
+        .map(|s| Ok(decode(&model.prepare(s)?)?.0))
+        .collect::<Result<_, EvalError>>()?;
     progress("swaps");
     for pair in (0..count - 1).step_by(2) {
         for (a, b) in [(pair, pair + 1), (pair + 1, pair)] {
@@ -264,7 +285,7 @@ pub fn evaluate_edits(
             if let Some(legs) = donor_areas.get(&Some("legs".to_string())) {
                 expected.insert(Some("legs".to_string()), *legs);
             }
-            let (seg, area) = mixing_measures(&area_by_label(&mesh, &mixed), &expected);
+            let (seg, area) = mixing_measures(&area_by_label(&mesh.0, &mixed), &expected);
             shapes.push(EditedShape {
                 seg_x1e2: Some(seg),
                 area_error_percent: Some(area),
@@ -345,6 +366,8 @@ fn summarise(edit: &str, shapes: &[EditedShape]) -> EditSummary {
         count: of.len(),
         pieces: mean(&|s| s.pieces as f64),
         single_piece: mean(&|s| f64::from(u8::from(s.pieces == 1))),
+        at_most_two: mean(&|s| f64::from(u8::from(s.pieces <= 2))),
+        mirrored: mean(&|s| f64::from(u8::from(s.mirrored))),
         closed: mean(&|s| f64::from(u8::from(s.closed))),
         symmetry_x1e3: mean(&|s| s.symmetry_x1e3),
         seg_x1e2: optional(&|s| s.seg_x1e2),
@@ -425,7 +448,7 @@ mod tests {
         };
         let centred = mirror_error(&square(-0.5), 4000, 1);
         let shifted = mirror_error(&square(0.0), 4000, 1);
-        assert!(centred < 1.0, "{centred}");
+        assert!(centred < 1e-9, "{centred}");
         assert!(shifted > 100.0, "{shifted} against {centred}");
     }
 }

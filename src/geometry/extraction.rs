@@ -46,6 +46,9 @@ pub struct RefineOptions {
     /// and the surface shows terraces one or two cells apart. 0: interpolation alone, the
     /// mesh of dense marching cubes.
     pub vertex_steps: u32,
+    /// Pieces of the mesh enclosing less than this fraction of its volume are dropped (the
+    /// slivers a decoder leaves beside thin parts); 0 keeps every piece.
+    pub min_piece: f32,
     /// The grid's limits: its resolution, and its memory at worst (every brick allocated),
     /// checked before anything is allocated.
     pub budget: Budget,
@@ -57,7 +60,8 @@ impl Default for RefineOptions {
     /// secant step per vertex.
     /// From 16^3 the bundled model's training shapes give the same meshes, but an inverted
     /// chair whose parts are all thinner than the 16^3 spacing, with steep logits, was missed
-    /// whole (no sample inside, none within the band).
+    /// whole (no sample inside, none within the band). Pieces under 0.5% of the volume are
+    /// dropped.
     fn default() -> Self {
         Self {
             coarse: 32,
@@ -67,6 +71,7 @@ impl Default for RefineOptions {
             margin: 0,
             band: 2.0,
             vertex_steps: 1,
+            min_piece: 0.005,
             budget: Budget::default(),
         }
     }
@@ -87,6 +92,10 @@ pub struct ExtractionStats {
     pub dense_queries: usize,
     /// Crossing cells at the final resolution.
     pub surface_cells: usize,
+    /// Whether the half `x <= 0` was extracted and mirrored.
+    pub mirrored: bool,
+    /// Pieces dropped as smaller than [`RefineOptions::min_piece`].
+    pub dropped_pieces: usize,
 }
 
 /// Why options cannot be used.
@@ -101,7 +110,9 @@ pub enum RefineOptionsError {
         resolution: u32,
     },
     /// A number that must be finite (and the box size positive) is not.
-    #[error("{0} must be a finite number (the box size above 0, the band at least 0)")]
+    #[error(
+        "{0} must be a finite number (the box size above 0, the band at least 0, the smallest piece a fraction in [0, 1))"
+    )]
     NotFinite(&'static str),
     /// The grid is over its budget.
     #[error(transparent)]
@@ -149,6 +160,11 @@ impl RefineOptions {
             ("half", self.half, self.half > 0.0),
             ("level", self.level, true),
             ("band", self.band, self.band >= 0.0),
+            (
+                "min_piece",
+                self.min_piece,
+                (0.0..1.0).contains(&self.min_piece),
+            ),
         ] {
             if !value.is_finite() || !ok {
                 return Err(RefineOptionsError::NotFinite(name));
@@ -195,11 +211,14 @@ struct SampleStore {
     labelled: bool,
     /// One bit per value: evaluated (or queued for evaluation).
     known: Vec<u64>,
+    /// For a mirror-symmetric function, the sample index of the plane `x = 0`: a sample
+    /// beyond it is stored as (and read from) its mirror image.
+    plane: Option<u32>,
 }
 
 impl SampleStore {
     /// An empty store for `side` samples per axis, with a label per value when `labelled`.
-    fn new(side: u32, labelled: bool) -> Self {
+    fn new(side: u32, labelled: bool, plane: Option<u32>) -> Self {
         let bricks = side.div_ceil(BRICK);
         Self {
             bricks,
@@ -208,10 +227,20 @@ impl SampleStore {
             labels: Vec::new(),
             labelled,
             known: Vec::new(),
+            plane,
         }
     }
 
-    fn slot_of(&self, [i, j, k]: [u32; 3]) -> (usize, usize) {
+    /// The sample whose value `p` has: `p` itself, or its mirror image across the plane.
+    fn canonical(&self, [i, j, k]: [u32; 3]) -> [u32; 3] {
+        match self.plane {
+            Some(plane) if i > plane => [2 * plane - i, j, k],
+            _ => [i, j, k],
+        }
+    }
+
+    fn slot_of(&self, p: [u32; 3]) -> (usize, usize) {
+        let [i, j, k] = self.canonical(p);
         let b = BRICK;
         let brick = (i / b) + self.bricks * ((j / b) + self.bricks * (k / b));
         let within = (i % b) + b * ((j % b) + b * (k % b));
@@ -314,6 +343,7 @@ impl<F: FnMut(&[[f32; 3]]) -> (Vec<f32>, Vec<u16>)> Samples<F> {
         let mut missing: Vec<[u32; 3]> = Vec::new();
         for &cell in cells {
             for p in corners(cell, step) {
+                let p = self.store.canonical(p);
                 if self.store.claim(p) {
                     missing.push(p);
                 }
@@ -429,7 +459,7 @@ pub fn extract_coarse_to_fine(
     mut eval: impl FnMut(&[[f32; 3]]) -> Vec<f32>,
 ) -> Result<(TriMesh, ExtractionStats), RefineOptionsError> {
     let mut eval = |p: &[[f32; 3]]| (eval(p), Vec::new());
-    let (mesh, _, stats) = extract(options, false, &mut eval)?;
+    let (mesh, _, stats) = extract(options, false, None, &mut eval)?;
     Ok((mesh, stats))
 }
 
@@ -437,29 +467,49 @@ pub fn extract_coarse_to_fine(
 /// one value and one label per point); each vertex takes the label of the inside end of the
 /// grid edge it lies on, at most one final cell away. Returns the mesh, a label per vertex and
 /// the statistics.
+///
+/// With `mirror` (the mirror image of each label under `x -> -x`; the resolution even), the
+/// function is taken to be mirror-symmetric: only samples with `x <= 0` are evaluated, the
+/// surface of that half is extracted and mirrored onto the other (its vertices on the plane
+/// `x = 0` shared, its labels mapped through `mirror`), so the mesh is exactly symmetric and
+/// costs about half the queries. An odd resolution extracts the whole grid.
 pub fn extract_labelled_coarse_to_fine(
     options: &RefineOptions,
+    mirror: Option<&[u16]>,
     mut eval: impl FnMut(&[[f32; 3]]) -> (Vec<f32>, Vec<u16>),
 ) -> Result<(TriMesh, Vec<u16>, ExtractionStats), RefineOptionsError> {
-    extract(options, true, &mut eval)
+    extract(options, true, mirror, &mut eval)
 }
 
-/// Refinement, marching cubes over the final crossing cells, then the vertex steps.
+/// Refinement, marching cubes over the final crossing cells, the vertex steps, the mirror
+/// image, then the small pieces dropped.
 fn extract(
     options: &RefineOptions,
     labelled: bool,
+    mirror: Option<&[u16]>,
     eval: &mut impl FnMut(&[[f32; 3]]) -> (Vec<f32>, Vec<u16>),
 ) -> Result<(TriMesh, Vec<u16>, ExtractionStats), RefineOptionsError> {
-    let refined = refine(options, labelled, &mut *eval)?;
-    let (mut mesh, sources) = extract_anchored_cells(
-        &refined.grid,
-        refined.surface.iter().copied(),
-        |i, j, k| refined.store.value([i, j, k]),
-        options.level,
-    );
+    let n = options.resolution;
+    let plane = mirror.filter(|_| n.is_multiple_of(2)).map(|_| n / 2);
+    let refined = refine(options, labelled, plane, &mut *eval)?;
+    let cells = refined.surface.iter().copied();
+    let (mut mesh, sources) = match plane {
+        Some(plane) => extract_anchored_cells(
+            &refined.grid,
+            cells.filter(|c| c[0] < plane),
+            |i, j, k| refined.store.value([i, j, k]),
+            options.level,
+        ),
+        None => extract_anchored_cells(
+            &refined.grid,
+            cells,
+            |i, j, k| refined.store.value([i, j, k]),
+            options.level,
+        ),
+    };
     let mut stats = refined.stats;
     stats.vertex_queries = settle_vertices(&mut mesh, &sources, &refined, options, |p| eval(p).0);
-    let labels = if labelled {
+    let mut labels = if labelled {
         sources
             .edges
             .iter()
@@ -468,7 +518,52 @@ fn extract(
     } else {
         Vec::new()
     };
+    if let (Some(plane), Some(twins)) = (plane, mirror) {
+        mirror_half(&mut mesh, &mut labels, &sources, plane, twins);
+        stats.mirrored = true;
+    }
+    stats.dropped_pieces = mesh.drop_small_pieces(f64::from(options.min_piece), &mut labels);
     Ok((mesh, labels, stats))
+}
+
+/// Completes the surface of the half `x <= 0` with its mirror image: vertices on the plane
+/// (both ends of their grid edge there) are put exactly at `x = 0` and shared, every other
+/// vertex gets a mirrored copy with its label's twin, and every face a mirrored copy with its
+/// winding reversed, so the result is closed where the half's boundary lies on the plane.
+fn mirror_half(
+    mesh: &mut TriMesh,
+    labels: &mut Vec<u16>,
+    sources: &VertexSources,
+    plane: u32,
+    twins: &[u16],
+) {
+    let count = mesh.positions.len();
+    let mut is_centre = vec![false; count];
+    for (c, _) in &sources.centres {
+        is_centre[*c as usize] = true;
+    }
+    let mut image = vec![0u32; count];
+    for v in 0..count {
+        let [a, b] = sources.edges[v];
+        if !is_centre[v] && a[0] == plane && b[0] == plane {
+            mesh.positions[v][0] = 0.0;
+            image[v] = v as u32;
+        } else {
+            let [x, y, z] = mesh.positions[v];
+            image[v] = mesh.positions.len() as u32;
+            mesh.positions.push([-x, y, z]);
+            if !labels.is_empty() {
+                let label = labels[v];
+                labels.push(twins.get(label as usize).copied().unwrap_or(label));
+            }
+        }
+    }
+    let mirrored: Vec<[u32; 3]> = mesh
+        .faces
+        .iter()
+        .map(|&[a, b, c]| [image[a as usize], image[c as usize], image[b as usize]])
+        .collect();
+    mesh.faces.extend(mirrored);
 }
 
 /// Moves every edge vertex toward the level crossing on its edge by `options.vertex_steps`
@@ -555,13 +650,14 @@ struct Refined {
 fn refine(
     options: &RefineOptions,
     labelled: bool,
+    plane: Option<u32>,
     eval: impl FnMut(&[[f32; 3]]) -> (Vec<f32>, Vec<u16>),
 ) -> Result<Refined, RefineOptionsError> {
     let doublings = options.check()?;
     let grid = options.grid();
     let n = options.resolution;
     let mut samples = Samples {
-        store: SampleStore::new(n + 1, labelled),
+        store: SampleStore::new(n + 1, labelled, plane),
         grid,
         eval,
         queries: 0,
@@ -604,6 +700,7 @@ fn refine(
         vertex_queries: 0,
         dense_queries: grid.len(),
         surface_cells: surface.len(),
+        ..ExtractionStats::default()
     };
     Ok(Refined {
         store: samples.store,
@@ -772,6 +869,7 @@ mod tests {
                 coarse: 32,
                 resolution: 128,
                 band,
+                min_piece: 0.0,
                 ..RefineOptions::default()
             };
             extract_coarse_to_fine(&options, |p| p.iter().map(|&q| ball(q)).collect())
@@ -794,7 +892,7 @@ mod tests {
             ..RefineOptions::default()
         };
         let label = |p: [f32; 3]| u16::from(p[0] > 0.1);
-        let (mesh, labels, stats) = extract_labelled_coarse_to_fine(&options, |pts| {
+        let (mesh, labels, stats) = extract_labelled_coarse_to_fine(&options, None, |pts| {
             (
                 pts.iter().map(|&p| shape(p)).collect(),
                 pts.iter().map(|&p| label(p)).collect(),
@@ -816,6 +914,60 @@ mod tests {
         }
         assert!(far * 10 > 9 * labels.len(), "{far} of {}", labels.len());
         assert!(labels.contains(&0) && labels.contains(&1));
+    }
+
+    #[test]
+    fn a_symmetric_function_is_extracted_from_half_its_queries_and_mirrored_exactly() {
+        // `shape` is symmetric in x; label 1 for x > 0, label 0 else, twins of each other.
+        let options = RefineOptions {
+            resolution: 128,
+            ..RefineOptions::default()
+        };
+        let eval = |pts: &[[f32; 3]]| {
+            (
+                pts.iter().map(|&p| shape(p)).collect::<Vec<f32>>(),
+                pts.iter().map(|&p| u16::from(p[0] > 0.0)).collect(),
+            )
+        };
+        let (full, _, full_stats) = extract_labelled_coarse_to_fine(&options, None, eval).unwrap();
+        let (mesh, labels, stats) =
+            extract_labelled_coarse_to_fine(&options, Some(&[1, 0]), eval).unwrap();
+        assert!(stats.mirrored && !full_stats.mirrored);
+        let all = |s: &ExtractionStats| s.queries + s.vertex_queries;
+        assert!(
+            all(&stats) * 10 < all(&full_stats) * 6,
+            "{} against {}",
+            all(&stats),
+            all(&full_stats)
+        );
+        assert!(mesh.is_watertight());
+        assert_eq!(mesh.component_count(), 1);
+        assert!((mesh.signed_volume() / full.signed_volume() - 1.0).abs() < 1e-3);
+        // Exactly symmetric: every vertex's mirror image is a vertex, with the twin label.
+        let at: std::collections::HashMap<[u32; 3], u16> = mesh
+            .positions
+            .iter()
+            .zip(&labels)
+            .map(|(p, &l)| (p.map(f32::to_bits), l))
+            .collect();
+        for (p, &l) in mesh.positions.iter().zip(&labels) {
+            if p[0] != 0.0 {
+                let image = [-p[0], p[1], p[2]].map(f32::to_bits);
+                assert_eq!(at.get(&image), Some(&(1 - l)), "vertex {p:?}");
+            }
+        }
+        // An odd resolution has no sample plane at x = 0: the whole grid is extracted.
+        let odd = RefineOptions {
+            coarse: 3,
+            resolution: 3,
+            ..options
+        };
+        assert!(
+            !extract_labelled_coarse_to_fine(&odd, Some(&[1, 0]), eval)
+                .unwrap()
+                .2
+                .mirrored
+        );
     }
 
     #[test]

@@ -269,6 +269,12 @@ impl TriMesh {
 
     /// Number of connected components (by shared vertices).
     pub fn component_count(&self) -> usize {
+        self.face_pieces().1
+    }
+
+    /// The connected piece of every face (numbered from 0 in the order of their first faces)
+    /// and the number of pieces.
+    pub fn face_pieces(&self) -> (Vec<u32>, usize) {
         let mut parent: Vec<u32> = (0..self.positions.len() as u32).collect();
         fn find(parent: &mut [u32], mut x: u32) -> u32 {
             while parent[x as usize] != x {
@@ -277,17 +283,79 @@ impl TriMesh {
             }
             x
         }
-        let mut used = vec![false; self.positions.len()];
         for f in &self.faces {
             for k in 0..3 {
-                used[f[k] as usize] = true;
                 let (a, b) = (find(&mut parent, f[k]), find(&mut parent, f[(k + 1) % 3]));
                 parent[a as usize] = b;
             }
         }
-        (0..self.positions.len() as u32)
-            .filter(|&v| used[v as usize] && find(&mut parent, v) == v)
-            .count()
+        let mut number = vec![u32::MAX; self.positions.len()];
+        let mut pieces = 0u32;
+        let of_face = self
+            .faces
+            .iter()
+            .map(|f| {
+                let root = find(&mut parent, f[0]) as usize;
+                if number[root] == u32::MAX {
+                    number[root] = pieces;
+                    pieces += 1;
+                }
+                number[root]
+            })
+            .collect();
+        (of_face, pieces as usize)
+    }
+
+    /// Drops the pieces whose enclosed volume (signed: a cavity's counts negative) is under
+    /// `fraction` of the whole mesh's in magnitude, with the vertices only they used;
+    /// `vertex_labels` (empty, or one per vertex) is compacted alongside. Returns the number
+    /// of pieces dropped. Slivers the decoder leaves beside thin parts go; a detached leg,
+    /// a few percent of a chair, stays.
+    pub fn drop_small_pieces(&mut self, fraction: f64, vertex_labels: &mut Vec<u16>) -> usize {
+        if fraction <= 0.0 || self.faces.is_empty() {
+            return 0;
+        }
+        let (piece_of_face, pieces) = self.face_pieces();
+        let mut volume = vec![0f64; pieces];
+        for (f, &piece) in piece_of_face.iter().enumerate() {
+            let [a, b, c] = self.triangle(f).map(|v| v.as_dvec3());
+            volume[piece as usize] += a.dot(b.cross(c)) / 6.0;
+        }
+        let total: f64 = volume.iter().sum::<f64>().abs();
+        let keep: Vec<bool> = volume.iter().map(|v| v.abs() >= fraction * total).collect();
+        let dropped = keep.iter().filter(|k| !**k).count();
+        if dropped == 0 {
+            return 0;
+        }
+        let kept_faces: Vec<usize> = (0..self.faces.len())
+            .filter(|&f| keep[piece_of_face[f] as usize])
+            .collect();
+        let mut new_index = vec![u32::MAX; self.positions.len()];
+        let mut order = Vec::new();
+        let faces: Vec<[u32; 3]> = kept_faces
+            .iter()
+            .map(|&f| {
+                self.faces[f].map(|v| {
+                    if new_index[v as usize] == u32::MAX {
+                        new_index[v as usize] = order.len() as u32;
+                        order.push(v as usize);
+                    }
+                    new_index[v as usize]
+                })
+            })
+            .collect();
+        self.positions = order.iter().map(|&v| self.positions[v]).collect();
+        if let Some(colors) = &mut self.colors {
+            *colors = order.iter().map(|&v| colors[v]).collect();
+        }
+        if !vertex_labels.is_empty() {
+            *vertex_labels = order.iter().map(|&v| vertex_labels[v]).collect();
+        }
+        if let Some(parts) = &mut self.face_parts {
+            *parts = kept_faces.iter().map(|&f| parts[f]).collect();
+        }
+        self.faces = faces;
+        dropped
     }
 
     /// Genus of a closed connected surface, from the Euler characteristic.
@@ -433,6 +501,30 @@ mod tests {
         assert!(m.is_watertight());
         assert_eq!(m.euler_characteristic(), 2);
         assert_eq!(m.genus(), 0);
+    }
+
+    #[test]
+    fn small_pieces_are_dropped_with_their_vertices_and_labels() {
+        let mut m = cube();
+        let mut sliver = cube();
+        for p in &mut sliver.positions {
+            *p = p.map(|x| 3.0 + 0.1 * x);
+        }
+        m.append(&sliver);
+        m.face_parts = Some((0..m.faces.len() as u16).collect());
+        let mut labels: Vec<u16> = (0..m.positions.len() as u16).collect();
+        assert_eq!(m.face_pieces().1, 2);
+        // The sliver holds 0.1% of the volume: kept at 0.05%, dropped at 0.5%.
+        assert_eq!(m.clone().drop_small_pieces(0.0005, &mut labels.clone()), 0);
+        let before = m.clone();
+        assert_eq!(m.drop_small_pieces(0.005, &mut labels), 1);
+        // The cube's 8 vertices and 12 faces are left, each vertex still with its label.
+        assert_eq!((m.positions.len(), m.faces.len()), (8, 12));
+        assert!(m.is_watertight() && (m.signed_volume() - 1.0).abs() < 1e-6);
+        assert_eq!(m.face_parts, Some((0..12).collect()));
+        for (p, &l) in m.positions.iter().zip(&labels) {
+            assert_eq!(*p, before.positions[l as usize]);
+        }
     }
 
     #[test]

@@ -462,6 +462,7 @@ impl Api {
             coarse: o.coarse,
             band: o.band,
             vertex_steps: o.vertex_steps,
+            min_piece: o.min_piece,
             budget: self.budget,
             ..RefineOptions::default()
         };
@@ -525,6 +526,9 @@ impl Api {
                 "coarse": refine.coarse,
                 "band": refine.band,
                 "vertex_steps": refine.vertex_steps,
+                "min_piece": refine.min_piece,
+                "dropped_pieces": stats.dropped_pieces,
+                "mirrored": stats.mirrored,
                 "colors": colors,
                 "preview": preview.then_some(preview_size),
                 "faces": mesh.faces.len(),
@@ -634,6 +638,8 @@ struct ExportOptions {
     coarse: u32,
     band: f32,
     vertex_steps: u32,
+    /// Pieces under this fraction of the volume are dropped.
+    min_piece: f32,
     colors: Colors,
     /// Write `NAME.png` beside the mesh.
     preview: bool,
@@ -651,6 +657,7 @@ impl Default for ExportOptions {
             coarse: refine.coarse,
             band: refine.band,
             vertex_steps: refine.vertex_steps,
+            min_piece: refine.min_piece,
             colors: Colors::default(),
             preview: true,
             preview_size: 512,

@@ -5,7 +5,7 @@
 use spaghetti::data::dataset::{record_path, write_dataset};
 use spaghetti::data::prepare::{PrepareOptions, list_meshes, prepare_one};
 use spaghetti::data::samples::ShapeSamples;
-use spaghetti::data::synth::{Category, ProceduralShape};
+use spaghetti::data::synth::{Category, ProceduralShape, StyleFilter};
 use spaghetti::edit::{self, PartSet, PreparedShape, ShapeModel, select_where};
 use spaghetti::geometry::GridSpec;
 use spaghetti::mesh_io::write_mesh;
@@ -76,7 +76,7 @@ pub fn unseen_chairs(
 ) -> (Vec<ProceduralShape>, Vec<ShapeSamples>) {
     let options = PrepareOptions::default();
     let shapes: Vec<ProceduralShape> = (0..count)
-        .map(|i| ProceduralShape::generate(Category::Chair, 7, 5000 + i))
+        .map(|i| ProceduralShape::regenerate(Category::Chair, 7, 5000 + i, "classic").unwrap())
         .collect();
     let samples = shapes
         .iter()
@@ -95,7 +95,11 @@ pub fn unseen_chairs(
 /// `count` procedural chairs prepared with the small sample counts the training tests use.
 pub fn tiny_samples(count: u64) -> Vec<ShapeSamples> {
     let dir = tempfile::tempdir().unwrap();
-    write_dataset(Category::Chair, 0, count, 3, dir.path(), 0).unwrap();
+    let classic = StyleFilter {
+        only: vec!["classic".into()],
+        ..StyleFilter::default()
+    };
+    write_dataset(Category::Chair, 0, count, 3, &classic, dir.path(), 0).unwrap();
     let options = PrepareOptions {
         interior: 2000,
         uniform: 3000,

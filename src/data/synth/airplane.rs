@@ -1,9 +1,42 @@
 //! Airplanes: fuselage (0), wings (1), horizontal tail (2), fin (3), engines (4). The nose
 //! points to +z.
 
-use super::{Builder, ConvexSolid};
+use super::{Builder, ConvexSolid, Style};
 use crate::geometry::SeededRng;
 use glam::{Mat3, Vec3};
+
+pub(super) const STYLES: &[Style] = &[
+    Style {
+        name: "classic",
+        about: "a cylinder fuselage; straight, swept or delta wings; low or T tail; none to four engines",
+        weight: 3,
+        build: classic,
+    },
+    Style {
+        name: "airliner",
+        about: "a long rounded fuselage, low swept wings with engines on pylons, a low tail",
+        weight: 1,
+        build: airliner,
+    },
+    Style {
+        name: "fighter",
+        about: "a short fuselage, a cranked delta wing, twin canted fins, intakes beside the body",
+        weight: 1,
+        build: fighter,
+    },
+    Style {
+        name: "glider",
+        about: "a slender pod and boom, very long straight wings, a T-tail, no engine",
+        weight: 1,
+        build: glider,
+    },
+    Style {
+        name: "prop",
+        about: "a small high-wing airplane with a propeller at the nose and wing struts",
+        weight: 1,
+        build: prop,
+    },
+];
 
 const FUSELAGE: u16 = 0;
 const WINGS: u16 = 1;
@@ -43,7 +76,7 @@ impl Surface {
     }
 }
 
-pub(super) fn build(b: &mut Builder, rng: &mut SeededRng) {
+fn classic(b: &mut Builder, rng: &mut SeededRng) {
     let length = 1.0;
     let r = rng.range(0.045, 0.09);
     let body_front = length * rng.range(0.22, 0.32);
@@ -209,4 +242,350 @@ pub(super) fn build(b: &mut Builder, rng: &mut SeededRng) {
             );
         }
     }
+}
+
+/// The fin's frame: span along +y, chord along z, thickness along x.
+fn upright() -> Mat3 {
+    Mat3::from_cols(Vec3::Z, Vec3::Y, -Vec3::X)
+}
+
+/// A fuselage along z from `back` to `front` with radius `r`: a cylinder, a rounded nose
+/// (half an ellipsoid's worth of length `nose`) and a tail cone rising to the top.
+fn body(b: &mut Builder, back: f32, front: f32, r: f32, nose: f32, tail: f32, squash: f32) {
+    b.add(
+        FUSELAGE,
+        ConvexSolid::frustum(
+            Vec3::new(0.0, 0.0, back),
+            Vec3::new(0.0, 0.0, front),
+            r,
+            r,
+            16,
+            squash,
+        ),
+    );
+    b.add(
+        FUSELAGE,
+        ConvexSolid::ellipsoid(
+            Vec3::new(0.0, 0.0, front),
+            Vec3::new(r * squash, nose, r),
+            Mat3::from_rotation_x(std::f32::consts::FRAC_PI_2),
+            8,
+            16,
+        ),
+    );
+    b.add(
+        FUSELAGE,
+        ConvexSolid::frustum(
+            Vec3::new(0.0, 0.0, back),
+            Vec3::new(0.0, r * 0.6, back - tail),
+            r,
+            r * 0.25,
+            16,
+            squash,
+        ),
+    );
+}
+
+fn airliner(b: &mut Builder, rng: &mut SeededRng) {
+    let r = rng.range(0.05, 0.075);
+    let front = rng.range(0.3, 0.42);
+    let back = -rng.range(0.25, 0.35);
+    let tail = rng.range(0.2, 0.28);
+    body(b, back, front, r, rng.range(0.06, 0.1), tail, 1.0);
+    let root_chord = rng.range(0.14, 0.22);
+    let span = rng.range(0.42, 0.6);
+    let sweep = rng.range(0.15, 0.3);
+    let wing_z = rng.range(-0.05, 0.05);
+    let wing = Surface {
+        root: Vec3::new(r * 0.5, -r * 0.5, wing_z),
+        root_chord,
+        tip_chord: root_chord * rng.range(0.25, 0.4),
+        root_t: rng.range(0.02, 0.03),
+        tip_t: 0.01,
+        span: span - r * 0.5,
+        sweep,
+        rise: rng.range(0.02, 0.06),
+    };
+    b.add_pair(WINGS, wing.solid(spanwise()));
+    let engines = *rng.pick(&[2u32, 2, 4]);
+    b.style(format!("{engines} engines"));
+    let er = r * rng.range(0.4, 0.55);
+    let el = rng.range(0.12, 0.18);
+    let stations: &[f32] = if engines == 4 { &[0.3, 0.6] } else { &[0.35] };
+    for &station in stations {
+        let s = span * station;
+        let frac = (s - r * 0.5) / (span - r * 0.5);
+        let z = wing_z + root_chord * 0.5 - frac * (sweep + (root_chord - wing.tip_chord) * 0.5);
+        let y = -r * 0.5 + wing.rise * frac - wing.root_t * 0.5;
+        b.add_pair(
+            ENGINES,
+            ConvexSolid::frustum(
+                Vec3::new(s, y - er * 1.3, z - el * 0.3),
+                Vec3::new(s, y - er * 1.3, z + el * 0.7),
+                er * 0.8,
+                er,
+                12,
+                1.0,
+            ),
+        );
+        b.add_pair(
+            ENGINES,
+            ConvexSolid::aabb(
+                Vec3::new(s - 0.006, y - er * 1.3, z - el * 0.1),
+                Vec3::new(s + 0.006, y + 0.004, z + el * 0.4),
+            ),
+        );
+    }
+    let tail_end = back - tail;
+    let chord = rng.range(0.08, 0.12);
+    let stab = Surface {
+        root: Vec3::new(r * 0.2, r * 0.35, tail_end + chord * 0.8),
+        root_chord: chord,
+        tip_chord: chord * 0.5,
+        root_t: 0.014,
+        tip_t: 0.008,
+        span: rng.range(0.14, 0.22),
+        sweep: rng.range(0.05, 0.1),
+        rise: rng.range(0.0, 0.03),
+    };
+    b.add_pair(TAIL, stab.solid(spanwise()));
+    let fin_chord = rng.range(0.12, 0.18);
+    let fin = Surface {
+        root: Vec3::new(0.0, r * 0.5, tail_end + fin_chord * 0.6),
+        root_chord: fin_chord,
+        tip_chord: fin_chord * 0.55,
+        root_t: 0.016,
+        tip_t: 0.01,
+        span: rng.range(0.14, 0.2),
+        sweep: rng.range(0.06, 0.12),
+        rise: 0.0,
+    };
+    b.add(FIN, fin.solid(upright()));
+}
+
+fn fighter(b: &mut Builder, rng: &mut SeededRng) {
+    let r = rng.range(0.045, 0.06);
+    let front = rng.range(0.2, 0.3);
+    let back = -rng.range(0.3, 0.4);
+    body(
+        b,
+        back,
+        front,
+        r,
+        rng.range(0.15, 0.25),
+        0.05,
+        rng.range(1.0, 1.3),
+    );
+    let root_chord = rng.range(0.4, 0.55);
+    let span = rng.range(0.25, 0.35);
+    let tip_chord = root_chord * rng.range(0.08, 0.2);
+    let wing = Surface {
+        root: Vec3::new(r * 0.6, -r * 0.2, back + root_chord * 0.5),
+        root_chord,
+        tip_chord,
+        root_t: rng.range(0.015, 0.025),
+        tip_t: 0.006,
+        span: span - r * 0.6,
+        sweep: (root_chord - tip_chord) * 0.5,
+        rise: rng.range(-0.02, 0.01),
+    };
+    b.add_pair(WINGS, wing.solid(spanwise()));
+    // Twin fins, canted outwards, as a mirror pair.
+    let cant = rng.range(0.15, 0.4);
+    let fin_chord = rng.range(0.12, 0.18);
+    let fin = Surface {
+        root: Vec3::ZERO,
+        root_chord: fin_chord,
+        tip_chord: fin_chord * 0.45,
+        root_t: 0.012,
+        tip_t: 0.007,
+        span: rng.range(0.1, 0.16),
+        sweep: rng.range(0.05, 0.1),
+        rise: 0.0,
+    };
+    let fin_root = Vec3::new(r * 0.6, r * 0.6, back + fin_chord * 0.55);
+    b.add_pair(
+        FIN,
+        fin.solid(Mat3::from_rotation_z(-cant) * upright())
+            .translated(fin_root),
+    );
+    if rng.chance(0.6) {
+        b.style("tailplanes");
+        let chord = rng.range(0.08, 0.12);
+        let stab = Surface {
+            root: Vec3::new(r * 0.6, -r * 0.2, back + chord * 0.3),
+            root_chord: chord,
+            tip_chord: chord * 0.4,
+            root_t: 0.01,
+            tip_t: 0.006,
+            span: rng.range(0.08, 0.12),
+            sweep: rng.range(0.04, 0.08),
+            rise: 0.0,
+        };
+        b.add_pair(TAIL, stab.solid(spanwise()));
+    }
+    // Intakes: boxes along the body's sides, from the wing root forward.
+    let er = r * rng.range(0.45, 0.6);
+    b.add_pair(
+        ENGINES,
+        ConvexSolid::aabb(
+            Vec3::new(r * 0.5, -r * 0.6, back + 0.05),
+            Vec3::new(r * 0.5 + 2.0 * er, -r * 0.6 + 2.0 * er, front * 0.5),
+        ),
+    );
+}
+
+fn glider(b: &mut Builder, rng: &mut SeededRng) {
+    let r = rng.range(0.035, 0.05);
+    let front = rng.range(0.12, 0.2);
+    // A pod at the front, a thin boom to the tail.
+    b.add(
+        FUSELAGE,
+        ConvexSolid::ellipsoid(
+            Vec3::new(0.0, 0.0, front * 0.3),
+            Vec3::new(r, front, r * 1.1),
+            Mat3::from_rotation_x(std::f32::consts::FRAC_PI_2),
+            10,
+            16,
+        ),
+    );
+    let boom = rng.range(0.4, 0.55);
+    b.add(
+        FUSELAGE,
+        ConvexSolid::frustum(
+            Vec3::new(0.0, 0.0, -front * 0.2),
+            Vec3::new(0.0, r * 0.3, -boom),
+            r * 0.7,
+            r * 0.25,
+            12,
+            1.0,
+        ),
+    );
+    let span = rng.range(0.8, 0.9);
+    let chord = rng.range(0.06, 0.09);
+    let dihedral = rng.chance(0.5);
+    b.style(if dihedral { "dihedral" } else { "flat wings" });
+    let wing = Surface {
+        root: Vec3::new(r * 0.5, r * 0.6, front * 0.1),
+        root_chord: chord,
+        tip_chord: chord * rng.range(0.35, 0.6),
+        root_t: 0.022,
+        tip_t: 0.01,
+        span: span - r * 0.5,
+        sweep: rng.range(0.0, 0.03),
+        rise: if dihedral {
+            rng.range(0.05, 0.1)
+        } else {
+            rng.range(0.0, 0.02)
+        },
+    };
+    b.add_pair(WINGS, wing.solid(spanwise()));
+    let fin_chord = rng.range(0.06, 0.09);
+    let fin_h = rng.range(0.08, 0.13);
+    let fin = Surface {
+        root: Vec3::new(0.0, r * 0.3, -boom + fin_chord * 0.5),
+        root_chord: fin_chord,
+        tip_chord: fin_chord * 0.6,
+        root_t: 0.01,
+        tip_t: 0.007,
+        span: fin_h,
+        sweep: rng.range(0.02, 0.05),
+        rise: 0.0,
+    };
+    b.add(FIN, fin.solid(upright()));
+    let stab_chord = rng.range(0.04, 0.06);
+    let stab = Surface {
+        root: Vec3::new(0.0, r * 0.3 + fin_h * 0.97, -boom + fin_chord * 0.4),
+        root_chord: stab_chord,
+        tip_chord: stab_chord * 0.6,
+        root_t: 0.008,
+        tip_t: 0.006,
+        span: rng.range(0.1, 0.15),
+        sweep: 0.01,
+        rise: 0.0,
+    };
+    b.add_pair(TAIL, stab.solid(spanwise()));
+}
+
+fn prop(b: &mut Builder, rng: &mut SeededRng) {
+    let r = rng.range(0.06, 0.09);
+    let front = rng.range(0.15, 0.22);
+    let back = -rng.range(0.05, 0.12);
+    let tail = rng.range(0.3, 0.4);
+    body(b, back, front, r, rng.range(0.04, 0.07), tail, 1.0);
+    let span = rng.range(0.6, 0.75);
+    let chord = rng.range(0.1, 0.14);
+    let wing_y = r * 0.9;
+    let tapered = rng.chance(0.5);
+    b.style(if tapered {
+        "tapered wings"
+    } else {
+        "straight wings"
+    });
+    let wing = Surface {
+        root: Vec3::new(0.0, wing_y, front * 0.3),
+        root_chord: chord,
+        tip_chord: chord * if tapered { rng.range(0.5, 0.75) } else { 1.0 },
+        root_t: 0.02,
+        tip_t: 0.015,
+        span,
+        sweep: 0.0,
+        rise: rng.range(0.0, 0.03),
+    };
+    b.add_pair(WINGS, wing.solid(spanwise()));
+    // Struts from the body's belly to a third of the span.
+    b.add_pair(
+        WINGS,
+        ConvexSolid::beam(
+            Vec3::new(r * 0.8, -r * 0.5, front * 0.3),
+            Vec3::new(span * 0.35, wing_y, front * 0.3),
+            0.008,
+            0.004,
+        ),
+    );
+    // The propeller: a spinner and two blades, vertical so the airplane stays symmetric.
+    let nose = front + 0.05;
+    b.add(
+        ENGINES,
+        ConvexSolid::ellipsoid(
+            Vec3::new(0.0, 0.0, nose),
+            Vec3::new(r * 0.35, r * 0.35, r * 0.6),
+            Mat3::IDENTITY,
+            6,
+            12,
+        ),
+    );
+    let blade = rng.range(0.12, 0.2);
+    b.add(
+        ENGINES,
+        ConvexSolid::aabb(
+            Vec3::new(-0.012, -blade, nose - 0.006),
+            Vec3::new(0.012, blade, nose + 0.006),
+        ),
+    );
+    let tail_end = back - tail;
+    let chord = rng.range(0.07, 0.1);
+    let stab = Surface {
+        root: Vec3::new(0.0, r * 0.5, tail_end + chord * 0.6),
+        root_chord: chord,
+        tip_chord: chord * 0.7,
+        root_t: 0.012,
+        tip_t: 0.008,
+        span: rng.range(0.14, 0.2),
+        sweep: 0.02,
+        rise: 0.0,
+    };
+    b.add_pair(TAIL, stab.solid(spanwise()));
+    let fin_chord = rng.range(0.09, 0.13);
+    let fin = Surface {
+        root: Vec3::new(0.0, r * 0.55, tail_end + fin_chord * 0.6),
+        root_chord: fin_chord,
+        tip_chord: fin_chord * 0.6,
+        root_t: 0.014,
+        tip_t: 0.009,
+        span: rng.range(0.1, 0.15),
+        sweep: rng.range(0.04, 0.08),
+        rise: 0.0,
+    };
+    b.add(FIN, fin.solid(upright()));
 }

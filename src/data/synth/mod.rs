@@ -15,6 +15,9 @@ mod table;
 
 pub use solid::{ConvexSolid, Plane};
 
+/// Salt of the stream that draws each shape's style.
+const STYLE_STREAM: u64 = 0x5354_594c_4553;
+
 use crate::geometry::{SeededRng, TriMesh};
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
@@ -66,6 +69,72 @@ impl Category {
     pub fn symmetric(self) -> bool {
         true
     }
+
+    /// The named styles of this category, each drawn in proportion to its weight.
+    pub fn styles(self) -> &'static [Style] {
+        match self {
+            Category::Chair => chair::STYLES,
+            Category::Table => table::STYLES,
+            Category::Airplane => airplane::STYLES,
+            Category::Lamp => lamp::STYLES,
+        }
+    }
+
+    fn style(self, name: &str) -> Option<&'static Style> {
+        self.styles().iter().find(|s| s.name == name)
+    }
+}
+
+/// A named kind of shape within a category (`classic`, `shell`, `office`, ...): what
+/// `data synth --styles` and `--exclude-styles` choose, so that a style can be kept out of
+/// training and measured as unseen.
+#[derive(Debug)]
+pub struct Style {
+    /// Its name.
+    pub name: &'static str,
+    /// What it makes.
+    pub about: &'static str,
+    /// Relative frequency in a data set drawing from every style.
+    pub weight: u32,
+    build: fn(&mut Builder, &mut SeededRng),
+}
+
+/// Which styles a data set draws from: `only` these (every style when empty), less `exclude`.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StyleFilter {
+    /// Styles to draw from; empty: all.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub only: Vec<String>,
+    /// Styles left out.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub exclude: Vec<String>,
+}
+
+impl StyleFilter {
+    /// The styles of `category` this filter lets through, or why there are none (a name that
+    /// is not one of the category's styles, or every style excluded).
+    pub fn styles(&self, category: Category) -> Result<Vec<&'static Style>, String> {
+        for name in self.only.iter().chain(&self.exclude) {
+            if category.style(name).is_none() {
+                let known: Vec<&str> = category.styles().iter().map(|s| s.name).collect();
+                return Err(format!(
+                    "{} has no style '{name}' (its styles: {})",
+                    category.name(),
+                    known.join(", ")
+                ));
+            }
+        }
+        let chosen: Vec<&Style> = category
+            .styles()
+            .iter()
+            .filter(|s| self.only.is_empty() || self.only.iter().any(|n| n == s.name))
+            .filter(|s| !self.exclude.iter().any(|n| n == s.name))
+            .collect();
+        if chosen.is_empty() {
+            return Err(format!("every style of {} is excluded", category.name()));
+        }
+        Ok(chosen)
+    }
 }
 
 /// One labelled primitive of a shape.
@@ -86,7 +155,9 @@ pub struct ProceduralShape {
     pub seed: u64,
     /// Index within the data set.
     pub index: u64,
-    /// Human-readable style summary, e.g. "pedestal legs, slatted back, arms".
+    /// The named style ([`Category::styles`]).
+    pub style_name: String,
+    /// Human-readable style summary, e.g. "classic: pedestal legs, slatted back, arms".
     pub style: String,
     /// The primitives, already normalised.
     pub solids: Vec<LabelledSolid>,
@@ -128,12 +199,19 @@ pub struct PrimitiveRecord {
     pub seed: u64,
     /// Index within the data set.
     pub index: u64,
+    /// The named style (records written before styles had names are `classic`).
+    #[serde(default = "classic")]
+    pub style_name: String,
     /// Style summary.
     pub style: String,
     /// Part names by label.
     pub part_names: Vec<String>,
     /// The convex solids as half-space sets, with their labels.
     pub solids: Vec<RecordSolid>,
+}
+
+fn classic() -> String {
+    "classic".to_string()
 }
 
 /// One solid of a [`PrimitiveRecord`].
@@ -169,16 +247,53 @@ impl PrimitiveRecord {
 }
 
 impl ProceduralShape {
-    /// Generates shape `index` of the data set `(category, seed)`.
+    /// Generates shape `index` of the data set `(category, seed)`, drawing from every style.
     pub fn generate(category: Category, seed: u64, index: u64) -> Self {
+        let styles = StyleFilter::default()
+            .styles(category)
+            .expect("every category has styles");
+        Self::generate_from(category, seed, index, &styles)
+    }
+
+    /// Generates shape `index` of the data set `(category, seed)` in one of `styles` (drawn
+    /// by weight from a stream of its own, so a shape of a style let through is the same
+    /// shape whatever else is filtered out).
+    pub fn generate_from(category: Category, seed: u64, index: u64, styles: &[&Style]) -> Self {
+        let all = category.styles();
+        let total: u32 = all.iter().map(|s| s.weight).sum();
+        let mut draw = SeededRng::derived(seed ^ ((category as u64) << 56) ^ STYLE_STREAM, index);
+        let mut style = None;
+        // Redraw until an allowed style comes up (a bounded number of times, then the first
+        // allowed one), so allowed styles keep their relative weights.
+        for _ in 0..64 {
+            let mut x = draw.range(0.0, total as f32);
+            let drawn = all
+                .iter()
+                .find(|s| {
+                    x -= s.weight as f32;
+                    x < 0.0
+                })
+                .unwrap_or(&all[all.len() - 1]);
+            if styles.iter().any(|s| s.name == drawn.name) {
+                style = Some(drawn);
+                break;
+            }
+        }
+        let style = style.unwrap_or(styles[0]);
+        Self::build(category, seed, index, style)
+    }
+
+    /// Shape `index` of the data set `(category, seed)` in the style named `name` (as a
+    /// record names it), or `None` for a name the category does not have.
+    pub fn regenerate(category: Category, seed: u64, index: u64, name: &str) -> Option<Self> {
+        Some(Self::build(category, seed, index, category.style(name)?))
+    }
+
+    fn build(category: Category, seed: u64, index: u64, style: &Style) -> Self {
         let mut rng = SeededRng::derived(seed ^ ((category as u64) << 56), index);
         let mut b = Builder::default();
-        match category {
-            Category::Chair => chair::build(&mut b, &mut rng),
-            Category::Table => table::build(&mut b, &mut rng),
-            Category::Airplane => airplane::build(&mut b, &mut rng),
-            Category::Lamp => lamp::build(&mut b, &mut rng),
-        }
+        b.style(format!("{}:", style.name));
+        (style.build)(&mut b, &mut rng);
         // Normalise: bounding-box centre to the origin, farthest corner at radius 0.9.
         let (lo, hi) = b
             .solids
@@ -203,11 +318,13 @@ impl ProceduralShape {
                 solid: s.solid.normalized(center, scale),
             })
             .collect();
+        let (name, details) = b.style.split_first().expect("the style's name");
         Self {
             category,
             seed,
             index,
-            style: b.style.join(", "),
+            style_name: style.name.to_string(),
+            style: format!("{name} {}", details.join(", ")).trim().to_string(),
             solids,
         }
     }
@@ -235,6 +352,7 @@ impl ProceduralShape {
             category: self.category,
             seed: self.seed,
             index: self.index,
+            style_name: self.style_name.clone(),
             style: self.style.clone(),
             part_names: self
                 .category
@@ -269,58 +387,122 @@ impl ProceduralShape {
 mod tests {
     use super::*;
 
-    #[test]
-    fn shapes_are_deterministic_symmetric_normalised_and_labelled() {
-        for category in Category::ALL {
-            let mut styles = std::collections::BTreeSet::new();
-            for index in 0..24 {
-                let shape = ProceduralShape::generate(category, 3, index);
-                assert_eq!(
-                    shape,
-                    ProceduralShape::generate(category, 3, index),
-                    "{category:?} {index} not deterministic"
-                );
-                let mesh = shape.mesh();
-                mesh.validate().unwrap();
-                let far = mesh
-                    .positions
-                    .iter()
-                    .map(|p| Vec3::from(*p).length())
-                    .fold(0.0f32, f32::max);
-                assert!((far - 0.9).abs() < 1e-4);
-                assert!(mesh.is_watertight(), "{category:?} {index} mesh not closed");
-                let record = shape.record();
-                let mut rng = SeededRng::new(index);
-                for _ in 0..300 {
-                    let p = [
-                        rng.range(-0.9, 0.9),
-                        rng.range(-0.9, 0.9),
-                        rng.range(-0.9, 0.9),
-                    ];
-                    assert_eq!(
-                        record.contains(p),
-                        record.contains([-p[0], p[1], p[2]]),
-                        "{category:?} {index} not symmetric at {p:?}"
-                    );
-                }
-                let labels: std::collections::BTreeSet<u16> =
-                    shape.solids.iter().map(|s| s.part).collect();
-                assert!(
-                    labels
-                        .iter()
-                        .all(|&l| (l as usize) < category.part_names().len())
-                );
-                styles.insert(shape.style.clone());
-            }
-            assert!(
-                styles.len() >= 6,
-                "{category:?}: only {} distinct styles in 24 shapes",
-                styles.len()
+    /// Closed, normalised, labelled and mirror-symmetric (on random points and on points
+    /// near the surface, where an asymmetric polygon would show).
+    fn check(shape: &ProceduralShape) {
+        let what = format!("{:?} {} ({})", shape.category, shape.index, shape.style);
+        let mesh = shape.mesh();
+        mesh.validate().unwrap();
+        let far = mesh
+            .positions
+            .iter()
+            .map(|p| Vec3::from(*p).length())
+            .fold(0.0f32, f32::max);
+        assert!((far - 0.9).abs() < 1e-4, "{what}");
+        assert!(mesh.is_watertight(), "{what}: mesh not closed");
+        let record = shape.record();
+        let mut rng = SeededRng::new(shape.index);
+        // A step off each corner in a direction no face of ours is aligned with (a step along
+        // a face's plane would leave the point on it, where rounding decides).
+        let near = mesh
+            .positions
+            .iter()
+            .step_by(7)
+            .map(|p| [p[0] + 0.0031, p[1] - 0.0043, p[2] + 0.0027]);
+        let random: Vec<[f32; 3]> = (0..300)
+            .map(|_| {
+                [
+                    rng.range(-0.9, 0.9),
+                    rng.range(-0.9, 0.9),
+                    rng.range(-0.9, 0.9),
+                ]
+            })
+            .collect();
+        for p in random.into_iter().chain(near) {
+            assert_eq!(
+                record.contains(p),
+                record.contains([-p[0], p[1], p[2]]),
+                "{what}: not symmetric at {p:?}"
             );
+        }
+        assert!(
+            shape
+                .solids
+                .iter()
+                .all(|s| (s.part as usize) < shape.category.part_names().len())
+        );
+    }
+
+    #[test]
+    fn every_style_is_deterministic_closed_symmetric_normalised_and_labelled() {
+        for category in Category::ALL {
+            for style in category.styles() {
+                let mut summaries = std::collections::BTreeSet::new();
+                for index in 0..12 {
+                    let shape = ProceduralShape::generate_from(category, 3, index, &[style]);
+                    assert_eq!(shape.style_name, style.name);
+                    assert_eq!(
+                        shape,
+                        ProceduralShape::regenerate(category, 3, index, style.name).unwrap()
+                    );
+                    check(&shape);
+                    summaries.insert(shape.style.clone());
+                }
+                assert!(
+                    summaries.len() >= 2,
+                    "{category:?} {}: one summary in 12 shapes",
+                    style.name
+                );
+            }
             assert_ne!(
                 ProceduralShape::generate(category, 3, 0),
                 ProceduralShape::generate(category, 4, 0)
             );
         }
+    }
+
+    #[test]
+    fn style_filters_keep_the_shapes_they_let_through() {
+        let all = StyleFilter::default().styles(Category::Chair).unwrap();
+        let no_shells = StyleFilter {
+            exclude: vec!["shell".into(), "office".into()],
+            ..StyleFilter::default()
+        };
+        let some = no_shells.styles(Category::Chair).unwrap();
+        let mut drawn = std::collections::BTreeMap::<String, usize>::new();
+        for index in 0..200 {
+            let free = ProceduralShape::generate_from(Category::Chair, 7, index, &all);
+            let kept = ProceduralShape::generate_from(Category::Chair, 7, index, &some);
+            assert!(kept.style_name != "shell" && kept.style_name != "office");
+            if free.style_name != "shell" && free.style_name != "office" {
+                assert_eq!(free, kept, "shape {index} changed by the filter");
+            }
+            *drawn.entry(free.style_name).or_default() += 1;
+        }
+        // Every style comes up, the classic one most.
+        assert_eq!(drawn.len(), all.len(), "{drawn:?}");
+        assert!(drawn.values().all(|&n| n <= drawn["classic"]), "{drawn:?}");
+        // Summaries start with the style's name.
+        let classic = ProceduralShape::regenerate(Category::Chair, 7, 3, "classic").unwrap();
+        assert!(classic.style.starts_with("classic: "), "{}", classic.style);
+        let only = StyleFilter {
+            only: vec!["classic".into()],
+            ..StyleFilter::default()
+        };
+        assert_eq!(only.styles(Category::Table).unwrap().len(), 1);
+        for bad in [
+            StyleFilter {
+                exclude: vec!["sofa".into()],
+                ..StyleFilter::default()
+            },
+            StyleFilter {
+                only: vec!["classic".into()],
+                exclude: vec!["classic".into()],
+            },
+        ] {
+            let e = bad.styles(Category::Chair).unwrap_err();
+            assert!(e.contains("sofa") || e.contains("excluded"), "{e}");
+        }
+        assert!(ProceduralShape::regenerate(Category::Lamp, 1, 0, "shell").is_none());
     }
 }

@@ -198,6 +198,104 @@ impl ConvexSolid {
         Self::from_polygons(v, &polys)
     }
 
+    /// A cushion: a rounded rectangle (half sizes `half.x`, `half.z`, corners rounded by
+    /// `corner` of the smaller one, at most 0.95: nearly round) swept through `2 half.y` of height and shrunk toward
+    /// its top and bottom along a quarter ellipse, to `1 - bulge` of its width there. Each
+    /// ring is a scaled copy of the last, so the side quads are planar and, the scale being
+    /// concave in height, the solid convex. Seats, backs, arm rests, pillows, rounded tops.
+    pub fn cushion(center: Vec3, half: Vec3, rotation: Mat3, corner: f32, bulge: f32) -> Self {
+        const ARC: u32 = 6;
+        const RINGS: u32 = 6;
+        // Below 1, so neighbouring arcs do not share an end point (which would leave a
+        // zero-length edge).
+        let r = corner.clamp(0.05, 0.95) * half.x.min(half.z);
+        let bulge = bulge.clamp(0.0, 0.9);
+        let mut outline = Vec::with_capacity(4 * ARC as usize);
+        for (q, (sx, sz)) in [(1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0)]
+            .into_iter()
+            .enumerate()
+        {
+            let c = Vec3::new(sx * (half.x - r), 0.0, sz * (half.z - r));
+            for k in 0..ARC {
+                let a = std::f32::consts::FRAC_PI_2 * (q as f32 + k as f32 / (ARC - 1) as f32);
+                outline.push(c + Vec3::new(a.cos(), 0.0, a.sin()) * r);
+            }
+        }
+        let n = outline.len() as u32;
+        let mut v = Vec::with_capacity(((RINGS + 1) * n) as usize);
+        for i in 0..=RINGS {
+            let theta = std::f32::consts::PI * (i as f32 / RINGS as f32 - 0.5);
+            let scale = 1.0 - bulge + bulge * theta.cos();
+            let y = half.y * theta.sin();
+            for p in &outline {
+                v.push(center + rotation * (*p * scale + Vec3::new(0.0, y, 0.0)));
+            }
+        }
+        let mut polys = vec![
+            (0..n).collect::<Vec<_>>(),
+            (RINGS * n..(RINGS + 1) * n).collect(),
+        ];
+        for i in 0..RINGS {
+            for s in 0..n {
+                let (a, b) = (i * n + s, i * n + (s + 1) % n);
+                polys.push(vec![a, b, b + n, a + n]);
+            }
+        }
+        Self::from_polygons(v, &polys)
+    }
+
+    /// A round tube through `points` (cylinders between them, a ball at each bend so the
+    /// outside of the bend is filled): tubular frames, arcs, rings.
+    pub fn tube(points: &[Vec3], radius: f32) -> Vec<Self> {
+        let mut solids = Vec::new();
+        for w in points.windows(2) {
+            solids.push(Self::frustum(w[0], w[1], radius, radius, 12, 1.0));
+        }
+        for p in &points[1..points.len().saturating_sub(1)] {
+            solids.push(Self::ellipsoid(
+                *p,
+                Vec3::splat(radius),
+                Mat3::IDENTITY,
+                6,
+                12,
+            ));
+        }
+        solids
+    }
+
+    /// A plate of `thickness` and half width `half_width` (along x) bent along `profile`
+    /// (points in a plane of constant x): one mitred hexahedron per segment, so neighbours
+    /// share their end faces and the plate has no gap at a bend (shells, curved backs).
+    pub fn bent_plate(profile: &[Vec3], half_width: f32, thickness: f32) -> Vec<Self> {
+        let normal = |a: Vec3, b: Vec3| {
+            let d = (b - a).normalize();
+            Vec3::new(0.0, -d.z, d.y)
+        };
+        let normals: Vec<Vec3> = profile.windows(2).map(|w| normal(w[0], w[1])).collect();
+        let mitre: Vec<Vec3> = (0..profile.len())
+            .map(|k| {
+                let (a, b) = (
+                    normals[k.saturating_sub(1)],
+                    normals[k.min(normals.len() - 1)],
+                );
+                (a + b) / (1.0 + a.dot(b))
+            })
+            .collect();
+        let h = thickness * 0.5;
+        let quad = |k: usize| {
+            let (p, m) = (profile[k], mitre[k] * h);
+            let x = Vec3::X * half_width;
+            [p - x - m, p + x - m, p + x + m, p - x + m]
+        };
+        (0..profile.len() - 1)
+            .map(|k| {
+                let mut corners = quad(k).to_vec();
+                corners.extend(quad(k + 1));
+                Self::hexahedron(corners)
+            })
+            .collect()
+    }
+
     /// The mirror image under `x -> -x` (windings flipped so faces stay outward).
     pub fn mirrored_x(&self) -> Self {
         let flip = |p: Vec3| Vec3::new(-p.x, p.y, p.z);
@@ -267,7 +365,7 @@ mod tests {
 
     #[test]
     fn primitives_are_closed_outward_and_match_their_planes() {
-        let solids = [
+        let solids = vec![
             ConvexSolid::cuboid(
                 Vec3::new(0.1, 0.2, 0.0),
                 Vec3::new(0.3, 0.1, 0.2),
@@ -283,7 +381,34 @@ mod tests {
                 Vec3::ZERO,
                 Vec3::new(0.2, 0.6, 0.0),
             ),
-        ];
+            ConvexSolid::cushion(
+                Vec3::new(0.0, 0.4, 0.1),
+                Vec3::new(0.3, 0.06, 0.25),
+                Mat3::from_rotation_x(0.3),
+                0.4,
+                0.5,
+            ),
+        ]
+        .into_iter()
+        .chain(ConvexSolid::tube(
+            &[
+                Vec3::ZERO,
+                Vec3::new(0.0, 0.3, 0.1),
+                Vec3::new(0.2, 0.4, 0.1),
+            ],
+            0.02,
+        ))
+        .chain(ConvexSolid::bent_plate(
+            &[
+                Vec3::new(0.0, 0.4, 0.3),
+                Vec3::new(0.0, 0.35, 0.0),
+                Vec3::new(0.0, 0.4, -0.2),
+                Vec3::new(0.0, 0.8, -0.3),
+            ],
+            0.25,
+            0.03,
+        ))
+        .collect::<Vec<_>>();
         for s in &solids {
             let m = s.mesh();
             assert!(m.is_watertight());
