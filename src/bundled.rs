@@ -51,18 +51,32 @@ impl BundledModel {
 pub const DEFAULT_MODEL: &str = "chairs-small";
 
 /// The models embedded in the binary.
-pub static MODELS: &[BundledModel] = &[BundledModel {
-    name: "chairs-small",
-    category: "chair",
-    files: embed!(
-        "models/chairs-small/checkpoint.json",
-        "models/chairs-small/config.json",
-        "models/chairs-small/latent_distribution.json",
-        "models/chairs-small/latents.bpk",
-        "models/chairs-small/model.bpk",
-        "models/chairs-small/shapes.json",
-    ),
-}];
+pub static MODELS: &[BundledModel] = &[
+    BundledModel {
+        name: "chairs-small",
+        category: "chair",
+        files: embed!(
+            "models/chairs-small/checkpoint.json",
+            "models/chairs-small/config.json",
+            "models/chairs-small/latent_distribution.json",
+            "models/chairs-small/latents.bpk",
+            "models/chairs-small/model.bpk",
+            "models/chairs-small/shapes.json",
+        ),
+    },
+    BundledModel {
+        name: "tables-small",
+        category: "table",
+        files: embed!(
+            "models/tables-small/checkpoint.json",
+            "models/tables-small/config.json",
+            "models/tables-small/latent_distribution.json",
+            "models/tables-small/latents.bpk",
+            "models/tables-small/model.bpk",
+            "models/tables-small/shapes.json",
+        ),
+    },
+];
 
 /// The default model (`--model` when none is named).
 pub fn default_model() -> &'static BundledModel {

@@ -259,6 +259,40 @@ fn a_closed_stdout_is_not_a_panic() {
 }
 
 #[test]
+fn bundled_models_are_named_by_category() {
+    let table = ok(&["model", "--model", "table"]);
+    assert!(
+        table.contains("tables-small") && table.contains("1024 (table_00000.spgs"),
+        "{table}"
+    );
+    assert!(ok(&["model", "--model", "chair"]).contains("chairs-small"));
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("tables");
+    ok(&[
+        "generate",
+        "--model",
+        "table",
+        "--count",
+        "1",
+        "--resolution",
+        "64",
+        "--format",
+        "ply",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let ply = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|x| x == "ply"))
+        .unwrap();
+    let mesh = spaghetti::mesh_io::read_mesh(&ply).unwrap();
+    assert!(mesh.is_watertight(), "{}", ply.display());
+    assert_eq!(mesh.part_names.len(), 16);
+    fails(&["model", "--model", "sofa"], "tables-small or table");
+}
+
+#[test]
 fn styles_can_be_chosen_and_left_out_by_name() {
     let dir = tempfile::tempdir().unwrap();
     let listing = ok(&["data", "styles"]);
