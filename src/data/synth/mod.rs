@@ -292,7 +292,6 @@ impl ProceduralShape {
     fn build(category: Category, seed: u64, index: u64, style: &Style) -> Self {
         let mut rng = SeededRng::derived(seed ^ ((category as u64) << 56), index);
         let mut b = Builder::default();
-        b.style(format!("{}:", style.name));
         (style.build)(&mut b, &mut rng);
         // Normalise: bounding-box centre to the origin, farthest corner at radius 0.9.
         let (lo, hi) = b
@@ -318,13 +317,17 @@ impl ProceduralShape {
                 solid: s.solid.normalized(center, scale),
             })
             .collect();
-        let (name, details) = b.style.split_first().expect("the style's name");
+        let details = b.style.join(", ");
         Self {
             category,
             seed,
             index,
             style_name: style.name.to_string(),
-            style: format!("{name} {}", details.join(", ")).trim().to_string(),
+            style: if details.is_empty() {
+                style.name.to_string()
+            } else {
+                format!("{}: {details}", style.name)
+            },
             solids,
         }
     }
