@@ -1147,9 +1147,24 @@ fn eval_edits_measures_the_battery_and_part_consistency() {
         "4",
         "--resolution",
         "32",
+        "--out",
+        &d("report"),
         "--json",
     ]))
     .unwrap();
+    // The contact sheet: a row per pair (two pairs of four shapes), five tiles a row.
+    let png = std::fs::read(dir.path().join("report/edits.png")).unwrap();
+    let info = png::Decoder::new(std::io::Cursor::new(png))
+        .read_info()
+        .unwrap()
+        .info()
+        .clone();
+    assert_eq!(info.width, 5 * (256 + 4) + 4);
+    assert!(
+        info.height > 2 * (256 + 4) && info.height < 3 * (256 + 4),
+        "{info:?}"
+    );
+    assert!(dir.path().join("report/edits.json").exists());
     let edits: Vec<&str> = report["summary"]
         .as_array()
         .unwrap()

@@ -7,7 +7,7 @@ use spaghetti::bundled::DEFAULT_MODEL;
 use spaghetti::checkpoint::ModelSource;
 use spaghetti::data::prepare::{PrepareOptions, list_meshes};
 use spaghetti::edit::ShapeModel;
-use spaghetti::eval::edits::{EditEvalOptions, evaluate_edits};
+use spaghetti::eval::edits::{EditEvalOptions, EditSheet, evaluate_edits};
 use spaghetti::eval::generation::{GenerationEvalOptions, evaluate_generation};
 use spaghetti::eval::inversion::{InversionEvalOptions, evaluate_inversions};
 use spaghetti::geometry::{ComparisonOptions, RefineOptions, TriMesh};
@@ -107,7 +107,8 @@ pub struct EditsArgs {
     #[arg(long, default_value_t = EditEvalOptions::default().min_piece,
           value_parser = crate::cli::limits::fraction_f32)]
     min_piece: f32,
-    /// Also write the report here as `edits.json`.
+    /// Also write the report here as `edits.json`, and `edits.png`: the first pairs' edits
+    /// side by side (a, b, a with b's legs, a stretched, a halfway to b).
     #[arg(long)]
     out: Option<PathBuf>,
     /// Print the report as JSON instead of tables.
@@ -124,11 +125,21 @@ pub fn edits(a: EditsArgs) -> Result<()> {
         min_piece: a.min_piece,
         ..EditEvalOptions::default()
     };
-    let report = evaluate_edits(&model, &a.data, &options, |stage| tracing::info!("{stage}"))?;
+    let (report, sheet) =
+        evaluate_edits(&model, &a.data, &options, |stage| tracing::info!("{stage}"))?;
     let json = serde_json::to_string_pretty(&report)?;
     if let Some(out) = &a.out {
         std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
         write_atomically(&out.join("edits.json"), json.as_bytes())?;
+        if !sheet.tiles.is_empty() {
+            captioned_contact_sheet(
+                &sheet.tiles,
+                &sheet.captions,
+                EditSheet::COLUMNS as u32,
+                256,
+            )
+            .save_png(&out.join("edits.png"))?;
+        }
     }
     if a.json {
         println!("{json}");

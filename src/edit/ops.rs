@@ -107,10 +107,16 @@ pub fn select_labelled(set: &PartSet, label: &str) -> Vec<usize> {
         .collect()
 }
 
-/// The mirror twin of part `index` under `x -> -x`: the other part whose centre is nearest to
-/// the mirrored centre, if it lies within `tolerance`. A part on the mirror plane has none.
+/// The mirror twin of part `index` under `x -> -x`. In a set whose parts come in exact mirror
+/// pairs ([`PartSet::mirror_twins`], the pairing a symmetric decode relies on) it is the part
+/// paired with it; otherwise the other part whose centre is nearest to the mirrored centre, if
+/// it lies within `tolerance`. A part on the mirror plane has none.
 pub fn twin(set: &PartSet, index: usize, tolerance: f32) -> Option<usize> {
     let mu = Vec3::from(set.parts.get(index)?.gaussian.mu);
+    if let Some(twins) = set.mirror_twins() {
+        let j = twins[index] as usize;
+        return (j != index).then_some(j);
+    }
     if mu.x.abs() < tolerance / 2.0 {
         return None;
     }
@@ -372,6 +378,31 @@ mod tests {
         labelled.parts[1].origin.label = Some("seat".into());
         assert_eq!(select_labelled(&labelled, "legs"), vec![2]);
         assert!(select_labelled(&s, "legs").is_empty());
+    }
+
+    #[test]
+    fn twin_follows_an_exact_mirror_pairing_over_the_nearest_centre() {
+        // Parts 1 and 2 both sit at part 0's mirrored centre; only part 2 is its mirror image
+        // (part 1 is part 3's), so a symmetric decode pairs 0 with 2, and so must edits.
+        let mut s = set(&[
+            [0.3, 0.0, 0.0],
+            [-0.3, 0.0, 0.0],
+            [-0.3, 0.0, 0.0],
+            [0.3, 0.0, 0.0],
+        ]);
+        for i in [1, 3] {
+            s.parts[i].gaussian.lambda = [0.05, 0.01, 0.03];
+        }
+        assert!(s.mirror_twins().is_some());
+        assert_eq!(twin(&s, 0, 0.05), Some(2));
+        assert_eq!(twin(&s, 3, 0.05), Some(1));
+        s.parts[3].gaussian.mu = [0.31, 0.0, 0.0];
+        assert!(s.mirror_twins().is_none());
+        assert_eq!(
+            twin(&s, 0, 0.05),
+            Some(1),
+            "nearest centre once the pairing is broken"
+        );
     }
 
     #[test]

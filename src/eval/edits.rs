@@ -37,6 +37,8 @@ pub struct EditEvalOptions {
     /// Pieces under this fraction of the volume are dropped from the meshes
     /// ([`RefineOptions::min_piece`]).
     pub min_piece: f32,
+    /// Pairs shown on the contact sheet ([`EditSheet`]), from the first.
+    pub sheet_pairs: usize,
 }
 
 impl Default for EditEvalOptions {
@@ -49,8 +51,25 @@ impl Default for EditEvalOptions {
             back_shift: 0.1,
             seed: 0,
             min_piece: RefineOptions::default().min_piece,
+            sheet_pairs: 4,
         }
     }
+}
+
+/// The battery's edits of the first pairs as a user sees them: a row per pair `(a, b)` of
+/// shape `a`, shape `b`, `a` with `b`'s legs, `a` with its legs stretched, and `a`
+/// interpolated halfway to `b`, [`EditSheet::COLUMNS`] tiles a row, coloured by part.
+#[derive(Clone, Debug, Default)]
+pub struct EditSheet {
+    /// The meshes, row by row (an empty mesh where an edit did not apply).
+    pub tiles: Vec<TriMesh>,
+    /// Caption lines under each tile.
+    pub captions: Vec<Vec<String>>,
+}
+
+impl EditSheet {
+    /// Tiles a row.
+    pub const COLUMNS: usize = 5;
 }
 
 /// One edited shape's figures.
@@ -219,7 +238,7 @@ pub fn evaluate_edits(
     data: &Path,
     options: &EditEvalOptions,
     mut progress: impl FnMut(&str),
-) -> Result<EditReport, EvalError> {
+) -> Result<(EditReport, EditSheet), EvalError> {
     let count = options.shapes.min(model.training_shapes().len());
     if count < 2 {
         return Err(EvalError::Options(format!(
@@ -244,7 +263,7 @@ pub fn evaluate_edits(
         sets.push(set);
     }
     let decode = |shape: &PreparedShape| -> Result<(TriMesh, bool), EvalError> {
-        let (mesh, stats) = model.mesh(shape, &refine, Coloring::None)?;
+        let (mesh, stats) = model.mesh(shape, &refine, Coloring::Parts)?;
         Ok((mesh, stats.mirrored))
     };
     let measure =
@@ -264,6 +283,17 @@ pub fn evaluate_edits(
         .iter()
         .map(|s| Ok(decode(&model.prepare(s)?)?.0))
         .collect::<Result<_, EvalError>>()?;
+    let sheet_pairs = options.sheet_pairs.min(count / 2);
+    let mut sheet = vec![None; sheet_pairs * EditSheet::COLUMNS];
+    let mut show = |pair: usize, column: usize, caption: &str, mesh: &TriMesh| {
+        if pair < sheet_pairs {
+            sheet[pair * EditSheet::COLUMNS + column] = Some((caption.to_string(), mesh.clone()));
+        }
+    };
+    for pair in 0..sheet_pairs {
+        show(pair, 0, "", &originals[2 * pair]);
+        show(pair, 1, "", &originals[2 * pair + 1]);
+    }
     progress("swaps");
     for pair in (0..count - 1).step_by(2) {
         for (a, b) in [(pair, pair + 1), (pair + 1, pair)] {
@@ -286,6 +316,9 @@ pub fn evaluate_edits(
                 expected.insert(Some("legs".to_string()), *legs);
             }
             let (seg, area) = mixing_measures(&area_by_label(&mesh.0, &mixed), &expected);
+            if a % 2 == 0 {
+                show(a / 2, 2, "SWAP LEGS", &mesh.0);
+            }
             shapes.push(EditedShape {
                 seg_x1e2: Some(seg),
                 area_error_percent: Some(area),
@@ -294,7 +327,7 @@ pub fn evaluate_edits(
         }
     }
     progress("stretches and moves");
-    for set in &sets {
+    for (i, set) in sets.iter().enumerate() {
         let legs = select_labelled(set, "legs");
         if !legs.is_empty() {
             let top = legs
@@ -308,6 +341,9 @@ pub fn evaluate_edits(
             );
             transform(&mut stretched, &legs, &map, false)?;
             let mesh = decode(&model.prepare(&stretched)?)?;
+            if i % 2 == 0 {
+                show(i / 2, 3, "STRETCH LEGS", &mesh.0);
+            }
             shapes.push(measure("stretch legs", vec![name(set)], &mesh));
         }
         let back = select_labelled(set, "back");
@@ -325,6 +361,7 @@ pub fn evaluate_edits(
         let all: Vec<usize> = (0..a.len()).collect();
         let target = interpolation_target(a, b, &all)?;
         let mesh = decode(&model.prepare_blend(&[(a, 0.5), (&target, 0.5)])?)?;
+        show(pair / 2, 4, "INTERPOLATE 0.5", &mesh.0);
         shapes.push(measure("interpolate 0.5", vec![name(a), name(b)], &mesh));
     }
     progress("generation");
@@ -343,14 +380,28 @@ pub fn evaluate_edits(
     .map(|edit| summarise(edit, &shapes))
     .filter(|s| s.count > 0)
     .collect();
-    Ok(EditReport {
+    let mut tiles = EditSheet::default();
+    for (k, tile) in sheet.into_iter().enumerate() {
+        let (pair, column) = (k / EditSheet::COLUMNS, k % EditSheet::COLUMNS);
+        let (edit, mesh) = tile.unwrap_or_else(|| ("NOT APPLICABLE".into(), TriMesh::default()));
+        let shape = if column == 1 { 2 * pair + 1 } else { 2 * pair };
+        tiles.tiles.push(mesh);
+        tiles.captions.push(
+            [name(&sets[shape]), edit]
+                .into_iter()
+                .filter(|line| !line.is_empty())
+                .collect(),
+        );
+    }
+    let report = EditReport {
         model: model.id().to_string(),
         options: options.clone(),
         shapes,
         summary,
         consistency: part_consistency(&sets),
         seconds: start.elapsed().as_secs_f64(),
-    })
+    };
+    Ok((report, tiles))
 }
 
 fn summarise(edit: &str, shapes: &[EditedShape]) -> EditSummary {
