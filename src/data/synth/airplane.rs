@@ -64,6 +64,28 @@ struct Surface {
 }
 
 impl Surface {
+    /// A surface without rise (fins, tailplanes): `chord` at the root, `chord * taper` at the
+    /// tip, `thickness` at root and tip.
+    fn flat(
+        root: Vec3,
+        chord: f32,
+        taper: f32,
+        thickness: [f32; 2],
+        span: f32,
+        sweep: f32,
+    ) -> Self {
+        Surface {
+            root,
+            root_chord: chord,
+            tip_chord: chord * taper,
+            root_t: thickness[0],
+            tip_t: thickness[1],
+            span,
+            sweep,
+            rise: 0.0,
+        }
+    }
+
     fn solid(&self, frame: Mat3) -> ConvexSolid {
         ConvexSolid::tapered(
             self.root,
@@ -195,18 +217,15 @@ fn classic(b: &mut Builder, rng: &mut SeededRng) {
         };
         b.add_pair(TAIL, tail.solid(spanwise()));
     }
-    // The fin: span along +y, chord along z, thickness along x.
-    let fin = Surface {
-        root: fin_root,
-        root_chord: fin_chord,
-        tip_chord: fin_chord * rng.range(0.4, 0.8),
-        root_t: 0.018,
-        tip_t: 0.01,
-        span: fin_h,
-        sweep: rng.range(0.03, 0.12),
-        rise: 0.0,
-    };
-    b.add(FIN, fin.solid(Mat3::from_cols(Vec3::Z, Vec3::Y, -Vec3::X)));
+    let fin = Surface::flat(
+        fin_root,
+        fin_chord,
+        rng.range(0.4, 0.8),
+        [0.018, 0.01],
+        fin_h,
+        rng.range(0.03, 0.12),
+    );
+    b.add(FIN, fin.solid(upright()));
 
     let engines = if style == "delta" {
         *rng.pick(&[0u32, 0, 2])
@@ -350,16 +369,14 @@ fn airliner(b: &mut Builder, rng: &mut SeededRng) {
     };
     b.add_pair(TAIL, stab.solid(spanwise()));
     let fin_chord = rng.range(0.12, 0.18);
-    let fin = Surface {
-        root: Vec3::new(0.0, r * 0.5, tail_end + fin_chord * 0.6),
-        root_chord: fin_chord,
-        tip_chord: fin_chord * 0.55,
-        root_t: 0.016,
-        tip_t: 0.01,
-        span: rng.range(0.14, 0.2),
-        sweep: rng.range(0.06, 0.12),
-        rise: 0.0,
-    };
+    let fin = Surface::flat(
+        Vec3::new(0.0, r * 0.5, tail_end + fin_chord * 0.6),
+        fin_chord,
+        0.55,
+        [0.016, 0.01],
+        rng.range(0.14, 0.2),
+        rng.range(0.06, 0.12),
+    );
     b.add(FIN, fin.solid(upright()));
 }
 
@@ -393,16 +410,14 @@ fn fighter(b: &mut Builder, rng: &mut SeededRng) {
     // Twin fins, canted outwards, as a mirror pair.
     let cant = rng.range(0.15, 0.4);
     let fin_chord = rng.range(0.12, 0.18);
-    let fin = Surface {
-        root: Vec3::ZERO,
-        root_chord: fin_chord,
-        tip_chord: fin_chord * 0.45,
-        root_t: 0.012,
-        tip_t: 0.007,
-        span: rng.range(0.1, 0.16),
-        sweep: rng.range(0.05, 0.1),
-        rise: 0.0,
-    };
+    let fin = Surface::flat(
+        Vec3::ZERO,
+        fin_chord,
+        0.45,
+        [0.012, 0.007],
+        rng.range(0.1, 0.16),
+        rng.range(0.05, 0.1),
+    );
     let fin_root = Vec3::new(r * 0.6, r * 0.6, back + fin_chord * 0.55);
     b.add_pair(
         FIN,
@@ -412,16 +427,14 @@ fn fighter(b: &mut Builder, rng: &mut SeededRng) {
     if rng.chance(0.6) {
         b.style("tailplanes");
         let chord = rng.range(0.08, 0.12);
-        let stab = Surface {
-            root: Vec3::new(r * 0.6, -r * 0.2, back + chord * 0.3),
-            root_chord: chord,
-            tip_chord: chord * 0.4,
-            root_t: 0.01,
-            tip_t: 0.006,
-            span: rng.range(0.08, 0.12),
-            sweep: rng.range(0.04, 0.08),
-            rise: 0.0,
-        };
+        let stab = Surface::flat(
+            Vec3::new(r * 0.6, -r * 0.2, back + chord * 0.3),
+            chord,
+            0.4,
+            [0.01, 0.006],
+            rng.range(0.08, 0.12),
+            rng.range(0.04, 0.08),
+        );
         b.add_pair(TAIL, stab.solid(spanwise()));
     }
     // Intakes: boxes along the body's sides, from the wing root forward.
@@ -482,28 +495,24 @@ fn glider(b: &mut Builder, rng: &mut SeededRng) {
     b.add_pair(WINGS, wing.solid(spanwise()));
     let fin_chord = rng.range(0.06, 0.09);
     let fin_h = rng.range(0.08, 0.13);
-    let fin = Surface {
-        root: Vec3::new(0.0, r * 0.3, -boom + fin_chord * 0.5),
-        root_chord: fin_chord,
-        tip_chord: fin_chord * 0.6,
-        root_t: 0.01,
-        tip_t: 0.007,
-        span: fin_h,
-        sweep: rng.range(0.02, 0.05),
-        rise: 0.0,
-    };
+    let fin = Surface::flat(
+        Vec3::new(0.0, r * 0.3, -boom + fin_chord * 0.5),
+        fin_chord,
+        0.6,
+        [0.01, 0.007],
+        fin_h,
+        rng.range(0.02, 0.05),
+    );
     b.add(FIN, fin.solid(upright()));
     let stab_chord = rng.range(0.04, 0.06);
-    let stab = Surface {
-        root: Vec3::new(0.0, r * 0.3 + fin_h * 0.97, -boom + fin_chord * 0.4),
-        root_chord: stab_chord,
-        tip_chord: stab_chord * 0.6,
-        root_t: 0.008,
-        tip_t: 0.006,
-        span: rng.range(0.1, 0.15),
-        sweep: 0.01,
-        rise: 0.0,
-    };
+    let stab = Surface::flat(
+        Vec3::new(0.0, r * 0.3 + fin_h * 0.97, -boom + fin_chord * 0.4),
+        stab_chord,
+        0.6,
+        [0.008, 0.006],
+        rng.range(0.1, 0.15),
+        0.01,
+    );
     b.add_pair(TAIL, stab.solid(spanwise()));
 }
 
@@ -565,27 +574,23 @@ fn prop(b: &mut Builder, rng: &mut SeededRng) {
     );
     let tail_end = back - tail;
     let chord = rng.range(0.07, 0.1);
-    let stab = Surface {
-        root: Vec3::new(0.0, r * 0.5, tail_end + chord * 0.6),
-        root_chord: chord,
-        tip_chord: chord * 0.7,
-        root_t: 0.012,
-        tip_t: 0.008,
-        span: rng.range(0.14, 0.2),
-        sweep: 0.02,
-        rise: 0.0,
-    };
+    let stab = Surface::flat(
+        Vec3::new(0.0, r * 0.5, tail_end + chord * 0.6),
+        chord,
+        0.7,
+        [0.012, 0.008],
+        rng.range(0.14, 0.2),
+        0.02,
+    );
     b.add_pair(TAIL, stab.solid(spanwise()));
     let fin_chord = rng.range(0.09, 0.13);
-    let fin = Surface {
-        root: Vec3::new(0.0, r * 0.55, tail_end + fin_chord * 0.6),
-        root_chord: fin_chord,
-        tip_chord: fin_chord * 0.6,
-        root_t: 0.014,
-        tip_t: 0.009,
-        span: rng.range(0.1, 0.15),
-        sweep: rng.range(0.04, 0.08),
-        rise: 0.0,
-    };
+    let fin = Surface::flat(
+        Vec3::new(0.0, r * 0.55, tail_end + fin_chord * 0.6),
+        fin_chord,
+        0.6,
+        [0.014, 0.009],
+        rng.range(0.1, 0.15),
+        rng.range(0.04, 0.08),
+    );
     b.add(FIN, fin.solid(upright()));
 }
