@@ -108,7 +108,7 @@ pub struct EditsArgs {
           value_parser = crate::cli::limits::fraction_f32)]
     min_piece: f32,
     /// Also write the report here as `edits.json`, and `edits.png`: the first pairs' edits
-    /// side by side (a, b, a with b's legs, a stretched, a halfway to b).
+    /// side by side (a, b, a with b's legs, shade or wings, a stretched, a halfway to b).
     #[arg(long)]
     out: Option<PathBuf>,
     /// Print the report as JSON instead of tables.

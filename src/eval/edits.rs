@@ -1,13 +1,15 @@
-//! `eval edits`: a fixed, seeded battery of edits on a model's training shapes (legs swapped
-//! between pairs, legs stretched, the back moved, halfway attention interpolation, generated
+//! `eval edits`: a fixed, seeded battery of edits on a model's training shapes (a part swapped
+//! between pairs, a part stretched, the back moved, halfway attention interpolation, generated
 //! shapes), each decoded to a mesh and measured: pieces, closedness, mirror-symmetry error,
 //! and for the swaps the paper's mixing measures (Table 5): the Jensen-Shannon divergence of
 //! the area shares of the ground-truth parts against the input parts', and the area error.
-//! Also the consistency of the part indices across the training shapes.
+//! Which parts are swapped and stretched follows the category ([`EditPlan`]). Also the
+//! consistency of the part indices across the training shapes.
 
 use super::EvalError;
 use super::generation::jensen_shannon;
 use crate::data::samples::ShapeSamples;
+use crate::data::synth::Category;
 use crate::edit::{
     Affine, Coloring, PartSet, PreparedShape, ShapeModel, interpolation_target, replace,
     select_labelled, transform,
@@ -28,7 +30,7 @@ pub struct EditEvalOptions {
     pub resolution: u32,
     /// Surface points per mesh for the mirror-symmetry error.
     pub symmetry_points: usize,
-    /// Vertical factor of the leg stretch.
+    /// Factor of the stretch (legs and stems in height, wings in span).
     pub stretch: f32,
     /// How far the back moves backwards (-z).
     pub back_shift: f32,
@@ -57,8 +59,8 @@ impl Default for EditEvalOptions {
 }
 
 /// The battery's edits of the first pairs as a user sees them: a row per pair `(a, b)` of
-/// shape `a`, shape `b`, `a` with `b`'s legs, `a` with its legs stretched, and `a`
-/// interpolated halfway to `b`, [`EditSheet::COLUMNS`] tiles a row, coloured by part.
+/// shape `a`, shape `b`, `a` with `b`'s swapped parts, `a` stretched, and `a` interpolated
+/// halfway to `b`, [`EditSheet::COLUMNS`] tiles a row, coloured by part.
 #[derive(Clone, Debug, Default)]
 pub struct EditSheet {
     /// The meshes, row by row (an empty mesh where an edit did not apply).
@@ -72,10 +74,141 @@ impl EditSheet {
     pub const COLUMNS: usize = 5;
 }
 
+/// The parts the battery swaps and stretches in a category, so that each edit reads as the
+/// object it is: a chair's or a table's legs, a lamp's shade and stem, an airplane's wings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EditPlan {
+    /// Label of the parts swapped between the shapes of a pair.
+    pub swapped: &'static str,
+    /// Label of the parts stretched.
+    pub stretched: &'static str,
+    /// How they are stretched.
+    pub stretch: Stretch,
+}
+
+/// How [`EditPlan::stretched`] parts are stretched by [`EditEvalOptions::stretch`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Stretch {
+    /// In height, about their top: legs grow down to the floor under a seat or top that stays.
+    DownFromTop,
+    /// In height, about the part nearest the `base` parts, the `carried` parts moved with the
+    /// part nearest them: a stem grows away from its base and takes the shade along (up for a
+    /// floor lamp, down for a pendant).
+    AwayFromBase {
+        /// Label of the parts that stay.
+        base: &'static str,
+        /// Label of the parts carried to the stretched end.
+        carried: &'static str,
+    },
+    /// In span, about the mirror plane, the `carried` parts stretched with them.
+    Span {
+        /// Label of the parts stretched along (engines under the wings).
+        carried: &'static str,
+    },
+}
+
+impl EditPlan {
+    /// The plan of a category.
+    pub fn of(category: Category) -> Self {
+        match category {
+            Category::Chair | Category::Table => EditPlan {
+                swapped: "legs",
+                stretched: "legs",
+                stretch: Stretch::DownFromTop,
+            },
+            Category::Lamp => EditPlan {
+                swapped: "shade",
+                stretched: "stem",
+                stretch: Stretch::AwayFromBase {
+                    base: "base",
+                    carried: "shade",
+                },
+            },
+            Category::Airplane => EditPlan {
+                swapped: "wings",
+                stretched: "wings",
+                stretch: Stretch::Span { carried: "engines" },
+            },
+        }
+    }
+
+    /// The plan of the first category whose part names hold every label of `sets` (the
+    /// chair's where none does).
+    pub fn for_labels(sets: &[PartSet]) -> Self {
+        let labels: Vec<&str> = sets
+            .iter()
+            .flat_map(|s| s.parts.iter().filter_map(|p| p.origin.label.as_deref()))
+            .collect();
+        let category = Category::ALL
+            .into_iter()
+            .find(|c| labels.iter().all(|l| c.part_names().contains(l)))
+            .unwrap_or(Category::Chair);
+        Self::of(category)
+    }
+
+    fn swap_edit(&self) -> String {
+        format!("swap {}", self.swapped)
+    }
+
+    fn stretch_edit(&self) -> String {
+        format!("stretch {}", self.stretched)
+    }
+
+    /// `set` with the stretch applied, or `None` where it has no parts to stretch.
+    fn stretched(&self, set: &PartSet, factor: f32) -> Result<Option<PartSet>, EvalError> {
+        let parts = select_labelled(set, self.stretched);
+        if parts.is_empty() {
+            return Ok(None);
+        }
+        let centre = |j: usize| Vec3::from(set.parts[j].gaussian.mu);
+        let mean = |of: &[usize]| of.iter().map(|&j| centre(j)).sum::<Vec3>() / of.len() as f32;
+        let nearest = |to: Vec3| {
+            parts
+                .iter()
+                .map(|&j| centre(j))
+                .min_by(|a, b| a.distance(to).total_cmp(&b.distance(to)))
+                .unwrap_or(to)
+        };
+        let mut out = set.clone();
+        match self.stretch {
+            Stretch::DownFromTop => {
+                let top = parts.iter().map(|&j| centre(j).y).fold(f32::MIN, f32::max);
+                let map = Affine::scale(Vec3::new(1.0, factor, 1.0), Vec3::new(0.0, top, 0.0));
+                transform(&mut out, &parts, &map, false)?;
+            }
+            Stretch::AwayFromBase { base, carried } => {
+                let (base, carried) = (select_labelled(set, base), select_labelled(set, carried));
+                let anchor = if base.is_empty() {
+                    Vec3::new(0.0, f32::MIN, 0.0)
+                } else {
+                    mean(&base)
+                };
+                let anchor = nearest(anchor).y;
+                let map = Affine::scale(Vec3::new(1.0, factor, 1.0), Vec3::new(0.0, anchor, 0.0));
+                transform(&mut out, &parts, &map, false)?;
+                if !carried.is_empty() {
+                    let end = nearest(mean(&carried)).y;
+                    let lift =
+                        Affine::translate(Vec3::new(0.0, (end - anchor) * (factor - 1.0), 0.0));
+                    transform(&mut out, &carried, &lift, false)?;
+                }
+            }
+            Stretch::Span { carried } => {
+                let mut all = parts.clone();
+                all.extend(select_labelled(set, carried));
+                let map = Affine::scale(Vec3::new(factor, 1.0, 1.0), Vec3::ZERO);
+                transform(&mut out, &all, &map, false)?;
+            }
+        }
+        Ok(Some(out))
+    }
+}
+
 /// One edited shape's figures.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct EditedShape {
-    /// The edit (`swap legs`, `stretch legs`, `move back`, `interpolate 0.5`, `generate`).
+    /// The edit (`swap legs`, `stretch legs`, `move back`, `interpolate 0.5`, `generate`; a
+    /// lamp's swap is `swap shade`, an airplane's `swap wings`: [`EditPlan`]).
     pub edit: String,
     /// The shapes it started from.
     pub inputs: Vec<String>,
@@ -262,6 +395,7 @@ pub fn evaluate_edits(
         set.assign_labels(&samples);
         sets.push(set);
     }
+    let plan = EditPlan::for_labels(&sets);
     let decode = |shape: &PreparedShape| -> Result<(TriMesh, bool), EvalError> {
         let (mesh, stats) = model.mesh(shape, &refine, Coloring::Parts)?;
         Ok((mesh, stats.mirrored))
@@ -299,8 +433,8 @@ pub fn evaluate_edits(
         for (a, b) in [(pair, pair + 1), (pair + 1, pair)] {
             let (base, donor) = (&sets[a], &sets[b]);
             let (own, taken) = (
-                select_labelled(base, "legs"),
-                select_labelled(donor, "legs"),
+                select_labelled(base, plan.swapped),
+                select_labelled(donor, plan.swapped),
             );
             if own.is_empty() || taken.is_empty() {
                 continue;
@@ -308,43 +442,32 @@ pub fn evaluate_edits(
             let mut mixed = base.clone();
             replace(&mut mixed, &own, donor, &taken)?;
             let mesh = decode(&model.prepare(&mixed)?)?;
-            // The input parts: the base's decode without its legs, the donor's legs.
+            // The input parts: the base's decode without its swapped parts, the donor's.
+            let swapped = Some(plan.swapped.to_string());
             let mut expected = area_by_label(&originals[a], base);
-            expected.remove(&Some("legs".to_string()));
-            let donor_areas = area_by_label(&originals[b], donor);
-            if let Some(legs) = donor_areas.get(&Some("legs".to_string())) {
-                expected.insert(Some("legs".to_string()), *legs);
+            expected.remove(&swapped);
+            if let Some(area) = area_by_label(&originals[b], donor).get(&swapped) {
+                expected.insert(swapped, *area);
             }
             let (seg, area) = mixing_measures(&area_by_label(&mesh.0, &mixed), &expected);
             if a % 2 == 0 {
-                show(a / 2, 2, "SWAP LEGS", &mesh.0);
+                show(a / 2, 2, &plan.swap_edit().to_uppercase(), &mesh.0);
             }
             shapes.push(EditedShape {
                 seg_x1e2: Some(seg),
                 area_error_percent: Some(area),
-                ..measure("swap legs", vec![name(base), name(donor)], &mesh)
+                ..measure(&plan.swap_edit(), vec![name(base), name(donor)], &mesh)
             });
         }
     }
     progress("stretches and moves");
     for (i, set) in sets.iter().enumerate() {
-        let legs = select_labelled(set, "legs");
-        if !legs.is_empty() {
-            let top = legs
-                .iter()
-                .map(|&j| set.parts[j].gaussian.mu[1])
-                .fold(f32::MIN, f32::max);
-            let mut stretched = set.clone();
-            let map = Affine::scale(
-                Vec3::new(1.0, options.stretch, 1.0),
-                Vec3::new(0.0, top, 0.0),
-            );
-            transform(&mut stretched, &legs, &map, false)?;
+        if let Some(stretched) = plan.stretched(set, options.stretch)? {
             let mesh = decode(&model.prepare(&stretched)?)?;
             if i % 2 == 0 {
-                show(i / 2, 3, "STRETCH LEGS", &mesh.0);
+                show(i / 2, 3, &plan.stretch_edit().to_uppercase(), &mesh.0);
             }
-            shapes.push(measure("stretch legs", vec![name(set)], &mesh));
+            shapes.push(measure(&plan.stretch_edit(), vec![name(set)], &mesh));
         }
         let back = select_labelled(set, "back");
         if !back.is_empty() {
@@ -370,13 +493,13 @@ pub fn evaluate_edits(
         shapes.push(measure("generate", vec![name(&set)], &mesh));
     }
     let summary = [
-        "swap legs",
-        "stretch legs",
-        "move back",
-        "interpolate 0.5",
-        "generate",
+        plan.swap_edit(),
+        plan.stretch_edit(),
+        "move back".into(),
+        "interpolate 0.5".into(),
+        "generate".into(),
     ]
-    .into_iter()
+    .iter()
     .map(|edit| summarise(edit, &shapes))
     .filter(|s| s.count > 0)
     .collect();
@@ -451,6 +574,104 @@ mod tests {
                 })
                 .collect(),
         }
+    }
+
+    /// Parts at `(x, y)` with their labels, in an unrotated frame.
+    fn placed(parts: &[(&str, f32, f32)]) -> PartSet {
+        let mut set = labelled(&parts.iter().map(|p| Some(p.0)).collect::<Vec<_>>());
+        for (part, &(_, x, y)) in set.parts.iter_mut().zip(parts) {
+            part.gaussian = Gaussian {
+                mu: [x, y, 0.0],
+                axes: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+                phi: 0.0,
+                lambda: [0.01, 0.04, 0.02],
+            };
+        }
+        set
+    }
+
+    fn centres(set: &PartSet) -> Vec<[f32; 2]> {
+        let round = |v: f32| (v * 1e4).round() / 1e4;
+        set.parts
+            .iter()
+            .map(|p| [round(p.gaussian.mu[0]), round(p.gaussian.mu[1])])
+            .collect()
+    }
+
+    #[test]
+    fn the_plan_follows_the_category_of_the_labels() {
+        let plan = |labels: &[&str]| {
+            EditPlan::for_labels(&[placed(
+                &labels.iter().map(|&l| (l, 0.0, 0.0)).collect::<Vec<_>>(),
+            )])
+        };
+        assert_eq!(plan(&["seat", "legs"]).swapped, "legs");
+        assert_eq!(plan(&["top", "shelf"]), EditPlan::of(Category::Table));
+        assert_eq!(plan(&["base", "stem", "shade"]).swapped, "shade");
+        assert_eq!(plan(&["fuselage", "wings"]).stretched, "wings");
+        assert_eq!(plan(&["wheel"]), EditPlan::of(Category::Chair));
+    }
+
+    #[test]
+    fn a_stem_grows_away_from_its_base_and_carries_the_shade() {
+        let lamp = EditPlan::of(Category::Lamp);
+        let floor = placed(&[
+            ("base", 0.0, -0.4),
+            ("stem", 0.0, -0.3),
+            ("stem", 0.0, 0.0),
+            ("stem", 0.0, 0.3),
+            ("shade", 0.0, 0.45),
+        ]);
+        let tall = lamp.stretched(&floor, 1.5).unwrap().unwrap();
+        let expected = [
+            [0.0, -0.4],
+            [0.0, -0.3],
+            [0.0, 0.15],
+            [0.0, 0.6],
+            [0.0, 0.75],
+        ];
+        assert_eq!(centres(&tall), expected);
+        // A pendant hangs from its base: the stem grows down and the shade goes with it.
+        let pendant = placed(&[
+            ("base", 0.0, 0.45),
+            ("stem", 0.0, 0.3),
+            ("stem", 0.0, -0.3),
+            ("shade", 0.0, -0.45),
+        ]);
+        let long = lamp.stretched(&pendant, 1.5).unwrap().unwrap();
+        assert_eq!(
+            centres(&long),
+            [[0.0, 0.45], [0.0, 0.3], [0.0, -0.6], [0.0, -0.75]]
+        );
+        assert!(
+            lamp.stretched(&placed(&[("base", 0.0, 0.0)]), 1.5)
+                .unwrap()
+                .is_none()
+        );
+    }
+
+    #[test]
+    fn wings_and_their_engines_stretch_in_span_about_the_mirror_plane() {
+        let plane = placed(&[
+            ("fuselage", 0.0, 0.0),
+            ("wings", 0.3, 0.0),
+            ("wings", -0.3, 0.0),
+            ("engines", 0.2, -0.05),
+            ("engines", -0.2, -0.05),
+        ]);
+        let wide = EditPlan::of(Category::Airplane)
+            .stretched(&plane, 1.5)
+            .unwrap()
+            .unwrap();
+        let expected = [
+            [0.0, 0.0],
+            [0.45, 0.0],
+            [-0.45, 0.0],
+            [0.3, -0.05],
+            [-0.3, -0.05],
+        ];
+        assert_eq!(centres(&wide), expected);
+        assert!(wide.mirror_twins().is_some(), "still in mirror pairs");
     }
 
     #[test]
