@@ -76,6 +76,18 @@ pub static MODELS: &[BundledModel] = &[
             "models/tables-small/shapes.json",
         ),
     },
+    BundledModel {
+        name: "lamps-small",
+        category: "lamp",
+        files: embed!(
+            "models/lamps-small/checkpoint.json",
+            "models/lamps-small/config.json",
+            "models/lamps-small/latent_distribution.json",
+            "models/lamps-small/latents.bpk",
+            "models/lamps-small/model.bpk",
+            "models/lamps-small/shapes.json",
+        ),
+    },
 ];
 
 /// The default model (`--model` when none is named).

@@ -266,6 +266,11 @@ fn bundled_models_are_named_by_category() {
         "{table}"
     );
     assert!(ok(&["model", "--model", "chair"]).contains("chairs-small"));
+    let lamp = ok(&["model", "--model", "lamp"]);
+    assert!(
+        lamp.contains("lamps-small") && lamp.contains("1024 (lamp_00000.spgs"),
+        "{lamp}"
+    );
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("tables");
     ok(&[
