@@ -178,12 +178,12 @@ impl EditPlan {
             }
             Stretch::AwayFromBase { base, carried } => {
                 let (base, carried) = (select_labelled(set, base), select_labelled(set, carried));
+                // Without a base the stem grows up from its lowest part.
                 let anchor = if base.is_empty() {
-                    Vec3::new(0.0, f32::MIN, 0.0)
+                    parts.iter().map(|&j| centre(j).y).fold(f32::MAX, f32::min)
                 } else {
-                    mean(&base)
+                    nearest(mean(&base)).y
                 };
-                let anchor = nearest(anchor).y;
                 let map = Affine::scale(Vec3::new(1.0, factor, 1.0), Vec3::new(0.0, anchor, 0.0));
                 transform(&mut out, &parts, &map, false)?;
                 if !carried.is_empty() {
@@ -648,6 +648,14 @@ mod tests {
                 .unwrap()
                 .is_none()
         );
+        // No base labelled: the stem grows up from its lowest part.
+        let baseless = placed(&[
+            ("stem", 0.0, 0.3),
+            ("stem", 0.0, -0.3),
+            ("shade", 0.0, 0.45),
+        ]);
+        let grown = lamp.stretched(&baseless, 1.5).unwrap().unwrap();
+        assert_eq!(centres(&grown), [[0.0, 0.6], [0.0, -0.3], [0.0, 0.75]]);
     }
 
     #[test]
