@@ -293,7 +293,7 @@ impl SqliteStore {
     }
 }
 
-/// Removes what the killed last attempts of jobs the store just ended left in their output
+/// Removes what the killed last attempts of jobs the store is ending left in their output
 /// folders (no attempt will come to clean it up).
 fn remove_staging_of(reaped: &[(JobId, PathBuf)]) {
     for (id, dir) in reaped {
@@ -447,6 +447,9 @@ impl JobStore for SqliteStore {
                 reaped.push((id, PathBuf::from(r.try_get::<String, _>("output_dir")?)));
             }
         }
+        // Before the commit, so that a job seen ended has no staging folder left; should the
+        // commit fail, the next claim reaps the job again and removing is idempotent.
+        remove_staging_of(&reaped);
         let picked: Option<SqliteRow> = sqlx::query(
             "SELECT id, state FROM jobs WHERE cancel_requested = 0 AND (?2 IS NULL OR id = ?2) \
              AND ((state = 'queued' AND run_after_ms <= ?1) \
@@ -459,7 +462,6 @@ impl JobStore for SqliteStore {
         .await?;
         let Some(picked) = picked else {
             tx.commit().await?;
-            remove_staging_of(&reaped);
             return Ok(None);
         };
         let (id, was): (JobId, String) = (picked.try_get("id")?, picked.try_get("state")?);
@@ -491,7 +493,6 @@ impl JobStore for SqliteStore {
         });
         store_event(&mut tx, self.clock.now_ms(), id, job.fence, "state", &data).await?;
         tx.commit().await?;
-        remove_staging_of(&reaped);
         Ok(Some(Lease {
             fence: job.fence,
             job,
