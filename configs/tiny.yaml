@@ -27,6 +27,7 @@ loss:
   dis_fraction: 1.0
   move_shift: 0.1
   move_fraction: 0.25
+  move_stretch: 0.5
   augment_scale: 0.1
   augment_translate: 0.15
   augment_rotate: 0.0

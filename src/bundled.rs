@@ -109,6 +109,7 @@ pub static PRESETS: &[BundledFile] = embed!(
     "configs/small-half-augmentation.yaml",
     "configs/small-no-dis.yaml",
     "configs/small-no-enc.yaml",
+    "configs/small-stretch.yaml",
     "configs/small.yaml",
     "configs/tiny.yaml",
 );

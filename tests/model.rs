@@ -179,6 +179,7 @@ fn every_preset_loads_and_bad_configs_are_refused() {
         "small-no-enc",
         "small-no-dis",
         "small-half-augmentation",
+        "small-stretch",
     ] {
         let c = TrainConfig::read_preset(&dir.join(format!("{preset}.yaml"))).unwrap();
         assert!(c.steps > 0 && c.model.parts > 0, "{preset}");
@@ -239,6 +240,29 @@ fn every_preset_loads_and_bad_configs_are_refused() {
         let err = TrainConfig::read_preset(&path).unwrap_err().to_string();
         assert!(
             err.contains(&format!("{setting}.yaml")) && err.contains(&format!("{setting} {value}")),
+            "{err}"
+        );
+    }
+    let tiny = std::fs::read_to_string(dir.join("tiny.yaml")).unwrap();
+    for (name, from, to, problem) in [
+        (
+            "no-move",
+            "move_shift: 0.1",
+            "move_shift: 0.0",
+            "needs the part-move pass",
+        ),
+        (
+            "negative",
+            "move_stretch: 0.5",
+            "move_stretch: -0.5",
+            "move_stretch -0.5",
+        ),
+    ] {
+        let path = tmp.path().join(format!("{name}.yaml"));
+        std::fs::write(&path, tiny.replace(from, to)).unwrap();
+        let err = TrainConfig::read_preset(&path).unwrap_err().to_string();
+        assert!(
+            err.contains(&format!("{name}.yaml")) && err.contains(problem),
             "{err}"
         );
     }

@@ -219,8 +219,21 @@ def train_step(model, latents, opt_net, opt_lat, batch, loss_c):
         p, lab = pts[:, -n:], labels[:, -n:]
         owner = log_weighted_density(tuple(t.detach() for t in moved), p.detach()).argmax(1)
         step = (torch.rand(b, 1, 3) * 2 - 1) * reach
-        p = p + moving.gather(1, owner)[..., None] * step
-        kv = model.decoder.keys_values(model.mix(codes, (mu + moving[..., None] * step, axes, lam, phi)))
+        stretch = loss_c.get("move_stretch") or 0.0
+        if stretch > 0:
+            # The same work as the Rust pass: one axis scaled about a moving centre (the
+            # covariance scaled along P's axes here, where Rust re-derives S Sigma S).
+            log = math.log(1 + stretch)
+            less_one = torch.zeros(b, 1, 3)
+            less_one.scatter_(2, torch.randint(0, 3, (b, 1, 1)), torch.exp((torch.rand(b, 1, 1) * 2 - 1) * log) - 1)
+            anchor = mu.detach()[:, :1]
+            p = p + moving.gather(1, owner)[..., None] * ((p - anchor) * less_one + step)
+            mu = mu + moving[..., None] * ((mu - anchor) * less_one + step)
+            lam = lam * (1 + moving[..., None] * less_one) ** 2
+        else:
+            p = p + moving.gather(1, owner)[..., None] * step
+            mu = mu + moving[..., None] * step
+        kv = model.decoder.keys_values(model.mix(codes, (mu, axes, lam, phi)))
         total = total + bce(model.decoder(p, kv), lab)
     opt_net.zero_grad()
     opt_lat.zero_grad()

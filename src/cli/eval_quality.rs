@@ -146,13 +146,13 @@ pub fn edits(a: EditsArgs) -> Result<()> {
         return Ok(());
     }
     println!(
-        "| edit | shapes | pieces | one piece % | at most two % | closed % | mirrored % | symmetry x1e3 | Seg. x1e2 | area % |"
+        "| edit | shapes | pieces | one piece % | at most two % | closed % | mirrored % | symmetry x1e3 | Seg. x1e2 | area % | followed % |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     let opt = |x: Option<f64>, digits: usize| x.map_or("-".into(), |x| format!("{x:.digits$}"));
     for s in &report.summary {
         println!(
-            "| {} | {} | {:.2} | {:.0} | {:.0} | {:.0} | {:.0} | {:.3} | {} | {} |",
+            "| {} | {} | {:.2} | {:.0} | {:.0} | {:.0} | {:.0} | {:.3} | {} | {} | {} |",
             s.edit,
             s.count,
             s.pieces,
@@ -162,7 +162,8 @@ pub fn edits(a: EditsArgs) -> Result<()> {
             100.0 * s.mirrored,
             s.symmetry_x1e3,
             opt(s.seg_x1e2, 2),
-            opt(s.area_error_percent, 1)
+            opt(s.area_error_percent, 1),
+            opt(s.stretch_followed.map(|f| 100.0 * f), 0)
         );
     }
     let c = &report.consistency;

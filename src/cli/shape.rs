@@ -478,6 +478,7 @@ pub fn model_info(a: ModelArgs) -> Result<()> {
             "mixing": c.model.mixing,
             "disentangle": c.loss.disentangle,
             "part_move_shift": c.loss.part_move_shift(),
+            "part_move_stretch": c.loss.part_move_stretch(),
         });
         println!("{}", serde_json::to_string_pretty(&info)?);
         return Ok(());
@@ -501,9 +502,11 @@ pub fn model_info(a: ModelArgs) -> Result<()> {
         "  switches         mixing {}, disentangle {}, part moves {}",
         c.model.mixing,
         c.loss.disentangle,
-        c.loss
-            .part_move_shift()
-            .map_or("off".to_string(), |t| format!("+/- {t}"))
+        match (c.loss.part_move_shift(), c.loss.part_move_stretch()) {
+            (None, _) => "off".to_string(),
+            (Some(t), None) => format!("+/- {t}"),
+            (Some(t), Some(s)) => format!("+/- {t}, stretched up to x{}", 1.0 + s),
+        }
     );
     Ok(())
 }

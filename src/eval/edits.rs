@@ -107,6 +107,16 @@ pub enum Stretch {
     },
 }
 
+impl Stretch {
+    /// The axis it stretches along (0 = x, 1 = y).
+    fn axis(self) -> usize {
+        match self {
+            Stretch::Span { .. } => 0,
+            Stretch::DownFromTop | Stretch::AwayFromBase { .. } => 1,
+        }
+    }
+}
+
 impl EditPlan {
     /// The plan of a category.
     pub fn of(category: Category) -> Self {
@@ -224,6 +234,8 @@ pub struct EditedShape {
     pub seg_x1e2: Option<f64>,
     /// Swaps: |area - input parts' area| / input parts' area, in percent.
     pub area_error_percent: Option<f64>,
+    /// Stretches: how much of the stretch the mesh follows ([`stretch_followed`]).
+    pub stretch_followed: Option<f64>,
 }
 
 /// Means over the shapes of one edit.
@@ -249,6 +261,8 @@ pub struct EditSummary {
     pub seg_x1e2: Option<f64>,
     /// Mean area error in percent (swaps).
     pub area_error_percent: Option<f64>,
+    /// Mean share of the stretch followed (stretches).
+    pub stretch_followed: Option<f64>,
 }
 
 /// Part index consistency across training shapes.
@@ -319,6 +333,40 @@ fn mixing_measures(
         1e2 * jensen_shannon(&p, &q),
         100.0 * (a - b).abs() / b.max(f64::MIN_POSITIVE),
     )
+}
+
+/// Extent along `axis` of the faces of `mesh` that belong to `parts` (`None` without any).
+fn extent_of_parts(mesh: &TriMesh, parts: &[usize], axis: usize) -> Option<f32> {
+    let labels = mesh.face_parts.as_ref()?;
+    let (mut low, mut high) = (f32::MAX, f32::MIN);
+    for (face, &p) in mesh.faces.iter().zip(labels) {
+        if parts.contains(&usize::from(p)) {
+            for &v in face {
+                let x = mesh.positions[v as usize][axis];
+                (low, high) = (low.min(x), high.max(x));
+            }
+        }
+    }
+    (low <= high).then_some(high - low)
+}
+
+/// How much of a stretch by `factor` along `axis` a decode follows: the growth of the extent
+/// of the stretched `parts`' faces from the unedited mesh `before` to the edited `after`, as a
+/// share of the growth the map asks for: 1 where it grows by `factor`, 0 where it stays
+/// (`None` where either mesh has no face of those parts).
+pub fn stretch_followed(
+    before: &TriMesh,
+    after: &TriMesh,
+    parts: &[usize],
+    axis: usize,
+    factor: f32,
+) -> Option<f64> {
+    let (from, to) = (
+        extent_of_parts(before, parts, axis)?,
+        extent_of_parts(after, parts, axis)?,
+    );
+    let asked = f64::from(from) * f64::from(factor - 1.0);
+    (asked.abs() > f64::from(f32::EPSILON)).then(|| f64::from(to - from) / asked)
 }
 
 /// How far a mesh is from mirror-symmetric under `x -> -x`, on the Chamfer scale (x 1e3): the
@@ -410,6 +458,7 @@ pub fn evaluate_edits(
             symmetry_x1e3: mirror_error(mesh, options.symmetry_points, options.seed),
             seg_x1e2: None,
             area_error_percent: None,
+            stretch_followed: None,
         };
     let name = |s: &PartSet| s.parts[0].origin.shape.clone();
     let mut shapes = Vec::new();
@@ -467,7 +516,17 @@ pub fn evaluate_edits(
             if i % 2 == 0 {
                 show(i / 2, 3, &plan.stretch_edit().to_uppercase(), &mesh.0);
             }
-            shapes.push(measure(&plan.stretch_edit(), vec![name(set)], &mesh));
+            let followed = stretch_followed(
+                &originals[i],
+                &mesh.0,
+                &select_labelled(set, plan.stretched),
+                plan.stretch.axis(),
+                options.stretch,
+            );
+            shapes.push(EditedShape {
+                stretch_followed: followed,
+                ..measure(&plan.stretch_edit(), vec![name(set)], &mesh)
+            });
         }
         let back = select_labelled(set, "back");
         if !back.is_empty() {
@@ -546,6 +605,7 @@ fn summarise(edit: &str, shapes: &[EditedShape]) -> EditSummary {
         symmetry_x1e3: mean(&|s| s.symmetry_x1e3),
         seg_x1e2: optional(&|s| s.seg_x1e2),
         area_error_percent: optional(&|s| s.area_error_percent),
+        stretch_followed: optional(&|s| s.stretch_followed),
     }
 }
 
@@ -730,5 +790,36 @@ mod tests {
         let shifted = mirror_error(&square(0.0), 4000, 1);
         assert!(centred < 1e-9, "{centred}");
         assert!(shifted > 100.0, "{shifted} against {centred}");
+    }
+
+    #[test]
+    fn a_stretch_is_followed_in_the_share_its_parts_grow() {
+        // Part 0 a leg from y = 0 to `height`, part 1 a seat above it that never moves.
+        let chair = |height: f32| {
+            let mut mesh = TriMesh::new(
+                vec![
+                    [0.0, 0.0, 0.0],
+                    [0.1, 0.0, 0.0],
+                    [0.0, height, 0.0],
+                    [0.0, 1.0, 0.0],
+                    [1.0, 1.0, 0.0],
+                    [0.0, 1.1, 0.0],
+                ],
+                vec![[0, 1, 2], [3, 4, 5]],
+            );
+            mesh.face_parts = Some(vec![0, 1]);
+            mesh
+        };
+        let before = chair(0.5);
+        let followed = |after: f32| stretch_followed(&before, &chair(after), &[0], 1, 1.5);
+        assert_eq!(followed(0.75), Some(1.0));
+        assert_eq!(followed(0.5), Some(0.0));
+        assert_eq!(followed(0.625), Some(0.5));
+        assert_eq!(
+            stretch_followed(&before, &chair(0.75), &[0], 0, 1.5),
+            Some(0.0)
+        );
+        assert_eq!(stretch_followed(&before, &chair(0.75), &[2], 1, 1.5), None);
+        assert_eq!(stretch_followed(&before, &chair(0.75), &[0], 1, 1.0), None);
     }
 }

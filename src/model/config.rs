@@ -121,6 +121,13 @@ pub struct LossConfig {
     /// fractions sum to at most 1.
     #[config(default = "None")]
     pub move_fraction: Option<f64>,
+    /// Stretch of the part-move pass: the moved parts are also scaled along one random axis
+    /// by a factor between `1 / (1 + move_stretch)` and `1 + move_stretch` (log-uniform) about
+    /// one of their centres, the points they explain mapped with them. It teaches the decoder
+    /// that stretching some parts' Gaussians stretches those parts (a chair's legs, a lamp's
+    /// stem), which shifts alone do not. `None` or 0: shifts only (optional, like the shift).
+    #[config(default = "None")]
+    pub move_stretch: Option<f64>,
     /// Random similarity augmentation: scale range `1 +/- scale`.
     #[config(default = 0.2)]
     pub augment_scale: f64,
@@ -141,6 +148,12 @@ impl LossConfig {
     /// The share of the disentanglement pass's points taken from the interior samples.
     pub fn dis_interior_share(&self) -> f64 {
         self.dis_interior.unwrap_or(0.0)
+    }
+
+    /// The part-move pass's largest stretch, when the pass is on and stretches.
+    pub fn part_move_stretch(&self) -> Option<f64> {
+        self.part_move_shift()?;
+        self.move_stretch.filter(|&s| s > 0.0)
     }
 
     /// The share of the occupancy points the part-move pass decodes.

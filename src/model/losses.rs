@@ -6,7 +6,7 @@ use super::config::{DisentangleSubsets, LossConfig};
 use super::decoder::Chunking;
 use super::gaussians::{GaussianSet, Similarity};
 use super::network::Spaghetti;
-use crate::geometry::SeededRng;
+use crate::geometry::{Gaussian, SeededRng};
 use burn::tensor::{Int, Tensor, TensorData};
 use std::ops::Range;
 
@@ -204,21 +204,17 @@ pub fn losses(
         Tensor::zeros([1], &device)
     };
     let part_move = if let Some(t) = c.part_move_shift() {
-        // Move some parts; the points they explain move with them and keep their labels.
+        // Move (and stretch) some parts; the points they explain move with them and keep their
+        // labels.
         let moving = part_subsets(&moved, c, rng);
-        let t = t as f32;
-        let shift: Vec<f32> = (0..3 * b).map(|_| rng.range(-t, t)).collect();
-        let shift = Tensor::<3>::from_data(TensorData::new(shift, [b, 1, 3]), &device);
+        let map = PartMoves::draw(&moved, &moving, t as f32, c.part_move_stretch(), rng);
         // The last points, so they differ from the disentanglement pass's.
         let all = points.dims()[1];
         let n = share(all, c.part_move_fraction());
         let (points, labels) = points_in(&points, &batch.labels, all - n..all);
         let carried = per_point(&moving, &moved, &points).unsqueeze_dim::<3>(2);
-        let m = moved.dims()[1];
-        let mut shifted = moved.clone();
-        shifted.mu = moved.mu.clone() + moving.reshape([b, m, 1]) * shift.clone();
-        let contextual = model.mix(parts.codes, &shifted, None);
-        let query = points + carried * shift;
+        let contextual = model.mix(parts.codes, &map.gaussians(&moved, &moving), None);
+        let query = points.clone() + carried * map.displacement(points);
         bce_with_logits(
             model.occupancy(query, contextual, None, Chunking::Fixed),
             labels,
@@ -236,6 +232,112 @@ pub fn losses(
         latent,
         total,
     }
+}
+
+/// The part-move pass's map of each shape's moving parts, `x -> a + S (x - a) + t`: a shift
+/// `t` and, when the pass stretches, a diagonal `S` about an anchor `a`.
+struct PartMoves {
+    /// `t` per shape.
+    shift: Vec<[f32; 3]>,
+    /// `S` and `a` per shape, when stretching.
+    stretch: Option<Vec<([f32; 3], [f32; 3])>>,
+}
+
+impl PartMoves {
+    /// Shifts up to `+/- shift` per axis; with `stretch`, a factor up to `1 + stretch` or its
+    /// inverse along one random axis, about the centre of one random moving part.
+    fn draw(
+        gaussians: &GaussianSet,
+        moving: &Tensor<2>,
+        shift: f32,
+        stretch: Option<f64>,
+        rng: &mut SeededRng,
+    ) -> Self {
+        let [b, m] = gaussians.dims();
+        let shift = (0..b)
+            .map(|_| [(); 3].map(|()| rng.range(-shift, shift)))
+            .collect();
+        let stretch = stretch.map(|s| {
+            let (mu, moving) = (host(&gaussians.mu), host(moving));
+            let log = (1.0 + s as f32).ln();
+            (0..b)
+                .map(|i| {
+                    let mut scale = [1.0; 3];
+                    scale[rng.int(0, 2) as usize] = rng.range(-log, log).exp();
+                    let parts: Vec<usize> = (0..m).filter(|&j| moving[i * m + j] > 0.5).collect();
+                    let anchor = if parts.is_empty() {
+                        [0.0; 3]
+                    } else {
+                        let k = 3 * (i * m + rng.pick(&parts));
+                        [mu[k], mu[k + 1], mu[k + 2]]
+                    };
+                    (scale, anchor)
+                })
+                .collect()
+        });
+        Self { shift, stretch }
+    }
+
+    /// How the map displaces `points` `[B, n, 3]`: `(S - 1)(x - a) + t`, exactly `t` without
+    /// a stretch.
+    fn displacement(&self, points: Tensor<3>) -> Tensor<3> {
+        let device = points.device();
+        let rows = |v: Vec<[f32; 3]>| {
+            let b = v.len();
+            Tensor::<3>::from_data(TensorData::new(v.concat(), [b, 1, 3]), &device)
+        };
+        let shift = rows(self.shift.clone());
+        match &self.stretch {
+            None => shift,
+            Some(stretch) => {
+                let less_one = stretch.iter().map(|(s, _)| s.map(|s| s - 1.0)).collect();
+                let anchor = stretch.iter().map(|&(_, a)| a).collect();
+                (points - rows(anchor)) * rows(less_one) + shift
+            }
+        }
+    }
+
+    /// `gaussians` with the `moving` ones mapped (their covariances `S Sigma S` re-derived on
+    /// the host; the mixing input is detached, so no gradient is lost).
+    fn gaussians(&self, gaussians: &GaussianSet, moving: &Tensor<2>) -> GaussianSet {
+        let [b, m] = gaussians.dims();
+        let Some(stretch) = &self.stretch else {
+            let device = gaussians.mu.device();
+            let shift =
+                Tensor::<3>::from_data(TensorData::new(self.shift.concat(), [b, 1, 3]), &device);
+            let mut shifted = gaussians.clone();
+            shifted.mu = gaussians.mu.clone() + moving.clone().reshape([b, m, 1]) * shift;
+            return shifted;
+        };
+        let (mut flat, moving) = (host(&gaussians.canonical()), host(moving));
+        for (k, canonical) in flat.chunks_exact_mut(16).enumerate() {
+            if moving[k] < 0.5 {
+                continue;
+            }
+            let ((scale, anchor), shift) = (stretch[k / m], self.shift[k / m]);
+            let a = [
+                [scale[0], 0.0, 0.0],
+                [0.0, scale[1], 0.0],
+                [0.0, 0.0, scale[2]],
+            ];
+            let t = [0, 1, 2].map(|d| anchor[d] + shift[d] - scale[d] * anchor[d]);
+            let g =
+                Gaussian::from_canonical(&<[f32; 16]>::try_from(&*canonical).expect("16 floats"));
+            canonical.copy_from_slice(&g.transformed(a, t).to_canonical());
+        }
+        GaussianSet::from_canonical(Tensor::from_data(
+            TensorData::new(flat, [b, m, 16]),
+            &gaussians.mu.device(),
+        ))
+    }
+}
+
+/// The values of a tensor, on the host.
+fn host<const D: usize>(t: &Tensor<D>) -> Vec<f32> {
+    t.clone()
+        .into_data()
+        .try_into_vec::<f32>()
+        .expect("f32 values")
 }
 
 /// [`disentangle_keep`] over the centres of `gaussians`, as a `[B, m]` tensor of 1 and 0.
@@ -383,6 +485,58 @@ mod tests {
             .try_into_vec::<f32>()
             .unwrap();
         assert_eq!(carried, [1.0, 0.0, 1.0, 0.0]);
+    }
+
+    #[test]
+    fn a_stretched_part_and_the_points_it_explains_map_alike() {
+        // Part 0 (moving) at y = -0.5, part 1 at y = 0.5; the map doubles y about y = -0.25
+        // and shifts by 0.1 in y.
+        let device = Device::flex();
+        let gaussian = |y: f32| {
+            let mut g = vec![0.0, y, 0.0];
+            g.extend([
+                1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.02, 0.02, 0.02,
+            ]);
+            g
+        };
+        let set = GaussianSet::from_canonical(Tensor::from_data(
+            TensorData::new([gaussian(-0.5), gaussian(0.5)].concat(), [1, 2, 16]),
+            &device,
+        ));
+        let moving = Tensor::<2>::from_data(TensorData::new(vec![1.0f32, 0.0], [1, 2]), &device);
+        let points = Tensor::<3>::from_data(
+            TensorData::new(vec![0.0, -0.5, 0.0, 0.0, 0.75, 0.0], [1, 2, 3]),
+            &device,
+        );
+        let round = |v: Vec<f32>| {
+            v.iter()
+                .map(|x| (x * 1e5).round() / 1e5)
+                .collect::<Vec<_>>()
+        };
+        let shift = vec![[0.0, 0.1, 0.0]];
+        let stretched = PartMoves {
+            shift: shift.clone(),
+            stretch: Some(vec![([1.0, 2.0, 1.0], [0.0, -0.25, 0.0])]),
+        };
+        let mapped = stretched.gaussians(&set, &moving);
+        assert_eq!(round(host(&mapped.mu)), [0.0, -0.65, 0.0, 0.0, 0.5, 0.0]);
+        assert_eq!(
+            round(host(&mapped.lambda)),
+            [0.02, 0.08, 0.02, 0.02, 0.02, 0.02]
+        );
+        // The moving part's centre lands where its Gaussian's does.
+        let moved = points.clone() + stretched.displacement(points.clone());
+        assert_eq!(round(host(&moved)), [0.0, -0.65, 0.0, 0.0, 1.85, 0.0]);
+        // Without a stretch, every point and moving centre is shifted alike.
+        let shifted = PartMoves {
+            shift,
+            stretch: None,
+        };
+        let moved = points.clone() + shifted.displacement(points);
+        assert_eq!(round(host(&moved)), [0.0, -0.4, 0.0, 0.0, 0.85, 0.0]);
+        let mapped = shifted.gaussians(&set, &moving);
+        assert_eq!(round(host(&mapped.mu)), [0.0, -0.4, 0.0, 0.0, 0.5, 0.0]);
+        assert_eq!(host(&mapped.lambda), host(&set.lambda));
     }
 
     #[test]

@@ -83,6 +83,16 @@ impl TrainConfig {
         {
             return Err(format!("move_shift {t} is not a distance"));
         }
+        if let Some(s) = self.loss.move_stretch {
+            if !(s >= 0.0 && s.is_finite()) {
+                return Err(format!("move_stretch {s} is not a stretch (0 or more)"));
+            }
+            if s > 0.0 && self.loss.part_move_shift().is_none() {
+                return Err(format!(
+                    "move_stretch {s} needs the part-move pass: set move_shift too"
+                ));
+            }
+        }
         Ok(())
     }
 
