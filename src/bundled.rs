@@ -88,6 +88,18 @@ pub static MODELS: &[BundledModel] = &[
             "models/lamps-small/shapes.json",
         ),
     },
+    BundledModel {
+        name: "airplanes-small",
+        category: "airplane",
+        files: embed!(
+            "models/airplanes-small/checkpoint.json",
+            "models/airplanes-small/config.json",
+            "models/airplanes-small/latent_distribution.json",
+            "models/airplanes-small/latents.bpk",
+            "models/airplanes-small/model.bpk",
+            "models/airplanes-small/shapes.json",
+        ),
+    },
 ];
 
 /// The default model (`--model` when none is named).

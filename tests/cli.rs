@@ -271,6 +271,11 @@ fn bundled_models_are_named_by_category() {
         lamp.contains("lamps-small") && lamp.contains("1024 (lamp_00000.spgs"),
         "{lamp}"
     );
+    let airplane = ok(&["model", "--model", "airplane"]);
+    assert!(
+        airplane.contains("airplanes-small") && airplane.contains("1024 (airplane_00000.spgs"),
+        "{airplane}"
+    );
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("tables");
     ok(&[
