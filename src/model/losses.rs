@@ -282,17 +282,13 @@ impl PartMoves {
     /// a stretch.
     fn displacement(&self, points: Tensor<3>) -> Tensor<3> {
         let device = points.device();
-        let rows = |v: Vec<[f32; 3]>| {
-            let b = v.len();
-            Tensor::<3>::from_data(TensorData::new(v.concat(), [b, 1, 3]), &device)
-        };
-        let shift = rows(self.shift.clone());
+        let shift = per_shape(&self.shift, &device);
         match &self.stretch {
             None => shift,
             Some(stretch) => {
-                let less_one = stretch.iter().map(|(s, _)| s.map(|s| s - 1.0)).collect();
-                let anchor = stretch.iter().map(|&(_, a)| a).collect();
-                (points - rows(anchor)) * rows(less_one) + shift
+                let less_one: Vec<_> = stretch.iter().map(|(s, _)| s.map(|s| s - 1.0)).collect();
+                let anchor: Vec<_> = stretch.iter().map(|&(_, a)| a).collect();
+                (points - per_shape(&anchor, &device)) * per_shape(&less_one, &device) + shift
             }
         }
     }
@@ -302,9 +298,7 @@ impl PartMoves {
     fn gaussians(&self, gaussians: &GaussianSet, moving: &Tensor<2>) -> GaussianSet {
         let [b, m] = gaussians.dims();
         let Some(stretch) = &self.stretch else {
-            let device = gaussians.mu.device();
-            let shift =
-                Tensor::<3>::from_data(TensorData::new(self.shift.concat(), [b, 1, 3]), &device);
+            let shift = per_shape(&self.shift, &gaussians.mu.device());
             let mut shifted = gaussians.clone();
             shifted.mu = gaussians.mu.clone() + moving.clone().reshape([b, m, 1]) * shift;
             return shifted;
@@ -332,6 +326,11 @@ impl PartMoves {
     }
 }
 
+/// One row of three per shape, `[B, 1, 3]`, to broadcast over a shape's points or parts.
+fn per_shape(rows: &[[f32; 3]], device: &burn::tensor::Device) -> Tensor<3> {
+    Tensor::from_data(TensorData::new(rows.concat(), [rows.len(), 1, 3]), device)
+}
+
 /// The values of a tensor, on the host.
 fn host<const D: usize>(t: &Tensor<D>) -> Vec<f32> {
     t.clone()
@@ -343,12 +342,7 @@ fn host<const D: usize>(t: &Tensor<D>) -> Vec<f32> {
 /// [`disentangle_keep`] over the centres of `gaussians`, as a `[B, m]` tensor of 1 and 0.
 fn part_subsets(gaussians: &GaussianSet, c: &LossConfig, rng: &mut SeededRng) -> Tensor<2> {
     let [b, m] = gaussians.dims();
-    let mu: Vec<f32> = gaussians
-        .mu
-        .clone()
-        .into_data()
-        .try_into_vec::<f32>()
-        .expect("f32 centres");
+    let mu = host(&gaussians.mu);
     Tensor::from_data(
         TensorData::new(disentangle_keep(&mu, b, m, c, rng), [b, m]),
         &gaussians.mu.device(),
