@@ -5,8 +5,8 @@ use serde_json::{Value, json};
 use spaghetti::edit::{ModelWorker, ShapeModel};
 use spaghetti::jobs::lineage::{self, InputLineage};
 use spaghetti::jobs::{
-    Clock, Finish, JobRequest, JobState, JobStore, NewJob, Runner, RunnerConfig, SqliteStore,
-    StoreError, prepare_job,
+    Clock, Finish, JobFilter, JobRequest, JobState, JobStore, NewJob, Runner, RunnerConfig,
+    SqliteStore, StoreError, prepare_job,
 };
 use spaghetti::recipe::{Limits, Recipe, RecipeErrorKind};
 use std::path::{Path, PathBuf};
@@ -418,8 +418,8 @@ fn plain_job(runner: &Runner<SqliteStore>, max_attempts: i64) -> NewJob {
     prepare_job(req).unwrap()
 }
 
-#[tokio::test(flavor = "multi_thread")]
-async fn a_stale_attempt_cannot_write_after_a_takeover() {
+/// A runner whose store's clock stands at 1,000,000 ms until the test moves it.
+async fn setup_with_manual_clock() -> (tempfile::TempDir, Clock, Runner<SqliteStore>) {
     let dir = tempfile::tempdir().unwrap();
     let clock = Clock::manual(1_000_000);
     let store = SqliteStore::open(&dir.path().join("data"))
@@ -427,6 +427,12 @@ async fn a_stale_attempt_cannot_write_after_a_takeover() {
         .unwrap()
         .with_clock(clock.clone());
     let runner = Runner::new(store, worker(), config(Limits::default()));
+    (dir, clock, runner)
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_stale_attempt_cannot_write_after_a_takeover() {
+    let (dir, clock, runner) = setup_with_manual_clock().await;
     let store = runner.store();
     let id = store.submit(&plain_job(&runner, 3)).await.unwrap().job.id;
     let old = store
@@ -649,4 +655,61 @@ fn the_shared_worker_batches_concurrent_meshes_without_changing_them() {
     }
     let after = w.stats().snapshot();
     assert!(after.0 - before.0 >= 6, "every mesh went through the queue");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn lists_page_by_id_and_filter_by_creation_time_and_the_feed_follows_every_job() {
+    let (_dir, clock, runner) = setup_with_manual_clock().await;
+    let store = runner.store().clone();
+    assert_eq!(store.last_event_id().await.unwrap(), 0);
+    let mut ids = Vec::new();
+    for _ in 0..5 {
+        // Plain jobs are identical: one idempotent submission would be one job.
+        let mut job = plain_job(&runner, 1);
+        job.priority = ids.len() as i64;
+        ids.push(store.submit(&job).await.unwrap().job.id);
+        clock.advance(Duration::from_secs(60));
+    }
+    let list = |filter: JobFilter| {
+        let store = store.clone();
+        async move {
+            let jobs = store.list(&filter).await.unwrap();
+            jobs.iter().map(|j| j.id).collect::<Vec<_>>()
+        }
+    };
+    let page = |before| JobFilter {
+        limit: Some(2),
+        before,
+        ..JobFilter::default()
+    };
+    assert_eq!(list(page(None)).await, [ids[4], ids[3]]);
+    assert_eq!(list(page(Some(ids[3]))).await, [ids[2], ids[1]]);
+    assert_eq!(list(page(Some(ids[1]))).await, [ids[0]]);
+    let window = JobFilter {
+        created_from_ms: Some(1_000_000 + 60_000),
+        created_until_ms: Some(1_000_000 + 3 * 60_000),
+        ..JobFilter::default()
+    };
+    assert_eq!(list(window).await, [ids[2], ids[1]]);
+
+    // The feed: every job's events in order, from any point, in bounded batches.
+    let all = store.events_after(0, 100).await.unwrap();
+    let queued: Vec<_> = all.iter().map(|e| (e.job_id, e.kind.as_str())).collect();
+    assert_eq!(
+        queued,
+        ids.iter().map(|&id| (id, "state")).collect::<Vec<_>>()
+    );
+    assert_eq!(store.last_event_id().await.unwrap(), all[4].id);
+    let rest = store.events_after(all[1].id, 2).await.unwrap();
+    assert_eq!(
+        rest.iter().map(|e| e.id).collect::<Vec<_>>(),
+        [all[2].id, all[3].id]
+    );
+    store.cancel(ids[0]).await.unwrap();
+    let after = store.events_after(all[4].id, 100).await.unwrap();
+    assert_eq!(after.len(), 1);
+    assert_eq!(
+        (after[0].job_id, &after[0].data["state"]),
+        (ids[0], &json!("cancelled"))
+    );
 }

@@ -247,6 +247,12 @@ pub struct JobFilter {
     pub recipe: Option<String>,
     /// At most this many (newest first); default 100.
     pub limit: Option<i64>,
+    /// Only jobs older than this one (the next page after a page ending at it).
+    pub before: Option<JobId>,
+    /// Only jobs created at or after this time (ms since the epoch).
+    pub created_from_ms: Option<i64>,
+    /// Only jobs created before this time (ms since the epoch).
+    pub created_until_ms: Option<i64>,
 }
 
 /// How a finished attempt ends.
@@ -391,6 +397,17 @@ pub trait JobStore: Clone + Send + Sync + 'static {
         id: JobId,
         after: i64,
     ) -> impl Future<Output = Result<Vec<Event>, StoreError>> + Send;
+
+    /// At most `limit` events of any job after event `after`, oldest first: the feed a
+    /// dashboard follows.
+    fn events_after(
+        &self,
+        after: i64,
+        limit: i64,
+    ) -> impl Future<Output = Result<Vec<Event>, StoreError>> + Send;
+
+    /// The newest event's id (0 when there is none): where a feed that starts now begins.
+    fn last_event_id(&self) -> impl Future<Output = Result<i64, StoreError>> + Send;
 
     /// Published artifacts of a job.
     fn artifacts(

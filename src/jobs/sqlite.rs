@@ -168,6 +168,22 @@ async fn store_event(
     Ok(())
 }
 
+fn events_from_rows(rows: &[SqliteRow]) -> Result<Vec<Event>, StoreError> {
+    rows.iter()
+        .map(|r| {
+            Ok(Event {
+                id: r.try_get("id")?,
+                job_id: r.try_get("job_id")?,
+                fence: r.try_get("fence")?,
+                at_ms: r.try_get("at_ms")?,
+                kind: r.try_get("kind")?,
+                data: json_column(r, "data")?,
+            })
+        })
+        .collect::<Result<_, sqlx::Error>>()
+        .map_err(StoreError::from)
+}
+
 impl SqliteStore {
     /// Opens (creating if needed) `DATA_DIR/spaghetti.db` and applies the migrations. The
     /// folder is made absolute, so the paths the store records (job folders, artifacts) name
@@ -774,13 +790,17 @@ impl JobStore for SqliteStore {
         let sql = format!(
             "SELECT {JOB_COLUMNS} FROM jobs WHERE (?1 IS NULL OR state = ?1) \
              AND (?2 IS NULL OR pipeline = ?2) AND (?3 IS NULL OR recipe_name = ?3) \
-             ORDER BY id DESC LIMIT ?4"
+             AND (?5 IS NULL OR id < ?5) AND (?6 IS NULL OR created_ms >= ?6) \
+             AND (?7 IS NULL OR created_ms < ?7) ORDER BY id DESC LIMIT ?4"
         );
         let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
             .bind(filter.state.map(JobState::as_str))
             .bind(&filter.pipeline)
             .bind(&filter.recipe)
             .bind(filter.limit.unwrap_or(100).clamp(1, 100_000))
+            .bind(filter.before)
+            .bind(filter.created_from_ms)
+            .bind(filter.created_until_ms)
             .fetch_all(&self.reader)
             .await?;
         Ok(rows.iter().map(job_from_row).collect::<Result<_, _>>()?)
@@ -804,19 +824,26 @@ impl JobStore for SqliteStore {
         .bind(after)
         .fetch_all(&self.reader)
         .await?;
-        rows.iter()
-            .map(|r| {
-                Ok(Event {
-                    id: r.try_get("id")?,
-                    job_id: r.try_get("job_id")?,
-                    fence: r.try_get("fence")?,
-                    at_ms: r.try_get("at_ms")?,
-                    kind: r.try_get("kind")?,
-                    data: json_column(r, "data")?,
-                })
-            })
-            .collect::<Result<_, sqlx::Error>>()
-            .map_err(StoreError::from)
+        events_from_rows(&rows)
+    }
+
+    async fn events_after(&self, after: i64, limit: i64) -> Result<Vec<Event>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT id, job_id, fence, at_ms, kind, data FROM events WHERE id > ? \
+             ORDER BY id LIMIT ?",
+        )
+        .bind(after)
+        .bind(limit.clamp(1, 10_000))
+        .fetch_all(&self.reader)
+        .await?;
+        events_from_rows(&rows)
+    }
+
+    async fn last_event_id(&self) -> Result<i64, StoreError> {
+        let id: Option<i64> = sqlx::query_scalar("SELECT MAX(id) FROM events")
+            .fetch_one(&self.reader)
+            .await?;
+        Ok(id.unwrap_or(0))
     }
 
     async fn artifacts(&self, id: JobId) -> Result<Vec<ArtifactRow>, StoreError> {

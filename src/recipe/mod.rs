@@ -47,6 +47,25 @@ impl Recipe {
         })
     }
 
+    /// Names of the recipes [`Recipe::named`] finds: the `.rhai` files of `folder`, or the
+    /// bundled examples when no folder is given; sorted.
+    pub fn names(folder: Option<&std::path::Path>) -> std::io::Result<Vec<String>> {
+        let mut names: Vec<String> = match folder {
+            Some(dir) => std::fs::read_dir(dir)?
+                .filter_map(|e| e.ok())
+                .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
+                .filter_map(|e| e.file_name().into_string().ok())
+                .filter(|n| n.ends_with(".rhai") && !n.starts_with('.'))
+                .collect(),
+            None => crate::bundled::SCRIPTS
+                .iter()
+                .map(|s| s.name().to_string())
+                .collect(),
+        };
+        names.sort();
+        Ok(names)
+    }
+
     /// Recipe `name` from `folder`, or from the example recipes the binary carries
     /// ([`crate::bundled::SCRIPTS`]) when no folder is given.
     pub fn named(folder: Option<&std::path::Path>, name: &str) -> std::io::Result<Self> {

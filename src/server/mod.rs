@@ -5,12 +5,16 @@
 //! | GET | `/health` | liveness, model id, running jobs |
 //! | GET | `/metrics` | Prometheus text: jobs by state, queue depth, attempts, durations, model batches and waits, limit refusals |
 //! | POST | `/jobs` | submit (`Idempotency-Key` header: one job per key) |
-//! | GET | `/jobs?state=&pipeline=&recipe=&limit=` | list, newest first |
+//! | GET | `/` , `/studio/{file}` | the studio, a browser front end ([`studio`]; no token needed: it holds no data) |
+//! | GET | `/jobs?state=&pipeline=&recipe=&limit=&before=&since_ms=&until_ms=` | list, newest first (`before`: the page after the one ending at that id) |
 //! | GET | `/jobs/{id}` | one job |
 //! | POST | `/jobs/{id}/cancel`, `/jobs/{id}/retry` | state changes |
 //! | GET | `/jobs/{id}/events?after=N&follow=false` | the event log as Server-Sent Events, until the job ends (or at once) |
 //! | GET | `/jobs/{id}/artifacts`, `/jobs/{id}/artifacts/{name}` | list, download |
+//! | GET | `/jobs/{id}/lineage` | what the job was made from, shapes it loaded followed to their jobs |
+//! | GET | `/events?after=N` | every job's events as Server-Sent Events, kept open (no `after`: from now on) |
 //! | POST | `/validate` | parse a recipe without running it |
+//! | GET | `/recipes`, `/recipes/{name}` | the named recipes' names; one recipe's text |
 //!
 //! Errors are JSON `{"error": "..."}` with a 4xx status; recipe errors add `line` and
 //! `column`. When a bearer token is configured, every request must carry it (compared in
@@ -19,6 +23,9 @@
 //! event streams only need to start within it), and at most [`MAX_CONCURRENT_REQUESTS`] are
 //! handled at once (the rest wait their turn).
 
+mod studio;
+
+use crate::jobs::lineage::{LineageError, job_lineage};
 use crate::jobs::submit::{JobRequest, prepare_job};
 use crate::jobs::{
     JobFilter, JobId, JobState, JobStore, Runner, RunnerMetrics, SqliteStore, StoreError,
@@ -102,7 +109,7 @@ type Shared = Arc<ApiState>;
 
 /// The router.
 pub fn router(state: Shared) -> Router {
-    Router::new()
+    let api = Router::new()
         .route("/health", get(health))
         .route("/metrics", get(metrics))
         .route("/jobs", post(submit).get(list))
@@ -112,8 +119,13 @@ pub fn router(state: Shared) -> Router {
         .route("/jobs/{id}/events", get(events))
         .route("/jobs/{id}/artifacts", get(artifacts))
         .route("/jobs/{id}/artifacts/{*name}", get(artifact))
+        .route("/jobs/{id}/lineage", get(lineage))
+        .route("/events", get(all_events))
         .route("/validate", post(validate))
-        .layer(middleware::from_fn_with_state(state.clone(), auth))
+        .route("/recipes", get(recipes))
+        .route("/recipes/{name}", get(recipe))
+        .layer(middleware::from_fn_with_state(state.clone(), auth));
+    api.merge(studio::routes())
         .layer(middleware::from_fn(declared_length))
         .layer(axum::extract::DefaultBodyLimit::max(MAX_BODY_BYTES))
         .layer(tower_http::timeout::TimeoutLayer::with_status_code(
@@ -330,22 +342,25 @@ fn parse_body(body: &Bytes) -> ApiResult<SubmitBody> {
     })
 }
 
+/// The named recipe `name`, refused unless it is a plain file name.
+fn named_recipe(s: &ApiState, name: &str) -> ApiResult<Recipe> {
+    let ok = !name.is_empty()
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'))
+        && !name.starts_with('.');
+    if !ok {
+        return Err(bad_request(format!(
+            "recipe '{name}': expected a file name in the recipe folder"
+        )));
+    }
+    Recipe::named(s.recipes.as_deref(), name)
+        .map_err(|e| bad_request(format!("recipe '{name}': {e}")))
+}
+
 fn recipe_of(s: &ApiState, body: &SubmitBody) -> ApiResult<Recipe> {
     match (&body.recipe, &body.recipe_text) {
-        (Some(name), None) => {
-            let ok = !name.is_empty()
-                && name
-                    .chars()
-                    .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'))
-                && !name.starts_with('.');
-            if !ok {
-                return Err(bad_request(format!(
-                    "recipe '{name}': expected a file name in the recipe folder"
-                )));
-            }
-            Recipe::named(s.recipes.as_deref(), name)
-                .map_err(|e| bad_request(format!("recipe '{name}': {e}")))
-        }
+        (Some(name), None) => named_recipe(s, name),
         (None, Some(text)) => Ok(Recipe {
             name: body
                 .recipe_name
@@ -404,6 +419,21 @@ async fn validate(
     Ok(Json(json!({ "ok": true, "recipe": recipe.name })))
 }
 
+async fn recipes(State(s): State<Shared>) -> ApiResult<Json<Value>> {
+    let names = Recipe::names(s.recipes.as_deref()).map_err(|e| {
+        ApiError(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            json!({ "error": format!("recipe folder: {e}") }),
+        )
+    })?;
+    Ok(Json(json!(names)))
+}
+
+async fn recipe(State(s): State<Shared>, UrlPath(name): UrlPath<String>) -> ApiResult<Json<Value>> {
+    let r = named_recipe(&s, &name)?;
+    Ok(Json(json!({ "name": r.name, "text": r.text })))
+}
+
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct ListQuery {
@@ -411,6 +441,9 @@ struct ListQuery {
     pipeline: Option<String>,
     recipe: Option<String>,
     limit: Option<i64>,
+    before: Option<JobId>,
+    since_ms: Option<i64>,
+    until_ms: Option<i64>,
 }
 
 async fn list(State(s): State<Shared>, Query(q): Query<ListQuery>) -> ApiResult<Json<Value>> {
@@ -423,6 +456,9 @@ async fn list(State(s): State<Shared>, Query(q): Query<ListQuery>) -> ApiResult<
         pipeline: q.pipeline,
         recipe: q.recipe,
         limit: q.limit,
+        before: q.before,
+        created_from_ms: q.since_ms,
+        created_until_ms: q.until_ms,
     };
     Ok(Json(json!(s.runner.store().list(&filter).await?)))
 }
@@ -462,13 +498,59 @@ async fn events(
 ) -> ApiResult<impl IntoResponse> {
     let store = s.runner.store().clone();
     store.get(id).await?.ok_or(StoreError::NoSuchJob(id))?;
+    let follow = q.follow.unwrap_or(true);
+    Ok(event_stream(q.after, move |after| {
+        let store = store.clone();
+        async move {
+            let batch = store.events(id, after).await.ok()?;
+            let ended =
+                || async { matches!(store.get(id).await, Ok(Some(j)) if j.state.is_terminal()) };
+            let done = batch.is_empty() && (!follow || ended().await)
+                // A job that ended may have written events after this batch was read.
+                && store.events(id, after).await.is_ok_and(|b| b.is_empty());
+            (!done).then_some(batch)
+        }
+    }))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct AllEventsQuery {
+    after: Option<i64>,
+}
+
+/// Events of all jobs read at once per poll.
+const FEED_BATCH: i64 = 500;
+
+async fn all_events(
+    State(s): State<Shared>,
+    Query(q): Query<AllEventsQuery>,
+) -> ApiResult<impl IntoResponse> {
+    let store = s.runner.store().clone();
+    let after = match q.after {
+        Some(after) => after,
+        None => store.last_event_id().await?,
+    };
+    Ok(event_stream(after, move |after| {
+        let store = store.clone();
+        async move { store.events_after(after, FEED_BATCH).await.ok() }
+    }))
+}
+
+/// Server-Sent Events from `next(after)`, polled every 200 ms: each batch is sent in order,
+/// and the stream ends when `next` gives `None` (the end, or a store error) or the client goes.
+fn event_stream<F, Fut>(mut after: i64, next: F) -> impl IntoResponse
+where
+    F: Fn(i64) -> Fut + Send + 'static,
+    Fut: Future<Output = Option<Vec<crate::jobs::Event>>> + Send,
+{
     let (tx, rx) = tokio::sync::mpsc::channel::<Result<SseEvent, Infallible>>(64);
     tokio::spawn(async move {
-        let mut after = q.after;
         while !tx.is_closed() {
-            let Ok(batch) = store.events(id, after).await else {
+            let Some(batch) = next(after).await else {
                 return;
             };
+            let full = batch.len() as i64 >= FEED_BATCH;
             for e in batch {
                 after = e.id;
                 let event = SseEvent::default()
@@ -479,15 +561,23 @@ async fn events(
                     return;
                 }
             }
-            let done = !q.follow.unwrap_or(true)
-                || matches!(store.get(id).await, Ok(Some(j)) if j.state.is_terminal());
-            if done && store.events(id, after).await.is_ok_and(|b| b.is_empty()) {
-                return;
+            if !full {
+                tokio::time::sleep(Duration::from_millis(200)).await;
             }
-            tokio::time::sleep(Duration::from_millis(200)).await;
         }
     });
-    Ok(Sse::new(tokio_stream::wrappers::ReceiverStream::new(rx)).keep_alive(KeepAlive::default()))
+    Sse::new(tokio_stream::wrappers::ReceiverStream::new(rx)).keep_alive(KeepAlive::default())
+}
+
+async fn lineage(State(s): State<Shared>, UrlPath(id): UrlPath<JobId>) -> ApiResult<Json<Value>> {
+    match job_lineage(s.runner.store(), id).await {
+        Ok(l) => Ok(Json(json!(l))),
+        Err(LineageError::Store(e)) => Err(e.into()),
+        Err(e) => Err(ApiError(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            json!({ "error": e.to_string() }),
+        )),
+    }
 }
 
 async fn artifacts(State(s): State<Shared>, UrlPath(id): UrlPath<JobId>) -> ApiResult<Json<Value>> {

@@ -34,6 +34,7 @@ pub fn jobs(a: JobsCommand) -> Result<()> {
             pipeline: a.pipeline,
             recipe: a.recipe,
             limit: Some(a.limit),
+            ..JobFilter::default()
         };
         let jobs = store.list(&filter).await?;
         if a.store.json {
