@@ -3,7 +3,9 @@
 
 import { getJson, setToken, whenUnauthorized } from './api.js';
 import { el, toast } from './dom.js';
+import { editorView } from './editor.js';
 import { jobView, jobsView, submitView } from './jobs.js';
+import { libraryView } from './library.js';
 
 const view = document.getElementById('view');
 const tokenForm = document.getElementById('token-form');
@@ -24,17 +26,21 @@ tokenForm.addEventListener('submit', (e) => {
 async function route() {
   leave();
   leave = () => {};
-  const [path, query] = location.hash.replace(/^#/, '').split('?');
+  const hash = location.hash.replace(/^#/, '');
+  const at = hash.indexOf('?');
+  const [path, query] = at < 0 ? [hash, ''] : [hash.slice(0, at), hash.slice(at + 1)];
   const parts = path.split('/').filter(Boolean);
   for (const link of document.querySelectorAll('[data-nav]')) {
-    link.classList.toggle('active', link.dataset.nav === (parts[0] ?? 'jobs'));
+    link.classList.toggle('active', link.dataset.nav === ({ edit: 'shapes' }[parts[0]] ?? parts[0] ?? 'jobs'));
   }
   view.replaceChildren();
   view.dataset.view = parts.join('/') || 'jobs';
   try {
     if (parts[0] === 'jobs' && parts[1]) leave = await jobView(view, Number(parts[1]));
     else if (parts[0] === 'submit') leave = await submitView(view);
-    else leave = await jobsView(view, new URLSearchParams(query ?? ''));
+    else if (parts[0] === 'shapes') leave = await libraryView(view, new URLSearchParams(query));
+    else if (parts[0] === 'edit') leave = await editorView(view, new URLSearchParams(query));
+    else leave = await jobsView(view, new URLSearchParams(query));
   } catch (e) {
     view.append(el('p', { class: 'error' }, e.message));
     if (e.status !== 401) toast(e.message, 'error');

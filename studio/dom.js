@@ -8,6 +8,8 @@ export function el(tag, attributes = {}, ...children) {
     if (value === undefined || value === null || value === false) continue;
     if (name.startsWith('on')) node.addEventListener(name.slice(2), value);
     else if (name === 'dataset') Object.assign(node.dataset, value);
+    // Through the CSSOM: the page's content security policy refuses inline style attributes.
+    else if (name === 'style') Object.assign(node.style, value);
     else node.setAttribute(name, value === true ? '' : String(value));
   }
   node.append(...children.flat().filter((c) => c !== null && c !== undefined && c !== false));

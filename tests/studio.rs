@@ -5,7 +5,7 @@
 mod process;
 
 use process::webdriver::Browser;
-use process::{Daemon, http, json_of};
+use process::{Daemon, http, http_bytes, json_of, wait_for};
 use serde_json::{Value, json};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -65,12 +65,17 @@ fn state_is(selector: &str, state: &str) -> String {
     )
 }
 
-#[test]
-fn the_dashboard_submits_follows_and_shows_jobs_with_their_meshes_and_lineage() {
+/// A daemon on a fresh store, its address as a URL, and a browser of `width` x `height`.
+fn studio(width: u32, height: u32) -> (tempfile::TempDir, Daemon, String, Browser) {
     let dir = tempfile::tempdir().unwrap();
     let daemon = Daemon::start(&dir.path().join("data"), &["--jobs", "1"]);
     let base = format!("http://{}", daemon.addr);
-    let browser = Browser::start(1280, 1000);
+    (dir, daemon, base, Browser::start(width, height))
+}
+
+#[test]
+fn the_dashboard_submits_follows_and_shows_jobs_with_their_meshes_and_lineage() {
+    let (_dir, daemon, base, browser) = studio(1280, 1000);
 
     // An empty queue.
     browser.goto(&format!("{base}/"));
@@ -209,7 +214,7 @@ fn the_dashboard_submits_follows_and_shows_jobs_with_their_meshes_and_lineage() 
         &format!("#jobs tr[data-job=\"{slow}\"] [data-action=retry]"),
         SECONDS_30,
     ));
-    process::wait_for("the retried job to leave 'cancelled'", SECONDS_30, || {
+    wait_for("the retried job to leave 'cancelled'", SECONDS_30, || {
         job_state(&daemon.addr, slow) != "cancelled"
     });
     let (status, _) = http(
@@ -288,4 +293,327 @@ fn the_studio_is_served_without_a_token_and_its_calls_need_one() {
     );
     let row = browser.wait("#jobs tbody tr", SECONDS_30);
     assert_eq!(browser.text(&row), "No jobs match.");
+}
+
+fn wait_succeeded(addr: &str, id: i64) {
+    wait_for(&format!("job {id} to succeed"), JOB_TIMEOUT, || {
+        let state = job_state(addr, id);
+        assert!(
+            state != "failed" && state != "cancelled",
+            "job {id} is {state}"
+        );
+        state == "succeeded"
+    });
+}
+
+fn post(addr: &str, path: &str, body: &Value) -> (u16, String, Vec<u8>) {
+    http_bytes(addr, "POST", path, &[], body.to_string().as_bytes())
+}
+
+/// What the editor previews is what "Keep" makes: the same generated recipe, the same bytes.
+#[test]
+fn a_kept_edit_is_the_previewed_one_and_bad_edits_name_themselves() {
+    let dir = tempfile::tempdir().unwrap();
+    let daemon = Daemon::start(&dir.path().join("data"), &["--jobs", "1"]);
+    let addr = &daemon.addr;
+    let edits = json!([
+        { "op": "translate", "parts": [0], "offset": [0.0, 0.05, 0.0], "mirror": true },
+        { "op": "replace", "parts": [1], "donor": { "training": 5 }, "donor_parts": [1, 2] },
+        { "op": "scale", "parts": [2], "factors": [1.0, 1.2, 1.0] },
+    ]);
+    let list = json!({ "base": { "training": 3 }, "edits": edits, "resolution": 64 });
+    let (status, head, previewed) = post(addr, "/studio/preview", &list);
+    assert_eq!(status, 200, "{}", String::from_utf8_lossy(&previewed));
+    assert!(head.contains("content-type: model/gltf-binary"), "{head}");
+    assert_eq!(&previewed[..4], b"glTF");
+    let parts_line = head
+        .lines()
+        .find_map(|l| l.strip_prefix("x-spaghetti-parts: "))
+        .expect("the parts header");
+    let parts: Value = serde_json::from_str(parts_line).unwrap();
+    assert_eq!(parts.as_array().unwrap().len(), 16 - 1 + 2);
+    assert!(parts[0]["center"].as_array().unwrap().len() == 3, "{parts}");
+
+    let mut keep = list.clone();
+    keep["save_as"] = json!("studio-kept");
+    let (status, _, reply) = post(addr, "/studio/keep", &keep);
+    assert_eq!(status, 201, "{}", String::from_utf8_lossy(&reply));
+    let job: Value = serde_json::from_slice(&reply).unwrap();
+    let id = job["id"].as_i64().unwrap();
+    assert_eq!(job["recipe_name"], "studio-edit.rhai");
+    let recipe = job["recipe_text"].as_str().unwrap();
+    assert!(
+        recipe.contains("shape = shape.replace([1], training_shape(5), [1, 2]);")
+            && recipe.contains("save_shape(shape, \"studio-kept\");"),
+        "{recipe}"
+    );
+    wait_succeeded(addr, id);
+    let (status, _, kept) = http_bytes(
+        addr,
+        "GET",
+        &format!("/jobs/{id}/artifacts/edited.glb"),
+        &[],
+        b"",
+    );
+    assert_eq!(status, 200);
+    assert!(kept == previewed, "the kept mesh differs from the preview");
+
+    // The kept shape is in the library, with a thumbnail, and can be edited further.
+    let (_, saved) = http(addr, "GET", "/shapes/saved", &[], "");
+    let saved = json_of(&saved);
+    assert_eq!(saved[0]["name"], "studio-kept", "{saved}");
+    assert_eq!(saved[0]["job_id"], id);
+    for shape in [json!({ "saved": "studio-kept" }), json!({ "training": 3 })] {
+        let (status, head, png) = post(addr, "/studio/thumbnail", &json!({ "shape": shape }));
+        assert_eq!(status, 200, "{}", String::from_utf8_lossy(&png));
+        assert!(head.contains("content-type: image/png"));
+        assert_eq!(&png[1..4], b"PNG");
+    }
+    let (status, _, _) = post(
+        addr,
+        "/studio/preview",
+        &json!({ "base": { "saved": "studio-kept" } }),
+    );
+    assert_eq!(status, 200);
+    let (_, training) = http(addr, "GET", "/shapes/training?offset=2&limit=3", &[], "");
+    let training = json_of(&training);
+    assert_eq!(training["shapes"].as_array().unwrap().len(), 3);
+    assert_eq!(training["shapes"][0]["index"], 2);
+    assert!(training["total"].as_u64().unwrap() >= 5);
+
+    // Bad edits are refused with the edit they are, and no job is made of them.
+    let refused = |body: Value, path: &str| {
+        let (status, _, reply) = post(addr, path, &body);
+        assert_eq!(status, 400, "{}", String::from_utf8_lossy(&reply));
+        serde_json::from_slice::<Value>(&reply).unwrap()
+    };
+    let out_of_range = json!({ "base": { "training": 3 }, "edits": [
+        { "op": "remove", "parts": [2] },
+        { "op": "translate", "parts": [99], "offset": [0.1, 0.0, 0.0] },
+    ] });
+    let e = refused(out_of_range.clone(), "/studio/preview");
+    assert_eq!(e["edit"], 1, "{e}");
+    assert!(
+        e["error"]
+            .as_str()
+            .unwrap()
+            .starts_with("edit 1 (translate): "),
+        "{e}"
+    );
+    let not_last = json!({ "base": { "training": 3 }, "edits": [
+        { "op": "interpolate", "target": { "training": 4 }, "alpha": 0.5, "parts": null },
+        { "op": "remove", "parts": [2] },
+    ] });
+    let e = refused(not_last.clone(), "/studio/keep");
+    assert_eq!(e["edit"], 0, "{e}");
+    let e = refused(
+        json!({ "base": { "saved": "nobody saved this" } }),
+        "/studio/preview",
+    );
+    assert!(
+        e["error"].as_str().unwrap().contains("nobody saved this"),
+        "{e}"
+    );
+    let (status, _, _) = post(
+        addr,
+        "/studio/thumbnail",
+        &json!({ "shape": { "saved": "nope" } }),
+    );
+    assert_eq!(status, 404);
+    let (status, _, _) = post(
+        addr,
+        "/studio/preview",
+        &json!({ "base": { "training": 3 }, "edits": [{ "op": "explode" }] }),
+    );
+    assert_eq!(status, 400);
+    let (_, jobs) = http(addr, "GET", "/jobs", &[], "");
+    assert_eq!(
+        json_of(&jobs).as_array().unwrap().len(),
+        1,
+        "only the kept edit became a job"
+    );
+    // Nothing of the previews stays behind.
+    let scratch = dir.path().join("data/studio");
+    let left: Vec<_> = std::fs::read_dir(&scratch)
+        .map(|d| d.flatten().collect())
+        .unwrap_or_default();
+    assert!(left.is_empty(), "{left:?}");
+}
+
+/// The mean position of the vertices of `part` in the editor's mesh.
+const PART_MEAN: &str = "const v = document.getElementById('editor-canvas').viewer; \
+    const m = v.mesh; const s = [0, 0, 0]; let n = 0; \
+    for (let i = 0; i < m.parts.length; i++) if (m.parts[i] === arguments[0]) { \
+      for (let k = 0; k < 3; k++) s[k] += m.positions[3 * i + k]; n++; } \
+    return n ? s.map(x => x / n) : null;";
+
+#[test]
+fn the_editor_picks_a_part_moves_it_and_keeps_the_edit_as_a_job() {
+    let (_dir, daemon, base, browser) = studio(1400, 1000);
+
+    // The library, with thumbnails drawn by the daemon.
+    browser.goto(&format!("{base}/#/shapes"));
+    browser.wait_until(
+        "the thumbnail of training shape 3",
+        "const i = document.querySelector('#training-shapes [data-shape=\"training:3\"] img'); \
+         return !!i && i.complete && i.naturalWidth > 0;",
+        JOB_TIMEOUT,
+    );
+    save_screenshot(&browser, "05-library.png");
+    browser.click(&browser.wait(
+        "#training-shapes figure[data-shape=\"training:3\"]",
+        SECONDS_30,
+    ));
+    browser.wait_until(
+        "the editor's full decode",
+        "const c = document.getElementById('editor-canvas'); return c?.dataset.resolution === '256';",
+        JOB_TIMEOUT,
+    );
+
+    // Click the middle of the canvas: the part there is selected, in the list too.
+    let canvas = browser.wait("#editor-canvas", SECONDS_30);
+    let under = browser.run(
+        "const c = document.getElementById('editor-canvas'); \
+         return c.viewer.pick([c.clientWidth / 2, c.clientHeight / 2]);",
+        json!([]),
+    );
+    let part = under.as_i64().unwrap();
+    assert!(part >= 0, "no part at the centre of the canvas");
+    browser.click_at(&canvas, 0, 0);
+    browser.wait_until(
+        "the clicked part selected",
+        &format!(
+            "return [...document.querySelectorAll('#part-list .part.selected')].map(b => b.dataset.part).join() === '{part}';"
+        ),
+        SECONDS_30,
+    );
+    assert!(
+        browser
+            .text(&browser.wait("#selection", SECONDS_30))
+            .starts_with(&format!("Selected: {part}"))
+    );
+    save_screenshot(&browser, "06-editor-selected.png");
+
+    // Move it up with the numeric fields: the part's surface follows.
+    let before = browser.run(PART_MEAN, json!([part]));
+    let version: i64 = browser
+        .run(
+            "return Number(document.getElementById('editor-canvas').dataset.version);",
+            json!([]),
+        )
+        .as_i64()
+        .unwrap();
+    browser.run(
+        "document.getElementById('move-y').value = '0.1';",
+        json!([]),
+    );
+    browser.click(&browser.wait("#apply-move", SECONDS_30));
+    browser.wait_until(
+        "the moved shape at 256^3",
+        &format!(
+            "const c = document.getElementById('editor-canvas'); \
+             return Number(c.dataset.version) >= {version} + 2 && c.dataset.resolution === '256';"
+        ),
+        JOB_TIMEOUT,
+    );
+    let after = browser.run(PART_MEAN, json!([part]));
+    let dy = after[1].as_f64().unwrap() - before[1].as_f64().unwrap();
+    assert!(
+        (0.05..0.15).contains(&dy),
+        "the part's surface moved {dy} in y: {before} -> {after}"
+    );
+    let edits = browser.text(&browser.wait("#edit-list", SECONDS_30));
+    assert!(edits.contains(&format!("move [{part}]")), "{edits}");
+    save_screenshot(&browser, "07-editor-moved.png");
+
+    // Undo brings the shape back; redo the move again.
+    browser.click(&browser.wait("#undo", SECONDS_30));
+    browser.wait_until(
+        "the undone move",
+        "return document.querySelectorAll('#edit-list li[data-edit]').length === 0;",
+        SECONDS_30,
+    );
+    let version: i64 = browser
+        .run(
+            "return Number(document.getElementById('editor-canvas').dataset.version);",
+            json!([]),
+        )
+        .as_i64()
+        .unwrap();
+    browser.click(&browser.wait("#redo", SECONDS_30));
+    browser.wait_until(
+        "the redone move, decoded",
+        &format!(
+            "const c = document.getElementById('editor-canvas'); \
+             return document.querySelectorAll('#edit-list li[data-edit]').length === 1 \
+               && Number(c.dataset.version) > {version} && c.dataset.resolution === '256';"
+        ),
+        JOB_TIMEOUT,
+    );
+
+    // Drag the gizmo's y arrow up: a second move, decoded coarse while dragging.
+    let ends = browser.run(
+        "const c = document.getElementById('editor-canvas'); const v = c.viewer; \
+         const r = c.getBoundingClientRect(); const g = v.gizmo; \
+         const a = v.project(g), b = v.project([g[0], g[1] + v.gizmoLength(), g[2]]); \
+         return [r.left + a[0] + 0.7 * (b[0] - a[0]), r.top + a[1] + 0.7 * (b[1] - a[1]), b[1] - a[1]];",
+        json!([]),
+    );
+    let (x, y, up) = (
+        ends[0].as_f64().unwrap(),
+        ends[1].as_f64().unwrap(),
+        ends[2].as_f64().unwrap(),
+    );
+    assert!(up < -10.0, "the y arrow points up on the screen: {ends}");
+    browser.drag((x, y), (x, y - 40.0));
+    browser.wait_until(
+        "the dragged move in the edit list",
+        "return document.querySelectorAll('#edit-list li[data-edit]').length === 2;",
+        JOB_TIMEOUT,
+    );
+    let edits = browser.text(&browser.wait("#edit-list", SECONDS_30));
+    let second = edits.lines().nth(1).unwrap_or_default().to_string();
+    assert!(
+        second.starts_with(&format!("move [{part}] + twins by (0, 0.")),
+        "{edits}"
+    );
+
+    // Keep: a job whose recipe is the edit list, with its lineage.
+    browser.run(
+        "document.getElementById('keep-name').value = 'moved-chair';",
+        json!([]),
+    );
+    browser.click(&browser.wait("#keep", SECONDS_30));
+    let link = browser.wait("#kept-job", JOB_TIMEOUT);
+    let recipe = browser.text(&browser.wait("#kept-recipe", SECONDS_30));
+    assert!(
+        recipe.contains(&format!(
+            "shape = shape.translate([{part}], [0.0, 0.1, 0.0], #{{ mirror: true }});"
+        )) && recipe.contains("save_shape(shape, \"moved-chair\");"),
+        "{recipe}"
+    );
+    let id: i64 = browser
+        .text(&link)
+        .trim_start_matches("job #")
+        .parse()
+        .unwrap();
+    wait_succeeded(&daemon.addr, id);
+    let (_, job) = http(&daemon.addr, "GET", &format!("/jobs/{id}"), &[], "");
+    // An element's text as the driver reads it loses the final newline.
+    assert_eq!(
+        json_of(&job)["recipe_text"].as_str().unwrap().trim_end(),
+        recipe
+    );
+    browser.click(&link);
+    browser.wait_until(
+        "the kept job's lineage",
+        "const l = document.getElementById('lineage'); return !!l && l.textContent.includes('edited.glb');",
+        JOB_TIMEOUT,
+    );
+    save_screenshot(&browser, "08-kept-job.png");
+    browser.goto(&format!("{base}/#/shapes"));
+    browser.wait(
+        "#saved-shapes [data-shape=\"saved:moved-chair\"]",
+        SECONDS_30,
+    );
 }

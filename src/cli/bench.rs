@@ -27,6 +27,9 @@ pub enum BenchCommand {
     Network(super::bench_network::NetworkArgs),
     /// The job system's cost: mesh exports direct, as jobs one at a time, and concurrently.
     Jobs(super::bench_jobs::JobsArgs),
+    /// The studio editor's round trip through HTTP (coarse while dragging, 256^3 on release):
+    /// p50 and p95, against the same edits on the model directly.
+    Studio(super::bench_studio::StudioArgs),
     /// The daemon under load and kill -9: thousands of submissions, the process killed and
     /// restarted during them; lost, doubled and leftover work, and the store around a prune.
     Soak(super::bench_soak::SoakArgs),
@@ -130,6 +133,7 @@ pub fn run(command: BenchCommand) -> Result<()> {
         BenchCommand::Network(a) => super::bench_network::run(a)?,
         BenchCommand::Jobs(a) => super::bench_jobs::run(a)?,
         BenchCommand::Soak(a) => super::bench_soak::run(a)?,
+        BenchCommand::Studio(a) => super::bench_studio::run(a)?,
         BenchCommand::Mcubes { sizes, repeats } => {
             for n in sizes {
                 let (grid, values) = peers::bumpy_sphere(n);

@@ -8,6 +8,7 @@ mod bench_invert;
 mod bench_jobs;
 mod bench_network;
 mod bench_soak;
+mod bench_studio;
 mod data;
 mod eval;
 mod eval_quality;

@@ -16,8 +16,8 @@ pub mod worker;
 pub use decode::{Coloring, PreparedShape};
 pub use error::EditError;
 pub use ops::{
-    Affine, add, centroid, interpolation_target, remove, replace, select_labelled, select_where,
-    transform, twin,
+    Affine, MIRROR_TWIN_TOLERANCE, add, centroid, interpolation_target, remove, replace,
+    select_labelled, select_where, transform, twin,
 };
 pub use part_set::{Part, PartOrigin, PartSet, PartSetFileError};
 pub use shape_model::ShapeModel;

@@ -142,6 +142,10 @@ pub fn centroid(set: &PartSet, indices: &[usize]) -> Result<Vec3, EditError> {
         / indices.len() as f32)
 }
 
+/// How near a part's mirrored centre must be to another part for [`transform`] to move that
+/// one as its twin (when the set has no recorded pairing).
+pub const MIRROR_TWIN_TOLERANCE: f32 = 0.05;
+
 /// Applies `map` to the selected parts' Gaussians. With `mirror`, each selected part's twin
 /// that is not itself selected gets the mirrored map, so a symmetric pair stays symmetric.
 pub fn transform(
@@ -154,7 +158,7 @@ pub fn transform(
     let mut twins = Vec::new();
     if mirror {
         for &i in indices {
-            if let Some(j) = twin(set, i, 0.05)
+            if let Some(j) = twin(set, i, MIRROR_TWIN_TOLERANCE)
                 && !indices.contains(&j)
                 && !twins.contains(&j)
             {

@@ -10,6 +10,7 @@
 
 pub mod lineage;
 pub mod pipeline;
+pub mod preview;
 pub mod prune;
 pub mod runner;
 pub mod sqlite;
@@ -432,6 +433,12 @@ pub trait JobStore: Clone + Send + Sync + 'static {
         &self,
         name: &str,
     ) -> impl Future<Output = Result<Option<ShapeRow>, StoreError>> + Send;
+
+    /// The newest shape of each name saved by a succeeded job, newest first, at most `limit`.
+    fn saved_shapes(
+        &self,
+        limit: i64,
+    ) -> impl Future<Output = Result<Vec<ShapeRow>, StoreError>> + Send;
 
     /// The input files a job was submitted with (path, SHA-256).
     fn inputs(

@@ -232,6 +232,11 @@ impl<S: JobStore> Runner<S> {
         &self.worker
     }
 
+    /// The limits of each recipe run.
+    pub fn limits(&self) -> Limits {
+        self.config.limits
+    }
+
     /// Wakes an idle [`serve`](Self::serve) loop (after a submission in this process).
     pub fn wake(&self) {
         self.wake.notify_one();

@@ -882,6 +882,19 @@ impl JobStore for SqliteStore {
         self.shape_where("s.name = ?", name).await
     }
 
+    async fn saved_shapes(&self, limit: i64) -> Result<Vec<ShapeRow>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT s.name, s.job_id, s.sha256 FROM shapes s JOIN jobs j ON j.id = s.job_id \
+             WHERE j.state = 'succeeded' AND s.id = (SELECT MAX(t.id) FROM shapes t \
+             JOIN jobs k ON k.id = t.job_id WHERE t.name = s.name AND k.state = 'succeeded') \
+             ORDER BY s.id DESC LIMIT ?",
+        )
+        .bind(limit.clamp(1, 100_000))
+        .fetch_all(&self.reader)
+        .await?;
+        Ok(rows.iter().map(shape_from_row).collect::<Result<_, _>>()?)
+    }
+
     async fn inputs(&self, id: JobId) -> Result<Vec<(String, String)>, StoreError> {
         let rows =
             sqlx::query("SELECT path, sha256 FROM job_inputs WHERE job_id = ? ORDER BY path")

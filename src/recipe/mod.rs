@@ -10,6 +10,7 @@
 //! no module loading (`no_module`), no `eval`, and `print`/`debug` go to the host's log.
 
 mod coerce;
+pub mod edit_list;
 pub mod host;
 mod ops;
 mod register;

@@ -23,7 +23,10 @@
 //! event streams only need to start within it), and at most [`MAX_CONCURRENT_REQUESTS`] are
 //! handled at once (the rest wait their turn).
 
+mod editor;
 mod studio;
+
+pub use editor::Thumbnails;
 
 use crate::jobs::lineage::{LineageError, job_lineage};
 use crate::jobs::submit::{JobRequest, prepare_job};
@@ -64,6 +67,8 @@ pub struct ApiState {
     pub input_roots: Vec<PathBuf>,
     /// Bearer token required on every request, if set.
     pub token: Option<String>,
+    /// The studio's thumbnails drawn so far.
+    pub thumbnails: Thumbnails,
 }
 
 /// An API error: a status and a JSON body.
@@ -124,6 +129,7 @@ pub fn router(state: Shared) -> Router {
         .route("/validate", post(validate))
         .route("/recipes", get(recipes))
         .route("/recipes/{name}", get(recipe))
+        .merge(editor::routes())
         .layer(middleware::from_fn_with_state(state.clone(), auth));
     api.merge(studio::routes())
         .layer(middleware::from_fn(declared_length))
@@ -298,10 +304,10 @@ struct SubmitBody {
 }
 
 /// The body of a JSON request: refused unless it is declared JSON and fits the limit.
-fn json_body(
+fn json_body<T: serde::de::DeserializeOwned>(
     headers: &HeaderMap,
     body: Result<Bytes, axum::extract::rejection::BytesRejection>,
-) -> ApiResult<SubmitBody> {
+) -> ApiResult<T> {
     let declared = headers
         .get(header::CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
@@ -329,7 +335,7 @@ fn json_body(
     parse_body(&body)
 }
 
-fn parse_body(body: &Bytes) -> ApiResult<SubmitBody> {
+fn parse_body<T: serde::de::DeserializeOwned>(body: &Bytes) -> ApiResult<T> {
     serde_json::from_slice(body).map_err(|e| {
         ApiError(
             StatusCode::BAD_REQUEST,
@@ -379,7 +385,7 @@ async fn submit(
     headers: HeaderMap,
     body: Result<Bytes, axum::extract::rejection::BytesRejection>,
 ) -> ApiResult<Response> {
-    let body = json_body(&headers, body)?;
+    let body: SubmitBody = json_body(&headers, body)?;
     let recipe = recipe_of(&s, &body)?;
     let key = headers
         .get("idempotency-key")
@@ -397,6 +403,12 @@ async fn submit(
     if let Some(n) = body.max_attempts {
         request.max_attempts = n;
     }
+    enqueue(&s, request).await
+}
+
+/// Checks and enqueues a job: 201 with the job, or 200 with the one its idempotency key
+/// already names.
+async fn enqueue(s: &ApiState, request: JobRequest) -> ApiResult<Response> {
     let job = prepare_job(request)?;
     let submitted = s.runner.store().submit(&job).await?;
     s.runner.wake();
@@ -413,7 +425,7 @@ async fn validate(
     headers: HeaderMap,
     body: Result<Bytes, axum::extract::rejection::BytesRejection>,
 ) -> ApiResult<Json<Value>> {
-    let body = json_body(&headers, body)?;
+    let body: SubmitBody = json_body(&headers, body)?;
     let recipe = recipe_of(&s, &body)?;
     crate::recipe::validate(&recipe)?;
     Ok(Json(json!({ "ok": true, "recipe": recipe.name })))

@@ -60,9 +60,7 @@ impl Drop for Daemon {
     }
 }
 
-/// One HTTP/1.1 request with `Connection: close`; returns the status and the body, read to
-/// its `Content-Length` when it has one (a server may keep the connection open regardless),
-/// else to the end.
+/// One HTTP/1.1 request with `Connection: close`; returns the status and the body as text.
 pub fn http(
     addr: &str,
     method: &str,
@@ -70,6 +68,20 @@ pub fn http(
     headers: &[(&str, &str)],
     body: &str,
 ) -> (u16, String) {
+    let (status, _, body) = http_bytes(addr, method, path, headers, body.as_bytes());
+    (status, String::from_utf8_lossy(&body).into_owned())
+}
+
+/// One HTTP/1.1 request with `Connection: close`; returns the status, the header lines
+/// (lowercase) and the body, read to its `Content-Length` when it has one (a server may keep
+/// the connection open regardless), else to the end, and de-chunked.
+pub fn http_bytes(
+    addr: &str,
+    method: &str,
+    path: &str,
+    headers: &[(&str, &str)],
+    body: &[u8],
+) -> (u16, String, Vec<u8>) {
     let mut s = TcpStream::connect(addr).unwrap();
     s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
     let mut req = format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n");
@@ -82,15 +94,19 @@ pub fn http(
     {
         req.push_str("Content-Type: application/json\r\n");
     }
-    req.push_str(&format!("Content-Length: {}\r\n\r\n{body}", body.len()));
-    s.write_all(req.as_bytes()).unwrap();
+    req.push_str(&format!("Content-Length: {}\r\n\r\n", body.len()));
+    let mut request = req.into_bytes();
+    request.extend_from_slice(body);
+    s.write_all(&request).unwrap();
     let mut raw = Vec::new();
     let mut chunk = [0u8; 64 * 1024];
+    let mut head_end = None;
     let mut expected = None;
     loop {
-        if expected.is_none()
+        if head_end.is_none()
             && let Some(end) = raw.windows(4).position(|w| w == b"\r\n\r\n")
         {
+            head_end = Some(end);
             let head = String::from_utf8_lossy(&raw[..end]).to_ascii_lowercase();
             expected = head
                 .lines()
@@ -107,28 +123,28 @@ pub fn http(
         }
         raw.extend_from_slice(&chunk[..n]);
     }
-    let text = String::from_utf8_lossy(&raw).into_owned();
-    let status: u16 = text[9..12].parse().unwrap();
-    let (head, body) = text.split_once("\r\n\r\n").unwrap_or((&text, ""));
-    let body = if head
-        .to_ascii_lowercase()
-        .contains("transfer-encoding: chunked")
-    {
-        dechunk(body)
+    let end = head_end.expect("a response head");
+    let head = String::from_utf8_lossy(&raw[..end]).to_ascii_lowercase();
+    let status: u16 = head[9..12].parse().unwrap();
+    let body = raw[end + 4..].to_vec();
+    let body = if head.contains("transfer-encoding: chunked") {
+        dechunk(&body)
     } else {
-        body.to_string()
+        body
     };
-    (status, body)
+    (status, head, body)
 }
 
-pub fn dechunk(mut body: &str) -> String {
-    let mut out = String::new();
-    while let Some((size, rest)) = body.split_once("\r\n") {
+fn dechunk(mut body: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    while let Some(at) = body.windows(2).position(|w| w == b"\r\n") {
+        let size = String::from_utf8_lossy(&body[..at]);
         let n = usize::from_str_radix(size.trim(), 16).unwrap_or(0);
         if n == 0 {
             break;
         }
-        out.push_str(&rest[..n]);
+        let rest = &body[at + 2..];
+        out.extend_from_slice(&rest[..n]);
         body = &rest[n + 2..];
     }
     out

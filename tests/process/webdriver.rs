@@ -137,6 +137,43 @@ impl Browser {
         self.session_command("POST", &format!("/element/{element}/click"), json!({}));
     }
 
+    /// A mouse click `dx`, `dy` pixels from the centre of `element`, as a user's would be:
+    /// pointer events at that spot.
+    pub fn click_at(&self, element: &str, dx: i64, dy: i64) {
+        let mouse = json!({
+            "type": "pointer",
+            "id": "mouse",
+            "parameters": { "pointerType": "mouse" },
+            "actions": [
+                { "type": "pointerMove", "origin": { ELEMENT: element }, "x": dx, "y": dy },
+                { "type": "pointerDown", "button": 0 },
+                { "type": "pointerUp", "button": 0 },
+            ],
+        });
+        self.session_command("POST", "/actions", json!({ "actions": [mouse] }));
+    }
+
+    /// A mouse drag between two points of the viewport, in steps, as a hand would make it.
+    pub fn drag(&self, from: (f64, f64), to: (f64, f64)) {
+        let at = |t: f64| {
+            json!({
+                "type": "pointerMove", "origin": "viewport", "duration": 20,
+                "x": (from.0 + (to.0 - from.0) * t).round() as i64,
+                "y": (from.1 + (to.1 - from.1) * t).round() as i64,
+            })
+        };
+        let mut actions = vec![at(0.0), json!({ "type": "pointerDown", "button": 0 })];
+        actions.extend((1..=8).map(|i| at(f64::from(i) / 8.0)));
+        actions.push(json!({ "type": "pointerUp", "button": 0 }));
+        let mouse = json!({
+            "type": "pointer",
+            "id": "mouse",
+            "parameters": { "pointerType": "mouse" },
+            "actions": actions,
+        });
+        self.session_command("POST", "/actions", json!({ "actions": [mouse] }));
+    }
+
     pub fn text(&self, element: &str) -> String {
         let text = self.session_command("GET", &format!("/element/{element}/text"), json!({}));
         text.as_str().unwrap_or_default().to_string()

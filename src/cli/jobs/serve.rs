@@ -72,6 +72,7 @@ pub fn serve(a: ServeCommand) -> Result<()> {
             recipes: a.recipes.clone(),
             input_roots: roots,
             token: a.token.clone(),
+            thumbnails: Default::default(),
         });
         println!("listening on http://{}", listener.local_addr()?);
         let (stop, stopped) = tokio::sync::watch::channel(false);
