@@ -447,6 +447,12 @@ const PART_MEAN: &str = "const v = document.getElementById('editor-canvas').view
       for (let k = 0; k < 3; k++) s[k] += m.positions[3 * i + k]; n++; } \
     return n ? s.map(x => x / n) : null;";
 
+/// How many meshes the editor has shown.
+fn editor_version(browser: &Browser) -> i64 {
+    let script = "return Number(document.getElementById('editor-canvas').dataset.version);";
+    browser.run(script, json!([])).as_i64().unwrap()
+}
+
 #[test]
 fn the_editor_picks_a_part_moves_it_and_keeps_the_edit_as_a_job() {
     let (_dir, daemon, base, browser) = studio(1400, 1000);
@@ -496,13 +502,7 @@ fn the_editor_picks_a_part_moves_it_and_keeps_the_edit_as_a_job() {
 
     // Move it up with the numeric fields: the part's surface follows.
     let before = browser.run(PART_MEAN, json!([part]));
-    let version: i64 = browser
-        .run(
-            "return Number(document.getElementById('editor-canvas').dataset.version);",
-            json!([]),
-        )
-        .as_i64()
-        .unwrap();
+    let version = editor_version(&browser);
     browser.run(
         "document.getElementById('move-y').value = '0.1';",
         json!([]),
@@ -533,13 +533,7 @@ fn the_editor_picks_a_part_moves_it_and_keeps_the_edit_as_a_job() {
         "return document.querySelectorAll('#edit-list li[data-edit]').length === 0;",
         SECONDS_30,
     );
-    let version: i64 = browser
-        .run(
-            "return Number(document.getElementById('editor-canvas').dataset.version);",
-            json!([]),
-        )
-        .as_i64()
-        .unwrap();
+    let version = editor_version(&browser);
     browser.click(&browser.wait("#redo", SECONDS_30));
     browser.wait_until(
         "the redone move, decoded",
@@ -578,6 +572,55 @@ fn the_editor_picks_a_part_moves_it_and_keeps_the_edit_as_a_job() {
         "{edits}"
     );
 
+    // Swap the selection for a part of a donor picked on the donor's own view.
+    browser.click(&browser.wait("#choose-donor", SECONDS_30));
+    browser.click(&browser.wait(
+        "#donor-picker figure[data-shape=\"training:5\"]",
+        SECONDS_30,
+    ));
+    browser.wait_until(
+        "the donor drawn",
+        "return Number(document.getElementById('donor-canvas').dataset.version) > 0;",
+        JOB_TIMEOUT,
+    );
+    let donor_canvas = browser.wait("#donor-canvas", SECONDS_30);
+    let donor_part = browser
+        .run(
+            "const c = document.getElementById('donor-canvas'); \
+             return c.viewer.pick([c.clientWidth / 2, c.clientHeight / 2]);",
+            json!([]),
+        )
+        .as_i64()
+        .unwrap();
+    assert!(donor_part >= 0, "no donor part at the centre of its view");
+    browser.click_at(&donor_canvas, 0, 0);
+    browser.wait_until(
+        "the donor's part picked",
+        &format!(
+            "return document.getElementById('donor-canvas').dataset.selected === '{donor_part}';"
+        ),
+        SECONDS_30,
+    );
+    let version = editor_version(&browser);
+    browser.click(&browser.wait("#swap", SECONDS_30));
+    browser.wait_until(
+        "the swap decoded at 256^3",
+        &format!(
+            "const c = document.getElementById('editor-canvas'); \
+             return document.querySelectorAll('#edit-list li[data-edit]').length === 3 \
+               && Number(c.dataset.version) >= {version} + 2 && c.dataset.resolution === '256';"
+        ),
+        JOB_TIMEOUT,
+    );
+    let edits = browser.text(&browser.wait("#edit-list", SECONDS_30));
+    assert!(
+        edits.contains(&format!(
+            "swap [{part}] for [{donor_part}] of training shape 5"
+        )),
+        "{edits}"
+    );
+    save_screenshot(&browser, "08-editor-swapped.png");
+
     // Keep: a job whose recipe is the edit list, with its lineage.
     browser.run(
         "document.getElementById('keep-name').value = 'moved-chair';",
@@ -610,7 +653,7 @@ fn the_editor_picks_a_part_moves_it_and_keeps_the_edit_as_a_job() {
         "const l = document.getElementById('lineage'); return !!l && l.textContent.includes('edited.glb');",
         JOB_TIMEOUT,
     );
-    save_screenshot(&browser, "08-kept-job.png");
+    save_screenshot(&browser, "09-kept-job.png");
     browser.goto(&format!("{base}/#/shapes"));
     browser.wait(
         "#saved-shapes [data-shape=\"saved:moved-chair\"]",
