@@ -334,13 +334,8 @@ export async function editorView(root, params) {
     state.selection = [...new Set([...state.selection, ...parts])];
     refreshParts();
   };
-  let hoverFrame = null;
   viewer.onHover = (part) => {
-    if (hoverFrame || part === viewer.style.hovered) return;
-    hoverFrame = requestAnimationFrame(() => {
-      hoverFrame = null;
-      viewer.setStyle({ hovered: part });
-    });
+    if (part !== viewer.style.hovered) viewer.setStyle({ hovered: part });
   };
   // The gizmo's arrows move along their axis, turn about it (a full arrow's drag is 90
   // degrees) or stretch along it (a full arrow's drag doubles), as the mode says.

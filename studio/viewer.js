@@ -171,7 +171,15 @@ export class Viewer {
     this.canvas.addEventListener('pointermove', (e) => {
       const at = this.local(e);
       if (!press) {
-        if (this.onHover) this.onHover(this.pick(at));
+        // One pick per frame at most, at the pointer's latest position.
+        if (this.onHover && !this.hoverPending) {
+          this.hoverPending = true;
+          requestAnimationFrame(() => {
+            this.hoverPending = false;
+            this.onHover(this.pick(this.hoverAt));
+          });
+        }
+        this.hoverAt = at;
         return;
       }
       press.moved ||= Math.hypot(at[0] - press.at[0], at[1] - press.at[1]) > CLICK_SLOP;
