@@ -47,10 +47,24 @@ export function toast(message, kind = 'info') {
   toastTimer = setTimeout(() => { box.hidden = true; }, 5000);
 }
 
-/** Saves `url` as `name` through a temporary link. */
+/** Saves `url` as `name` through a temporary link; a `blob:` URL is released afterwards. */
 export function saveAs(url, name) {
   const link = el('a', { href: url, download: name });
   document.body.append(link);
   link.click();
   link.remove();
+  if (url.startsWith('blob:')) setTimeout(() => URL.revokeObjectURL(url), 1000);
+}
+
+/** Copy and Download buttons for a recipe's text (the file made when asked for). */
+export function recipeButtons(text, name) {
+  return [
+    el('button', { type: 'button', class: 'small', onclick: () => navigator.clipboard?.writeText(text).then(() => toast('recipe copied')) }, 'Copy'),
+    ' ',
+    el('button', {
+      type: 'button',
+      class: 'small',
+      onclick: () => saveAs(URL.createObjectURL(new Blob([text], { type: 'text/plain' })), name),
+    }, 'Download'),
+  ];
 }

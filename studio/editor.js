@@ -7,7 +7,7 @@
 // recipe is the list written out.
 
 import { request } from './api.js';
-import { el, toast } from './dom.js';
+import { el, recipeButtons, toast } from './dom.js';
 import { parseGlb } from './glb.js';
 import { refName, refText, shapeGrid, shapeRef } from './library.js';
 import { PART_COLORS, Viewer } from './viewer.js';
@@ -289,11 +289,9 @@ export async function editorView(root, params) {
     try {
       const save = keepName.value.trim();
       const job = await (await request('POST', '/studio/keep', { ...body(), ...(save ? { save_as: save } : {}) })).json();
-      const url = URL.createObjectURL(new Blob([job.recipe_text], { type: 'text/plain' }));
       kept.replaceChildren(
         el('p', {}, 'Kept as ', el('a', { href: `#/jobs/${job.id}`, id: 'kept-job' }, `job #${job.id}`),
-          ' · ', el('a', { href: url, download: 'studio-edit.rhai' }, 'download the recipe'), ' · ',
-          el('button', { type: 'button', class: 'small', onclick: () => navigator.clipboard?.writeText(job.recipe_text).then(() => toast('recipe copied')) }, 'Copy')),
+          ' · the recipe: ', recipeButtons(job.recipe_text, job.recipe_name)),
         el('pre', { class: 'recipe', id: 'kept-recipe' }, job.recipe_text));
     } catch (e) {
       kept.replaceChildren(el('p', { class: 'error' }, e.message));

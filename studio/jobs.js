@@ -3,7 +3,7 @@
 // and the submit form.
 
 import { blobUrl, follow, getBytes, getJson, postJson, request } from './api.js';
-import { badge, el, formatBytes, formatDuration, formatTime, saveAs, toast } from './dom.js';
+import { badge, el, formatBytes, formatDuration, formatTime, recipeButtons, saveAs, toast } from './dom.js';
 import { parseGlb } from './glb.js';
 import { Viewer } from './viewer.js';
 
@@ -171,20 +171,16 @@ export async function jobView(root, id) {
       el('thead', {}, el('tr', {}, ['#', 'Time', 'Kind', ''].map((h) => el('th', {}, h)))), events));
 
   let shown = '';
-  let recipeUrl = null;
   const refresh = async () => {
     const job = await getJson(`/jobs/${id}`);
     header.replaceChildren(el('h1', {}, `Job #${job.id} `, badge(job.state)),
       el('p', { class: 'muted' }, `${job.recipe_name} · model ${job.model_id} · created ${formatTime(job.created_ms)}`,
         job.started_ms ? ` · took ${formatDuration(job)}` : '', job.pipeline ? ` · pipeline ${job.pipeline}` : ''),
       el('div', {}, actions(job, refresh)));
-    if (recipeUrl) URL.revokeObjectURL(recipeUrl);
-    recipeUrl = URL.createObjectURL(new Blob([job.recipe_text], { type: 'text/plain' }));
     details.replaceChildren(
       job.error ? el('section', { class: 'error' }, el('h2', {}, 'Error'), el('pre', {}, JSON.stringify(job.error, null, 2))) : '',
       el('section', {}, el('h2', {}, 'Parameters'), el('pre', { id: 'params' }, JSON.stringify(job.params, null, 2))),
-      el('section', {}, el('h2', {}, 'Recipe ', el('button', { class: 'small', onclick: () => navigator.clipboard?.writeText(job.recipe_text).then(() => toast('recipe copied')) }, 'Copy'),
-        ' ', el('a', { href: recipeUrl, download: job.recipe_name, class: 'button-link small' }, 'Download')),
+      el('section', {}, el('h2', {}, 'Recipe ', recipeButtons(job.recipe_text, job.recipe_name)),
       el('pre', { class: 'recipe', id: 'recipe' }, job.recipe_text)));
     const list = await getJson(`/jobs/${id}/artifacts`);
     const key = list.map((a) => a.sha256).join();

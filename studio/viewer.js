@@ -223,11 +223,12 @@ export class Viewer {
     this.canvas.addEventListener('dblclick', () => this.frame());
   }
 
-  upload(vao, program, attributes) {
+  /** Fills `vao`'s vertex buffers for `program`; `pass` (`shaded`, `pick`, `line`) keeps each pass's apart. */
+  upload(pass, vao, program, attributes) {
     const gl = this.gl;
     gl.bindVertexArray(vao);
     for (const [name, data, size] of attributes) {
-      const key = `${name}-${vao === this.vao ? 'shaded' : vao === this.pickVao ? 'pick' : 'line'}`;
+      const key = `${name}-${pass}`;
       const buffer = this.buffers[key] ?? (this.buffers[key] = gl.createBuffer());
       gl.bindBuffer(gl.ARRAY_BUFFER, buffer);
       gl.bufferData(gl.ARRAY_BUFFER, data, gl.DYNAMIC_DRAW);
@@ -250,11 +251,11 @@ export class Viewer {
     const gl = this.gl;
     this.mesh = mesh;
     this.byPart = byPart && !!mesh.parts;
-    this.upload(this.vao, this.shaded, [
+    this.upload('shaded', this.vao, this.shaded, [
       ['position', mesh.positions, 3], ['normal', mesh.normals, 3], ['color', this.colors(), 3],
     ]);
     const parts = mesh.parts ?? new Float32Array(mesh.positions.length / 3).fill(-1);
-    this.upload(this.pickVao, this.picking, [['position', mesh.positions, 3], ['part', parts, 1]]);
+    this.upload('pick', this.pickVao, this.picking, [['position', mesh.positions, 3], ['part', parts, 1]]);
     gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, this.buffers.index);
     gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, mesh.indices, gl.STATIC_DRAW);
     this.count = mesh.indices.length;
@@ -396,7 +397,7 @@ export class Viewer {
       positions.push(...this.gizmo, ...this.gizmo.map((c, j) => c + axis[j] * length));
       colors.push(...AXIS_COLORS[k], ...AXIS_COLORS[k]);
     });
-    this.upload(this.lineVao, this.lines, [
+    this.upload('line', this.lineVao, this.lines, [
       ['position', new Float32Array(positions), 3], ['color', new Float32Array(colors), 3],
     ]);
     gl.disable(gl.DEPTH_TEST);

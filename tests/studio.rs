@@ -447,10 +447,22 @@ const PART_MEAN: &str = "const v = document.getElementById('editor-canvas').view
       for (let k = 0; k < 3; k++) s[k] += m.positions[3 * i + k]; n++; } \
     return n ? s.map(x => x / n) : null;";
 
-/// How many meshes the editor has shown.
-fn editor_version(browser: &Browser) -> i64 {
-    let script = "return Number(document.getElementById('editor-canvas').dataset.version);";
-    browser.run(script, json!([])).as_i64().unwrap()
+/// Clicks `button` of the editor and waits until its list holds `edits` edits and it has
+/// shown `decodes` more meshes, the last at 256^3 (a new edit shows a coarse mesh, then the
+/// fine one).
+fn click_and_wait_for_decodes(browser: &Browser, button: &str, edits: usize, decodes: i64) {
+    let shown = "return Number(document.getElementById('editor-canvas').dataset.version);";
+    let before = browser.run(shown, json!([])).as_i64().unwrap();
+    browser.click(&browser.wait(button, SECONDS_30));
+    browser.wait_until(
+        &format!("{button}'s edit decoded at 256^3"),
+        &format!(
+            "const c = document.getElementById('editor-canvas'); \
+             return document.querySelectorAll('#edit-list li[data-edit]').length === {edits} \
+               && Number(c.dataset.version) >= {before} + {decodes} && c.dataset.resolution === '256';"
+        ),
+        JOB_TIMEOUT,
+    );
 }
 
 #[test]
@@ -502,20 +514,11 @@ fn the_editor_picks_a_part_moves_it_and_keeps_the_edit_as_a_job() {
 
     // Move it up with the numeric fields: the part's surface follows.
     let before = browser.run(PART_MEAN, json!([part]));
-    let version = editor_version(&browser);
     browser.run(
         "document.getElementById('move-y').value = '0.1';",
         json!([]),
     );
-    browser.click(&browser.wait("#apply-move", SECONDS_30));
-    browser.wait_until(
-        "the moved shape at 256^3",
-        &format!(
-            "const c = document.getElementById('editor-canvas'); \
-             return Number(c.dataset.version) >= {version} + 2 && c.dataset.resolution === '256';"
-        ),
-        JOB_TIMEOUT,
-    );
+    click_and_wait_for_decodes(&browser, "#apply-move", 1, 2);
     let after = browser.run(PART_MEAN, json!([part]));
     let dy = after[1].as_f64().unwrap() - before[1].as_f64().unwrap();
     assert!(
@@ -533,17 +536,7 @@ fn the_editor_picks_a_part_moves_it_and_keeps_the_edit_as_a_job() {
         "return document.querySelectorAll('#edit-list li[data-edit]').length === 0;",
         SECONDS_30,
     );
-    let version = editor_version(&browser);
-    browser.click(&browser.wait("#redo", SECONDS_30));
-    browser.wait_until(
-        "the redone move, decoded",
-        &format!(
-            "const c = document.getElementById('editor-canvas'); \
-             return document.querySelectorAll('#edit-list li[data-edit]').length === 1 \
-               && Number(c.dataset.version) > {version} && c.dataset.resolution === '256';"
-        ),
-        JOB_TIMEOUT,
-    );
+    click_and_wait_for_decodes(&browser, "#redo", 1, 1);
 
     // Drag the gizmo's y arrow up: a second move, decoded coarse while dragging.
     let ends = browser.run(
@@ -601,17 +594,7 @@ fn the_editor_picks_a_part_moves_it_and_keeps_the_edit_as_a_job() {
         ),
         SECONDS_30,
     );
-    let version = editor_version(&browser);
-    browser.click(&browser.wait("#swap", SECONDS_30));
-    browser.wait_until(
-        "the swap decoded at 256^3",
-        &format!(
-            "const c = document.getElementById('editor-canvas'); \
-             return document.querySelectorAll('#edit-list li[data-edit]').length === 3 \
-               && Number(c.dataset.version) >= {version} + 2 && c.dataset.resolution === '256';"
-        ),
-        JOB_TIMEOUT,
-    );
+    click_and_wait_for_decodes(&browser, "#swap", 3, 2);
     let edits = browser.text(&browser.wait("#edit-list", SECONDS_30));
     assert!(
         edits.contains(&format!(

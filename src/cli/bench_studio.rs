@@ -144,7 +144,6 @@ pub fn run(a: StudioArgs) -> Result<()> {
         ));
         anyhow::Ok(addr)
     })?;
-    let parts: Vec<usize> = parts.clone();
     let trips = |resolution: u32, trips: usize| -> Result<Vec<f64>> {
         (0..=trips)
             .map(|i| {

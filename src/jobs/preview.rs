@@ -4,6 +4,7 @@
 //! hands back the files it exported.
 
 use super::JobStore;
+use super::runner::load_saved_shape;
 use crate::edit::ModelWorker;
 use crate::limits::CancelToken;
 use crate::recipe::{
@@ -46,14 +47,7 @@ impl<S: JobStore> RecipeHost for ScratchHost<S> {
 
     fn load_shape(&self, name: &str) -> Result<StoredShape, HostError> {
         // Job ids start at 1: "saved by job 0" matches no job, so only succeeded jobs count.
-        match self.handle.block_on(self.store.load_shape(name, 0)) {
-            Ok(Some((row, bytes))) => Ok(StoredShape {
-                bytes,
-                sha256: row.sha256,
-            }),
-            Ok(None) => Err(HostError::NoSuchShape(name.into())),
-            Err(e) => Err(HostError::Store(e.to_string())),
-        }
+        load_saved_shape(&self.handle, &self.store, name, 0)
     }
 
     fn save_shape(&self, _: &str, _: &StoredShape) -> Result<(), HostError> {

@@ -139,6 +139,24 @@ fn host_error(e: StoreError) -> HostError {
     }
 }
 
+/// The newest shape saved under `name` by a succeeded job or by job `by`, as a recipe host
+/// hands it over (the attempts' hosts and the scratch runs' share it).
+pub(super) fn load_saved_shape<S: JobStore>(
+    handle: &Handle,
+    store: &S,
+    name: &str,
+    by: JobId,
+) -> Result<StoredShape, HostError> {
+    match handle.block_on(store.load_shape(name, by)) {
+        Ok(Some((row, bytes))) => Ok(StoredShape {
+            bytes,
+            sha256: row.sha256,
+        }),
+        Ok(None) => Err(HostError::NoSuchShape(name.into())),
+        Err(e) => Err(host_error(e)),
+    }
+}
+
 impl<S: JobStore> StoreHost<S> {
     fn append(&self, kind: &str, data: serde_json::Value) -> Result<(), HostError> {
         let events = self.events.fetch_add(1, Ordering::Relaxed) + 1;
@@ -181,17 +199,7 @@ impl<S: JobStore> RecipeHost for StoreHost<S> {
     }
 
     fn load_shape(&self, name: &str) -> Result<StoredShape, HostError> {
-        match self
-            .handle
-            .block_on(self.store.load_shape(name, self.lease.job.id))
-        {
-            Ok(Some((row, bytes))) => Ok(StoredShape {
-                bytes,
-                sha256: row.sha256,
-            }),
-            Ok(None) => Err(HostError::NoSuchShape(name.into())),
-            Err(e) => Err(host_error(e)),
-        }
+        load_saved_shape(&self.handle, &self.store, name, self.lease.job.id)
     }
 
     fn save_shape(&self, name: &str, shape: &StoredShape) -> Result<(), HostError> {

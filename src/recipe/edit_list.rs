@@ -140,9 +140,8 @@ const COARSE_FROM_16: u32 = 64;
 
 impl Export {
     /// The first grid's cells per axis at `resolution`: the editor's coarse previews (64^3 and
-    /// below) start from 16^3, half the queries of 32^3 and the same meshes for the bundled
-    /// models' shapes; finer meshes from the default 32^3, which also finds parts thinner than
-    /// a 16^3 cell.
+    /// below) start from 16^3, about half the time of 32^3 (`bench studio`); finer meshes from
+    /// the default 32^3, which also finds inverted parts thinner than a 16^3 cell.
     pub fn coarse(&self) -> u32 {
         if self.resolution <= COARSE_FROM_16 {
             16

@@ -3,7 +3,7 @@
 //! same generated recipe ([`EditList::to_recipe`]), previews outside the queue
 //! ([`run_scratch`]), so a kept edit is the one the user saw.
 
-use super::{ApiError, ApiResult, ApiState, JobRequest, Shared, bad_request, enqueue, json_body};
+use super::{ApiError, ApiResult, ApiState, JobRequest, Shared, enqueue, json_body};
 use crate::edit::{MIRROR_TWIN_TOLERANCE, PartSet, twin};
 use crate::jobs::JobStore;
 use crate::jobs::preview::run_scratch;
@@ -20,7 +20,7 @@ use axum::{Json, Router};
 use serde::Deserialize;
 use serde_json::{Value, json};
 use std::collections::HashMap;
-use std::sync::{Arc, Mutex};
+use std::sync::Mutex;
 
 /// Cells per axis of a thumbnail's mesh.
 const THUMBNAIL_RESOLUTION: u32 = 64;
@@ -35,7 +35,7 @@ type ThumbnailKey = (ShapeRef, String);
 
 /// Thumbnails already drawn (PNG bytes).
 #[derive(Default)]
-pub struct Thumbnails(Mutex<HashMap<ThumbnailKey, Arc<Vec<u8>>>>);
+pub struct Thumbnails(Mutex<HashMap<ThumbnailKey, Bytes>>);
 
 /// The routes (under the API's token rule).
 pub fn routes() -> Router<Shared> {
@@ -122,13 +122,18 @@ async fn run_generated(
     Ok(files.into_iter().collect())
 }
 
+/// A failure to read back what a preview itself wrote: the daemon's fault, not the request's.
+fn internal(message: String) -> ApiError {
+    ApiError(
+        StatusCode::INTERNAL_SERVER_ERROR,
+        json!({ "error": message }),
+    )
+}
+
 fn file(files: &mut HashMap<String, Vec<u8>>, name: &str) -> ApiResult<Vec<u8>> {
-    files.remove(name).ok_or_else(|| {
-        ApiError(
-            StatusCode::INTERNAL_SERVER_ERROR,
-            json!({ "error": format!("the preview wrote no {name}") }),
-        )
-    })
+    files
+        .remove(name)
+        .ok_or_else(|| internal(format!("the preview wrote no {name}")))
 }
 
 #[derive(Deserialize)]
@@ -188,11 +193,11 @@ async fn preview(
     );
     if let Some(bytes) = files.get("preview.spgp") {
         let set = PartSet::from_bytes(bytes, "preview.spgp".as_ref())
-            .map_err(|e| bad_request(e.to_string()))?;
+            .map_err(|e| internal(e.to_string()))?;
         let summary = part_summary(&set).to_string();
         h.insert(
             "x-spaghetti-parts",
-            header::HeaderValue::from_str(&summary).map_err(|e| bad_request(e.to_string()))?,
+            header::HeaderValue::from_str(&summary).map_err(|e| internal(e.to_string()))?,
         );
     }
     Ok(response)
@@ -247,7 +252,7 @@ async fn thumbnail(
                 preview: true,
                 save_as: None,
             };
-            let png = Arc::new(file(
+            let png = Bytes::from(file(
                 &mut run_generated(&s, &list, &export).await?,
                 "thumbnail.png",
             )?);
@@ -264,7 +269,7 @@ async fn thumbnail(
             (header::CONTENT_TYPE, "image/png"),
             (header::CACHE_CONTROL, "private, max-age=3600"),
         ],
-        Body::from(png.as_ref().clone()),
+        Body::from(png),
     )
         .into_response())
 }

@@ -549,8 +549,9 @@ async fn all_events(
     }))
 }
 
-/// Server-Sent Events from `next(after)`, polled every 200 ms: each batch is sent in order,
-/// and the stream ends when `next` gives `None` (the end, or a store error) or the client goes.
+/// Server-Sent Events from `next(after)`: each batch is sent in order and the next asked for
+/// at once, an empty one waits 200 ms first; the stream ends when `next` gives `None` (the end,
+/// or a store error) or the client goes.
 fn event_stream<F, Fut>(mut after: i64, next: F) -> impl IntoResponse
 where
     F: Fn(i64) -> Fut + Send + 'static,
@@ -562,7 +563,7 @@ where
             let Some(batch) = next(after).await else {
                 return;
             };
-            let full = batch.len() as i64 >= FEED_BATCH;
+            let idle = batch.is_empty();
             for e in batch {
                 after = e.id;
                 let event = SseEvent::default()
@@ -573,7 +574,7 @@ where
                     return;
                 }
             }
-            if !full {
+            if idle {
                 tokio::time::sleep(Duration::from_millis(200)).await;
             }
         }
