@@ -80,6 +80,8 @@ fn summary(mut millis: Vec<f64>) -> (f64, f64) {
 }
 
 /// Runs the benchmark and prints p50 / p95 per resolution and the ratio to the direct path.
+/// Each trip times both paths back to back, in turns, so a busier moment of the machine
+/// weighs on both alike.
 pub fn run(a: StudioArgs) -> Result<()> {
     let model = ShapeModel::load(&a.model)?;
     let base = model.training_shape(a.shape as usize)?;
@@ -91,35 +93,6 @@ pub fn run(a: StudioArgs) -> Result<()> {
         );
     }
 
-    // Direct: the same edits on the model, decoded as the preview decodes them (its first
-    // grid too) and encoded, nothing else.
-    let direct = |resolution: u32, trips: usize| -> Result<Vec<f64>> {
-        let export = Export {
-            name: "direct".into(),
-            resolution,
-            preview: false,
-            save_as: None,
-        };
-        let options = RefineOptions {
-            resolution,
-            coarse: export.coarse(),
-            ..RefineOptions::default()
-        };
-        (0..=trips)
-            .map(|i| {
-                let start = Instant::now();
-                let mut set = base.clone();
-                edit::transform(&mut set, &parts, &Affine::translate(offset(i).into()), true)?;
-                let (mesh, _) = model.mesh(&model.prepare(&set)?, &options, Coloring::Parts)?;
-                encode_mesh(MeshFormat::Glb, &mesh)?;
-                Ok(start.elapsed().as_secs_f64() * 1e3)
-            })
-            .skip(1) // the first is a warm-up
-            .collect()
-    };
-    let direct_coarse = summary(direct(a.coarse, a.coarse_trips)?);
-    let direct_fine = summary(direct(a.fine, a.fine_trips)?);
-
     let dir = std::env::temp_dir().join(format!("spaghetti-bench-studio-{}", std::process::id()));
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -127,7 +100,7 @@ pub fn run(a: StudioArgs) -> Result<()> {
     let worker = ModelWorker::start(model);
     let addr = rt.block_on(async {
         let store = SqliteStore::open(&dir.join("data")).await?;
-        let runner = Arc::new(Runner::new(store, worker, RunnerConfig::default()));
+        let runner = Arc::new(Runner::new(store, worker.clone(), RunnerConfig::default()));
         let state = Arc::new(spaghetti::server::ApiState {
             runner,
             recipes: None,
@@ -144,26 +117,63 @@ pub fn run(a: StudioArgs) -> Result<()> {
         ));
         anyhow::Ok(addr)
     })?;
-    let trips = |resolution: u32, trips: usize| -> Result<Vec<f64>> {
-        (0..=trips)
-            .map(|i| {
-                let body = json!({
-                    "base": { "training": a.shape },
-                    "edits": [{ "op": "translate", "parts": parts, "offset": offset(i), "mirror": true }],
-                    "resolution": resolution,
-                });
-                let start = Instant::now();
-                let (status, bytes) = post(&addr, "/studio/preview", &body)?;
-                if status != 200 || bytes < 1000 {
-                    bail!("preview answered {status} with {bytes} bytes");
-                }
-                Ok(start.elapsed().as_secs_f64() * 1e3)
-            })
-            .skip(1)
-            .collect()
+
+    // Direct: the same edits on the model, decoded as the preview decodes them (its first
+    // grid too) and encoded, nothing else.
+    let direct = |resolution: u32, i: usize| -> Result<f64> {
+        let export = Export {
+            name: "direct".into(),
+            resolution,
+            preview: false,
+            save_as: None,
+        };
+        let options = RefineOptions {
+            resolution,
+            coarse: export.coarse(),
+            ..RefineOptions::default()
+        };
+        let model = worker.model();
+        let start = Instant::now();
+        let mut set = base.clone();
+        edit::transform(&mut set, &parts, &Affine::translate(offset(i).into()), true)?;
+        let (mesh, _) = model.mesh(&model.prepare(&set)?, &options, Coloring::Parts)?;
+        encode_mesh(MeshFormat::Glb, &mesh)?;
+        Ok(start.elapsed().as_secs_f64() * 1e3)
     };
-    let coarse = summary(trips(a.coarse, a.coarse_trips)?);
-    let fine = summary(trips(a.fine, a.fine_trips)?);
+    let http = |resolution: u32, i: usize| -> Result<f64> {
+        let body = json!({
+            "base": { "training": a.shape },
+            "edits": [{ "op": "translate", "parts": parts, "offset": offset(i), "mirror": true }],
+            "resolution": resolution,
+        });
+        let start = Instant::now();
+        let (status, bytes) = post(&addr, "/studio/preview", &body)?;
+        if status != 200 || bytes < 1000 {
+            bail!("preview answered {status} with {bytes} bytes");
+        }
+        Ok(start.elapsed().as_secs_f64() * 1e3)
+    };
+    // Trip 0 of each path is a warm-up.
+    let both = |resolution: u32, trips: usize| -> Result<(Vec<f64>, Vec<f64>)> {
+        let (mut over_http, mut on_model) = (Vec::new(), Vec::new());
+        for i in 0..=trips {
+            let (h, d) = if i % 2 == 0 {
+                (http(resolution, i)?, direct(resolution, i)?)
+            } else {
+                let d = direct(resolution, i)?;
+                (http(resolution, i)?, d)
+            };
+            if i > 0 {
+                over_http.push(h);
+                on_model.push(d);
+            }
+        }
+        Ok((over_http, on_model))
+    };
+    let (coarse, direct_coarse) = both(a.coarse, a.coarse_trips)?;
+    let (fine, direct_fine) = both(a.fine, a.fine_trips)?;
+    let (coarse, direct_coarse) = (summary(coarse), summary(direct_coarse));
+    let (fine, direct_fine) = (summary(fine), summary(direct_fine));
     rt.shutdown_timeout(Duration::from_secs(1));
     std::fs::remove_dir_all(&dir).ok();
 

@@ -3,13 +3,15 @@
 //! A dense coarse grid is evaluated first. At every level the cells the surface crosses
 //! (corner values straddle the level) are found and the surface is *followed*: a crossing
 //! cell face leads to the neighbour behind it, which is evaluated and added, until every piece
-//! of surface seen is closed. Those cells, and cells with a corner value within a band of the
-//! level (where surface may appear only at finer levels; every doubling but the last),
-//! optionally dilated by a margin, are split in eight for the next level. At the target
-//! resolution the crossing cells go to the sparse marching cubes, so the mesh is identical to
-//! dense marching cubes at the same resolution whenever every piece of surface is seen by a
-//! split or crossing cell; a piece far from any sample within the band can be missed. The
-//! grid's outer samples count as outside, so the mesh is closed even where the shape is not.
+//! of surface seen is closed. Cells with a corner value within a band of the level (where
+//! surface may appear only at finer levels; every doubling but the last) are split in eight
+//! for the next level; every other crossing cell only seeds the next level's following with
+//! the halves its straddling edges pass through, so the finer level evaluates the corners of
+//! crossing cells alone. At the target resolution the crossing cells go to the sparse
+//! marching cubes, so the mesh is identical to dense marching cubes at the same resolution
+//! whenever every piece of surface is seen by a split cell or reached from a seed; a piece far
+//! from any sample within the band can be missed. The grid's outer samples count as outside,
+//! so the mesh is closed even where the shape is not.
 
 use super::marching_cubes::{GridSpec, VertexSources, extract_anchored_cells};
 use super::mesh::TriMesh;
@@ -26,17 +28,13 @@ pub struct RefineOptions {
     pub half: f32,
     /// Iso-level; inside is `value > level`.
     pub level: f32,
-    /// Neighbouring cells added around every crossing cell before it is split (the surface is
-    /// also followed across cell faces at every level, so 0 already closes every surface piece
-    /// that the coarser level saw).
-    pub margin: u32,
     /// Cells of the coarse grid with a corner value within this distance of the level are
     /// split even when the surface does not cross them, so surface that appears only at finer
-    /// levels (a small piece between coarse samples) is still found; 0 splits crossing cells
-    /// only. The band halves with every doubling, as the cells do: near the surface the value
+    /// levels (a small piece between coarse samples) is still found; 0 only follows the
+    /// surface of crossing cells. The band halves with every doubling, as the cells do: near the surface the value
     /// changes about in proportion to the distance, so what can hide between samples shrinks
-    /// with their spacing. It is not applied at the last doubling (only crossing cells are
-    /// split into final cells).
+    /// with their spacing. It is not applied at the last doubling (final cells are only
+    /// reached by following the surface).
     pub band: f32,
     /// Secant steps that move each vertex along its grid edge toward the level crossing of the
     /// function itself (one query per vertex and step). Marching cubes places a vertex by
@@ -55,7 +53,7 @@ pub struct RefineOptions {
 }
 
 impl Default for RefineOptions {
-    /// 256^3 cells over `[-1, 1]^3`, refined from 32^3 without margin, splitting coarse cells
+    /// 256^3 cells over `[-1, 1]^3`, refined from 32^3, splitting coarse cells
     /// within 2 of level 0 (occupancy logits), finer ones within half of the coarser band; one
     /// secant step per vertex.
     /// From 16^3 the bundled model's training shapes give the same meshes, but an inverted
@@ -68,7 +66,6 @@ impl Default for RefineOptions {
             resolution: 256,
             half: 1.0,
             level: 0.0,
-            margin: 0,
             band: 2.0,
             vertex_steps: 1,
             min_piece: 0.005,
@@ -340,13 +337,16 @@ impl<F: FnMut(&[[f32; 3]]) -> (Vec<f32>, Vec<u16>)> Samples<F> {
     /// Evaluates every corner of `cells` (size `step`) not evaluated yet, in one batch, in the
     /// order the cells first reach them.
     fn fill(&mut self, cells: &[[u32; 3]], step: u32) {
+        self.fill_points(cells.iter().flat_map(|&cell| corners(cell, step)));
+    }
+
+    /// Evaluates every point of `points` not evaluated yet, in one batch, in order.
+    fn fill_points(&mut self, points: impl Iterator<Item = [u32; 3]>) {
         let mut missing: Vec<[u32; 3]> = Vec::new();
-        for &cell in cells {
-            for p in corners(cell, step) {
-                let p = self.store.canonical(p);
-                if self.store.claim(p) {
-                    missing.push(p);
-                }
+        for p in points {
+            let p = self.store.canonical(p);
+            if self.store.claim(p) {
+                missing.push(p);
             }
         }
         let positions: Vec<[f32; 3]> = missing
@@ -379,6 +379,51 @@ impl<F: FnMut(&[[f32; 3]]) -> (Vec<f32>, Vec<u16>)> Samples<F> {
     fn crossing(&self, cell: [u32; 3], step: u32) -> bool {
         let first = self.inside(cell);
         corners(cell, step).skip(1).any(|p| self.inside(p) != first)
+    }
+
+    /// The halves of `cells` (size `step`) to follow the surface from at the next level: every
+    /// edge of a cell whose ends straddle the level has its midpoint evaluated, and the half
+    /// edge that still straddles names the half cell it bounds, which the surface crosses.
+    /// Following the surface from these evaluates the corners of crossing cells only, where
+    /// splitting every cell in eight also evaluates the halves the surface misses (for the
+    /// bundled chair at 256^3, a fifth of the grid's queries).
+    fn seeds(&mut self, cells: &[[u32; 3]], step: u32, n: u32) -> Vec<[u32; 3]> {
+        let half = step / 2;
+        let straddling: Vec<([u32; 3], usize, [u32; 3])> = cells
+            .iter()
+            .flat_map(|&cell| cell_edges(cell, step).map(move |(a, axis)| (cell, axis, a)))
+            .filter(|&(_, axis, a)| {
+                let mut b = a;
+                b[axis] += step;
+                self.inside(a) != self.inside(b)
+            })
+            .collect();
+        self.fill_points(straddling.iter().map(|&(_, axis, mut a)| {
+            a[axis] += half;
+            a
+        }));
+        let mut seen = CellSet::new(n, half);
+        let mut seeds = Vec::new();
+        for (cell, axis, a) in straddling {
+            let mut mid = a;
+            mid[axis] += half;
+            let mut seed = std::array::from_fn(|x| {
+                if a[x] == cell[x] {
+                    cell[x]
+                } else {
+                    cell[x] + half
+                }
+            });
+            if self.inside(a) == self.inside(mid) {
+                seed[axis] = mid[axis];
+            } else {
+                seed[axis] = a[axis];
+            }
+            if seen.insert(seed) {
+                seeds.push(seed);
+            }
+        }
+        seeds
     }
 
     /// Whether a corner of `cell` lies within `band` of the level.
@@ -674,24 +719,29 @@ fn refine(
     let mut surface = samples.follow_surface(cells.clone(), step, n);
     let mut band = options.band;
     for doubling in 1..=doublings {
-        let mut split = surface.clone();
+        // Cells within the band are split in eight: surface may hide between their samples.
         // The band stops before the last doubling: what it would still find there is surface
         // that no sample of the level before saw, under two final cells across.
-        if band > 0.0 && doubling < doublings {
-            split.extend(
-                cells
-                    .iter()
-                    .copied()
-                    .filter(|&c| samples.near(c, step, band)),
-            );
-        }
+        let mut split = CellSet::new(n, step);
+        let near: Vec<[u32; 3]> = if band > 0.0 && doubling < doublings {
+            cells
+                .iter()
+                .copied()
+                .filter(|&c| samples.near(c, step, band) && split.insert(c))
+                .collect()
+        } else {
+            Vec::new()
+        };
         band /= 2.0;
-        let active = dilate(&split, step, n, options.margin);
+        // Every other crossing cell's surface is followed from its seeds.
+        let followed: Vec<[u32; 3]> = surface.into_iter().filter(|&c| split.insert(c)).collect();
+        let seeds = samples.seeds(&followed, step, n);
         step /= 2;
         // The eight halves of a cell are the cells at its corners one step down.
-        cells = active
+        cells = near
             .iter()
             .flat_map(|&cell| corners(cell, step))
+            .chain(seeds)
             .collect();
         surface = samples.follow_surface(cells.clone(), step, n);
     }
@@ -721,28 +771,18 @@ fn corners([i, j, k]: [u32; 3], step: u32) -> impl Iterator<Item = [u32; 3]> {
     })
 }
 
-/// `cells` (lowest corners, `step` apart) plus every cell within `margin` cells of one, kept
-/// inside the grid of `n` cells per axis; sorted and without repeats.
-fn dilate(cells: &[[u32; 3]], step: u32, n: u32, margin: u32) -> Vec<[u32; 3]> {
-    let m = i64::from(margin);
-    let last = i64::from(n) - i64::from(step);
-    let mut out: Vec<[u32; 3]> = Vec::with_capacity(cells.len() * (2 * margin as usize + 1).pow(3));
-    for &[i, j, k] in cells {
-        for dk in -m..=m {
-            for dj in -m..=m {
-                for di in -m..=m {
-                    let p = [(i, di), (j, dj), (k, dk)]
-                        .map(|(c, d)| i64::from(c) + d * i64::from(step));
-                    if p.iter().all(|&c| (0..=last).contains(&c)) {
-                        out.push(p.map(|c| c as u32));
-                    }
-                }
-            }
-        }
-    }
-    out.sort_unstable_by_key(|&[i, j, k]| (k, j, i));
-    out.dedup();
-    out
+/// The twelve edges of the cell with lowest corner `cell` and edge `step`: each edge's lower
+/// end and its axis.
+fn cell_edges(cell: [u32; 3], step: u32) -> impl Iterator<Item = ([u32; 3], usize)> {
+    (0..3).flat_map(move |axis| {
+        let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+        (0..4u32).map(move |c| {
+            let mut a = cell;
+            a[u] += (c & 1) * step;
+            a[v] += (c >> 1) * step;
+            (a, axis)
+        })
+    })
 }
 
 #[cfg(test)]
@@ -787,6 +827,27 @@ mod tests {
             stats.queries,
             stats.dense_queries
         );
+    }
+
+    #[test]
+    fn finer_levels_evaluate_only_the_corners_of_crossing_cells() {
+        let options = RefineOptions {
+            coarse: 16,
+            resolution: 32,
+            band: 0.0,
+            ..RefineOptions::default()
+        };
+        let eval = |pts: &[[f32; 3]]| (pts.iter().map(|&p| shape(p)).collect(), Vec::new());
+        let refined = refine(&options, false, None, eval).unwrap();
+        let mut evaluated = std::collections::HashSet::new();
+        for k in (0..=32).step_by(2) {
+            for j in (0..=32).step_by(2) {
+                evaluated.extend((0..=32).step_by(2).map(|i| [i, j, k]));
+            }
+        }
+        evaluated.extend(refined.surface.iter().flat_map(|&c| corners(c, 1)));
+        assert!(refined.surface.len() > 100);
+        assert_eq!(refined.stats.queries, evaluated.len());
     }
 
     #[test]
