@@ -1,12 +1,14 @@
 //! Recipes as jobs, in process: the example recipes on the bundled model through a real SQLite
-//! store, the sandbox, limits and cancellation, fencing, retries, lineage and replay.
+//! store, the sandbox, limits and cancellation, lineage and replay; and the store's own rules
+//! (fencing, retries and backoff, priorities, paging, the event feed) on both stores, SQLite
+//! and a real PostgreSQL (started by `tools/test`, its URL in `SPAGHETTI_TEST_POSTGRES`).
 
 use serde_json::{Value, json};
 use spaghetti::edit::{ModelWorker, ShapeModel};
 use spaghetti::jobs::lineage::{self, InputLineage};
 use spaghetti::jobs::{
-    Clock, Finish, JobFilter, JobRequest, JobState, JobStore, NewJob, Runner, RunnerConfig,
-    SqliteStore, StoreError, prepare_job,
+    Clock, Finish, JobFilter, JobRequest, JobState, JobStore, NewJob, PgStore, Runner,
+    RunnerConfig, SqliteStore, StoreError, prepare_job,
 };
 use spaghetti::recipe::{Limits, Recipe, RecipeErrorKind};
 use std::path::{Path, PathBuf};
@@ -46,7 +48,7 @@ fn recipe(name: &str, text: &str) -> Recipe {
     }
 }
 
-fn request(runner: &Runner<SqliteStore>, r: Recipe, params: Value) -> JobRequest {
+fn request<S: JobStore>(runner: &Runner<S>, r: Recipe, params: Value) -> JobRequest {
     let mut req = JobRequest::new(r, runner.worker().model().id(), vec![repo("examples")]);
     req.params = params.as_object().cloned().unwrap_or_default();
     req
@@ -403,8 +405,86 @@ async fn lineage_follows_saved_shapes_back_to_input_files() {
     );
 }
 
+/// A store the store tests run on, opened fresh and empty.
+trait TestStore: JobStore + Sized {
+    async fn fresh(dir: &Path, clock: Clock, backoff: Duration) -> Self;
+    /// Whether `sql`, run on the database directly (not through the store), succeeds.
+    async fn raw(&self, sql: &str) -> bool;
+}
+
+impl TestStore for SqliteStore {
+    async fn fresh(dir: &Path, clock: Clock, backoff: Duration) -> Self {
+        let store = SqliteStore::open(&dir.join("data")).await.unwrap();
+        store.with_clock(clock).with_backoff(backoff)
+    }
+
+    async fn raw(&self, sql: &str) -> bool {
+        let url = format!(
+            "sqlite://{}",
+            self.data_dir().join("spaghetti.db").display()
+        );
+        let pool = sqlx::SqlitePool::connect(&url).await.unwrap();
+        sqlx::query(sqlx::AssertSqlSafe(sql))
+            .execute(&pool)
+            .await
+            .is_ok()
+    }
+}
+
+/// The test server's URL, and a fresh database on it for each store.
+fn postgres_url() -> String {
+    std::env::var("SPAGHETTI_TEST_POSTGRES").expect(
+        "SPAGHETTI_TEST_POSTGRES is not set: run the tests through tools/test, which starts a \
+         throwaway PostgreSQL (tools/postgres)",
+    )
+}
+
+impl TestStore for PgStore {
+    async fn fresh(dir: &Path, clock: Clock, backoff: Duration) -> Self {
+        use std::str::FromStr;
+        let server = sqlx::postgres::PgConnectOptions::from_str(&postgres_url()).unwrap();
+        let name = format!("test_{}", dir.file_name().unwrap().to_string_lossy())
+            .to_lowercase()
+            .replace(|c: char| !c.is_ascii_alphanumeric(), "_");
+        let admin = sqlx::PgPool::connect_with(server.clone()).await.unwrap();
+        let create = format!("CREATE DATABASE {name}");
+        sqlx::query(sqlx::AssertSqlSafe(create))
+            .execute(&admin)
+            .await
+            .unwrap();
+        let store = PgStore::connect(server.database(&name), &dir.join("data"))
+            .await
+            .unwrap();
+        store.with_clock(clock).with_backoff(backoff)
+    }
+
+    async fn raw(&self, sql: &str) -> bool {
+        sqlx::query(sqlx::AssertSqlSafe(sql))
+            .execute(self.pool())
+            .await
+            .is_ok()
+    }
+}
+
+/// Defines the module `$name` with the store test `$name` on each store.
+macro_rules! on_both_stores {
+    ($name:ident) => {
+        mod $name {
+            #[tokio::test(flavor = "multi_thread")]
+            async fn sqlite() {
+                super::$name::<spaghetti::jobs::SqliteStore>().await
+            }
+
+            #[tokio::test(flavor = "multi_thread")]
+            async fn postgres() {
+                super::$name::<spaghetti::jobs::PgStore>().await
+            }
+        }
+    };
+}
+
 /// Asserts that `owner` finds no job to claim, for `why`.
-async fn nothing_to_claim(store: &SqliteStore, owner: &str, why: &str) {
+async fn nothing_to_claim(store: &impl JobStore, owner: &str, why: &str) {
     let claimed = store
         .claim(owner, Duration::from_secs(5), None)
         .await
@@ -412,27 +492,27 @@ async fn nothing_to_claim(store: &SqliteStore, owner: &str, why: &str) {
     assert!(claimed.is_none(), "{why}");
 }
 
-fn plain_job(runner: &Runner<SqliteStore>, max_attempts: i64) -> NewJob {
+fn plain_job<S: JobStore>(runner: &Runner<S>, max_attempts: i64) -> NewJob {
     let mut req = request(runner, recipe("log.rhai", "log(\"hi\");"), json!({}));
     req.max_attempts = max_attempts;
     prepare_job(req).unwrap()
 }
 
-/// A runner whose store's clock stands at 1,000,000 ms until the test moves it.
-async fn setup_with_manual_clock() -> (tempfile::TempDir, Clock, Runner<SqliteStore>) {
+/// A runner whose store's clock stands at 1,000,000 ms until the test moves it; retries back
+/// off `backoff` at first.
+async fn setup_with_manual_clock<S: TestStore>(
+    backoff: Duration,
+) -> (tempfile::TempDir, Clock, Runner<S>) {
     let dir = tempfile::tempdir().unwrap();
     let clock = Clock::manual(1_000_000);
-    let store = SqliteStore::open(&dir.path().join("data"))
-        .await
-        .unwrap()
-        .with_clock(clock.clone());
+    let store = S::fresh(dir.path(), clock.clone(), backoff).await;
     let runner = Runner::new(store, worker(), config(Limits::default()));
     (dir, clock, runner)
 }
 
-#[tokio::test(flavor = "multi_thread")]
-async fn a_stale_attempt_cannot_write_after_a_takeover() {
-    let (dir, clock, runner) = setup_with_manual_clock().await;
+on_both_stores!(a_stale_attempt_cannot_write_after_a_takeover);
+async fn a_stale_attempt_cannot_write_after_a_takeover<S: TestStore>() {
+    let (_dir, clock, runner) = setup_with_manual_clock::<S>(Duration::from_secs(2)).await;
     let store = runner.store();
     let id = store.submit(&plain_job(&runner, 3)).await.unwrap().job.id;
     let old = store
@@ -478,35 +558,15 @@ async fn a_stale_attempt_cannot_write_after_a_takeover() {
     assert_eq!((job.state, job.attempts), (JobState::Succeeded, 2));
 
     // The event log is append-only, in the database itself.
-    let url = format!(
-        "sqlite://{}",
-        dir.path().join("data/spaghetti.db").display()
-    );
-    let pool = sqlx::SqlitePool::connect(&url).await.unwrap();
-    assert!(
-        sqlx::query("UPDATE events SET kind = 'x'")
-            .execute(&pool)
-            .await
-            .is_err()
-    );
-    assert!(
-        sqlx::query("DELETE FROM events")
-            .execute(&pool)
-            .await
-            .is_err()
-    );
+    assert!(!store.raw("UPDATE events SET kind = 'x'").await);
+    assert!(!store.raw("DELETE FROM events").await);
+    assert!(store.raw("SELECT 1 FROM events").await);
 }
 
-#[tokio::test(flavor = "multi_thread")]
-async fn retryable_failures_back_off_then_fail_for_good() {
-    let dir = tempfile::tempdir().unwrap();
-    let clock = Clock::manual(1_000_000);
-    let store = SqliteStore::open(dir.path())
-        .await
-        .unwrap()
-        .with_backoff(Duration::from_secs(60))
-        .with_clock(clock.clone());
-    let runner = Runner::new(store.clone(), worker(), config(Limits::default()));
+on_both_stores!(retryable_failures_back_off_then_fail_for_good);
+async fn retryable_failures_back_off_then_fail_for_good<S: TestStore>() {
+    let (_dir, clock, runner) = setup_with_manual_clock::<S>(Duration::from_secs(60)).await;
+    let store = runner.store();
     let id = store.submit(&plain_job(&runner, 2)).await.unwrap().job.id;
     let failing = Finish::Failed {
         error: json!({ "message": "disk full" }),
@@ -525,10 +585,10 @@ async fn retryable_failures_back_off_then_fail_for_good() {
         store.get(id).await.unwrap().unwrap().state,
         JobState::Queued
     );
-    nothing_to_claim(&store, "w", "backing off").await;
+    nothing_to_claim(store, "w", "backing off").await;
     clock.advance(Duration::from_secs(59));
     nothing_to_claim(
-        &store,
+        store,
         "w",
         "still backing off a second before the retry is due",
     )
@@ -587,9 +647,9 @@ async fn every_example_in_the_recipe_guide_runs() {
     }
 }
 
-#[tokio::test(flavor = "multi_thread")]
-async fn higher_priority_jobs_are_claimed_first() {
-    let (_d, runner) = setup(Limits::default()).await;
+on_both_stores!(higher_priority_jobs_are_claimed_first);
+async fn higher_priority_jobs_are_claimed_first<S: TestStore>() {
+    let (_d, _clock, runner) = setup_with_manual_clock::<S>(Duration::from_secs(2)).await;
     let store = runner.store();
     let low = store.submit(&plain_job(&runner, 1)).await.unwrap().job.id;
     let mut urgent = plain_job(&runner, 1);
@@ -657,9 +717,11 @@ fn the_shared_worker_batches_concurrent_meshes_without_changing_them() {
     assert!(after.0 - before.0 >= 6, "every mesh went through the queue");
 }
 
-#[tokio::test(flavor = "multi_thread")]
-async fn lists_page_by_id_and_filter_by_creation_time_and_the_feed_follows_every_job() {
-    let (_dir, clock, runner) = setup_with_manual_clock().await;
+on_both_stores!(lists_page_by_id_and_filter_by_creation_time_and_the_feed_follows_every_job);
+async fn lists_page_by_id_and_filter_by_creation_time_and_the_feed_follows_every_job<
+    S: TestStore,
+>() {
+    let (_dir, clock, runner) = setup_with_manual_clock::<S>(Duration::from_secs(2)).await;
     let store = runner.store().clone();
     assert_eq!(store.last_event_id().await.unwrap(), 0);
     let mut ids = Vec::new();
@@ -712,4 +774,65 @@ async fn lists_page_by_id_and_filter_by_creation_time_and_the_feed_follows_every
         (after[0].job_id, &after[0].data["state"]),
         (ids[0], &json!("cancelled"))
     );
+}
+
+on_both_stores!(concurrent_claimers_take_every_job_exactly_once);
+async fn concurrent_claimers_take_every_job_exactly_once<S: TestStore>() {
+    let (_dir, _clock, runner) = setup_with_manual_clock::<S>(Duration::from_secs(2)).await;
+    let store = runner.store().clone();
+    let mut ids = Vec::new();
+    for i in 0..60 {
+        let mut job = plain_job(&runner, 1);
+        job.priority = i % 4;
+        ids.push(store.submit(&job).await.unwrap().job.id);
+    }
+    let claimers: Vec<_> = (0..8)
+        .map(|w| {
+            let store = store.clone();
+            tokio::spawn(async move {
+                let mut taken = Vec::new();
+                let owner = format!("w{w}");
+                while let Some(lease) = store
+                    .claim(&owner, Duration::from_secs(30), None)
+                    .await
+                    .unwrap()
+                {
+                    store.append(&lease, "log", &json!({})).await.unwrap();
+                    let done = Finish::Succeeded(vec![]);
+                    store
+                        .finish(&lease, done, Box::new(|| Ok(())))
+                        .await
+                        .unwrap();
+                    taken.push(lease.job.id);
+                }
+                taken
+            })
+        })
+        .collect();
+    let mut taken = Vec::new();
+    for c in claimers {
+        taken.extend(c.await.unwrap());
+    }
+    taken.sort_unstable();
+    assert_eq!(taken, ids, "every job claimed once");
+    // The feed has every event once, in id order: queued, running, log, succeeded per job.
+    let feed = store.events_after(0, 10_000).await.unwrap();
+    assert!(feed.windows(2).all(|w| w[0].id < w[1].id));
+    assert_eq!(feed.len(), 4 * ids.len());
+    for id in ids {
+        let kinds: Vec<_> = feed
+            .iter()
+            .filter(|e| e.job_id == id)
+            .map(|e| (e.kind.as_str(), e.data["state"].as_str().unwrap_or("")))
+            .collect();
+        assert_eq!(
+            kinds,
+            [
+                ("state", "queued"),
+                ("state", "running"),
+                ("log", ""),
+                ("state", "succeeded")
+            ]
+        );
+    }
 }

@@ -10,13 +10,16 @@
 
 pub mod lineage;
 pub mod pipeline;
+pub mod postgres;
 pub mod preview;
 pub mod prune;
+mod rows;
 pub mod runner;
 pub mod sqlite;
 mod staging;
 pub mod submit;
 
+pub use postgres::PgStore;
 pub use runner::{Runner, RunnerConfig, RunnerMetrics};
 pub use sqlite::{Clock, SqliteStore};
 pub use submit::{JobRequest, prepare_job};

@@ -6,9 +6,13 @@
 //! retried with backoff; transactions that read then write start with `BEGIN IMMEDIATE`, so they
 //! take the write lock up front and never fail half-way on upgrade.
 
+use super::rows::{
+    JOB_COLUMNS, artifact_from_row, events_from_rows, expired_lease_outcomes, fenced,
+    finish_attempt, job_from_row, shape_from_row, shape_where, shared_reads,
+};
 use super::{
     ArtifactRow, Event, Finish, Job, JobFilter, JobId, JobState, JobStore, Lease, MAX_ATTEMPTS,
-    MAX_CRASHES, NewJob, ShapeRow, StoreError, Submitted,
+    NewJob, ShapeRow, StoreError, Submitted,
 };
 use serde_json::{Value, json};
 use sqlx::sqlite::{
@@ -76,78 +80,6 @@ pub struct SqliteStore {
     pub(super) clock: Clock,
 }
 
-const JOB_COLUMNS: &str = "id, recipe_name, recipe_text, params, model_id, input_roots, \
-    output_dir, fingerprint, idempotency_key, priority, state, attempts, max_attempts, crashes, fence, \
-    cancel_requested, error, pipeline, replay_of, created_ms, started_ms, finished_ms";
-
-fn json_column(row: &SqliteRow, name: &str) -> Result<Value, sqlx::Error> {
-    let text: String = row.try_get(name)?;
-    serde_json::from_str(&text).map_err(|e| sqlx::Error::Decode(Box::new(e)))
-}
-
-fn job_from_row(row: &SqliteRow) -> Result<Job, sqlx::Error> {
-    let state: String = row.try_get("state")?;
-    let params = match json_column(row, "params")? {
-        Value::Object(m) => m,
-        _ => serde_json::Map::new(),
-    };
-    let roots: Vec<PathBuf> = serde_json::from_value(json_column(row, "input_roots")?)
-        .map_err(|e| sqlx::Error::Decode(Box::new(e)))?;
-    let error: Option<String> = row.try_get("error")?;
-    Ok(Job {
-        id: row.try_get("id")?,
-        recipe_name: row.try_get("recipe_name")?,
-        recipe_text: row.try_get("recipe_text")?,
-        params,
-        model_id: row.try_get("model_id")?,
-        input_roots: roots,
-        output_dir: PathBuf::from(row.try_get::<String, _>("output_dir")?),
-        fingerprint: row.try_get("fingerprint")?,
-        idempotency_key: row.try_get("idempotency_key")?,
-        priority: row.try_get("priority")?,
-        state: JobState::parse(&state)
-            .ok_or_else(|| sqlx::Error::Decode(format!("unknown job state {state}").into()))?,
-        attempts: row.try_get("attempts")?,
-        max_attempts: row.try_get("max_attempts")?,
-        crashes: row.try_get("crashes")?,
-        fence: row.try_get("fence")?,
-        cancel_requested: row.try_get::<i64, _>("cancel_requested")? != 0,
-        error: error.map(|e| serde_json::from_str(&e).unwrap_or(Value::String(e))),
-        pipeline: row.try_get("pipeline")?,
-        replay_of: row.try_get("replay_of")?,
-        created_ms: row.try_get("created_ms")?,
-        started_ms: row.try_get("started_ms")?,
-        finished_ms: row.try_get("finished_ms")?,
-    })
-}
-
-fn artifact_from_row(row: &SqliteRow) -> Result<ArtifactRow, sqlx::Error> {
-    Ok(ArtifactRow {
-        job_id: row.try_get("job_id")?,
-        name: row.try_get("name")?,
-        path: PathBuf::from(row.try_get::<String, _>("path")?),
-        sha256: row.try_get("sha256")?,
-        bytes: row.try_get("bytes")?,
-        media_type: row.try_get("media_type")?,
-    })
-}
-
-fn shape_from_row(row: &SqliteRow) -> Result<ShapeRow, sqlx::Error> {
-    Ok(ShapeRow {
-        name: row.try_get("name")?,
-        job_id: row.try_get("job_id")?,
-        sha256: row.try_get("sha256")?,
-    })
-}
-
-/// A fenced write that changed no row was refused: another attempt holds the job.
-fn fenced(rows: u64, lease: &Lease) -> Result<(), StoreError> {
-    if rows == 0 {
-        return Err(StoreError::LeaseLost(lease.job.id));
-    }
-    Ok(())
-}
-
 /// Appends a store-written event inside an open transaction.
 async fn store_event(
     conn: &mut SqliteConnection,
@@ -166,22 +98,6 @@ async fn store_event(
         .execute(conn)
         .await?;
     Ok(())
-}
-
-fn events_from_rows(rows: &[SqliteRow]) -> Result<Vec<Event>, StoreError> {
-    rows.iter()
-        .map(|r| {
-            Ok(Event {
-                id: r.try_get("id")?,
-                job_id: r.try_get("job_id")?,
-                fence: r.try_get("fence")?,
-                at_ms: r.try_get("at_ms")?,
-                kind: r.try_get("kind")?,
-                data: json_column(r, "data")?,
-            })
-        })
-        .collect::<Result<_, sqlx::Error>>()
-        .map_err(StoreError::from)
 }
 
 impl SqliteStore {
@@ -203,7 +119,7 @@ impl SqliteStore {
             .max_connections(1)
             .connect_with(options.clone())
             .await?;
-        sqlx::migrate!("./migrations").run(&writer).await?;
+        sqlx::migrate!("./migrations/sqlite").run(&writer).await?;
         let reader = SqlitePoolOptions::new()
             .max_connections(4)
             .connect_with(options.read_only(true))
@@ -264,17 +180,7 @@ impl SqliteStore {
         Ok(row.as_ref().map(job_from_row).transpose()?)
     }
 
-    async fn shape_where(&self, cond: &str, key: &str) -> Result<Option<ShapeRow>, StoreError> {
-        let sql = format!(
-            "SELECT s.name, s.job_id, s.sha256 FROM shapes s JOIN jobs j ON j.id = s.job_id \
-             WHERE {cond} AND j.state = 'succeeded' ORDER BY s.id DESC LIMIT 1"
-        );
-        let row = sqlx::query(sqlx::AssertSqlSafe(sql))
-            .bind(key)
-            .fetch_optional(&self.reader)
-            .await?;
-        Ok(row.as_ref().map(shape_from_row).transpose()?)
-    }
+    shape_where!(reader);
 
     /// Starts a write transaction, retrying while another process holds the write lock past
     /// the busy handler's budget (SQLITE_BUSY), with growing pauses.
@@ -311,7 +217,7 @@ impl SqliteStore {
 
 /// Removes what the killed last attempts of jobs the store is ending left in their output
 /// folders (no attempt will come to clean it up).
-fn remove_staging_of(reaped: &[(JobId, PathBuf)]) {
+pub(super) fn remove_staging_of(reaped: &[(JobId, PathBuf)]) {
     for (id, dir) in reaped {
         if let Err(e) = super::staging::remove_stale_staging(dir, *id) {
             tracing::warn!(job = id, "removing its staging folder: {e}");
@@ -417,34 +323,8 @@ impl JobStore for SqliteStore {
     ) -> Result<Option<Lease>, StoreError> {
         let now = self.clock.now_ms();
         let mut tx = self.begin().await?;
-        // Expired leases (the worker stopped mid-attempt: a crash): cancelled if a cancel was
-        // asked, quarantined after MAX_CRASHES crashes (a job that takes its worker down would
-        // otherwise take down every worker that claims it), failed if out of attempts.
-        let quarantined = format!(
-            "'{{\"message\":\"quarantined: the worker running this job stopped {MAX_CRASHES} \
-             times (a job that crashes its worker is not tried again)\"}}'"
-        );
         let mut reaped = Vec::new();
-        for (state, error, cond, reason) in [
-            (
-                "cancelled",
-                "NULL",
-                "cancel_requested = 1".to_string(),
-                "lease expired",
-            ),
-            (
-                "failed",
-                quarantined.as_str(),
-                format!("crashes + 1 >= {MAX_CRASHES}"),
-                "quarantined",
-            ),
-            (
-                "failed",
-                "'{\"message\":\"the worker stopped and no attempts are left\"}'",
-                "attempts >= max_attempts".to_string(),
-                "lease expired",
-            ),
-        ] {
+        for (state, error, cond, reason) in expired_lease_outcomes() {
             let sql = format!(
                 "UPDATE jobs SET state = '{state}', error = COALESCE({error}, error), \
                  finished_ms = ?1, lease_owner = NULL, lease_until_ms = NULL, \
@@ -571,25 +451,6 @@ impl JobStore for SqliteStore {
         fenced(done.rows_affected(), lease)
     }
 
-    async fn load_shape(
-        &self,
-        name: &str,
-        by: JobId,
-    ) -> Result<Option<(ShapeRow, Vec<u8>)>, StoreError> {
-        let row = sqlx::query(
-            "SELECT s.name, s.job_id, s.sha256, s.data FROM shapes s JOIN jobs j ON j.id = s.job_id \
-             WHERE s.name = ? AND (j.state = 'succeeded' OR s.job_id = ?) \
-             ORDER BY s.id DESC LIMIT 1",
-        )
-        .bind(name)
-        .bind(by)
-        .fetch_optional(&self.reader)
-        .await?;
-        Ok(row
-            .map(|r| -> Result<_, sqlx::Error> { Ok((shape_from_row(&r)?, r.try_get("data")?)) })
-            .transpose()?)
-    }
-
     async fn finish(
         &self,
         lease: &Lease,
@@ -600,83 +461,7 @@ impl JobStore for SqliteStore {
         let now = self.clock.now_ms();
         let mut tx = self.begin().await?;
         Self::check_fence(&mut tx, lease).await?;
-        let data = match &finish {
-            Finish::Succeeded(artifacts) => {
-                publish()?;
-                for a in artifacts {
-                    let path = lease.job.output_dir.join(&a.name);
-                    sqlx::query(
-                        "INSERT INTO artifacts (job_id, name, path, sha256, bytes, media_type, \
-                         created_ms) VALUES (?, ?, ?, ?, ?, ?, ?) \
-                         ON CONFLICT (job_id, name) DO UPDATE SET path = excluded.path, \
-                         sha256 = excluded.sha256, bytes = excluded.bytes, \
-                         media_type = excluded.media_type, created_ms = excluded.created_ms",
-                    )
-                    .bind(id)
-                    .bind(&a.name)
-                    .bind(path.to_string_lossy().into_owned())
-                    .bind(&a.sha256)
-                    .bind(a.bytes as i64)
-                    .bind(&a.media_type)
-                    .bind(now)
-                    .execute(&mut *tx)
-                    .await?;
-                }
-                sqlx::query(
-                    "UPDATE jobs SET state = 'succeeded', error = NULL, finished_ms = ?, \
-                     lease_owner = NULL, lease_until_ms = NULL WHERE id = ?",
-                )
-                .bind(now)
-                .bind(id)
-                .execute(&mut *tx)
-                .await?;
-                json!({ "state": "succeeded", "artifacts": artifacts.len() })
-            }
-            Finish::Failed { error, retry } => {
-                let again = *retry && lease.job.attempts < lease.job.max_attempts;
-                let delay = ms(self.backoff) << (lease.job.attempts - 1).clamp(0, 16);
-                let state = if again { "queued" } else { "failed" };
-                sqlx::query(
-                    "UPDATE jobs SET state = ?, error = ?, run_after_ms = ?, \
-                     finished_ms = CASE WHEN ? = 'failed' THEN ? END, \
-                     lease_owner = NULL, lease_until_ms = NULL WHERE id = ?",
-                )
-                .bind(state)
-                .bind(error.to_string())
-                .bind(now + delay)
-                .bind(state)
-                .bind(now)
-                .bind(id)
-                .execute(&mut *tx)
-                .await?;
-                if again {
-                    json!({ "state": "queued", "retry_in_ms": delay, "error": error })
-                } else {
-                    json!({ "state": "failed", "error": error })
-                }
-            }
-            Finish::Cancelled => {
-                sqlx::query(
-                    "UPDATE jobs SET state = 'cancelled', finished_ms = ?, lease_owner = NULL, \
-                     lease_until_ms = NULL WHERE id = ?",
-                )
-                .bind(now)
-                .bind(id)
-                .execute(&mut *tx)
-                .await?;
-                json!({ "state": "cancelled" })
-            }
-            Finish::Released => {
-                sqlx::query(
-                    "UPDATE jobs SET state = 'queued', attempts = attempts - 1, \
-                     lease_owner = NULL, lease_until_ms = NULL WHERE id = ?",
-                )
-                .bind(id)
-                .execute(&mut *tx)
-                .await?;
-                json!({ "state": "queued", "reason": "handed back at shutdown" })
-            }
-        };
+        let data = finish_attempt!(tx, lease, finish, publish, now, self.backoff);
         store_event(
             &mut tx,
             self.clock.now_ms(),
@@ -781,129 +566,5 @@ impl JobStore for SqliteStore {
         Ok(job)
     }
 
-    async fn get(&self, id: JobId) -> Result<Option<Job>, StoreError> {
-        let mut conn = self.reader.acquire().await?;
-        Self::job_in(&mut conn, id).await
-    }
-
-    async fn list(&self, filter: &JobFilter) -> Result<Vec<Job>, StoreError> {
-        let sql = format!(
-            "SELECT {JOB_COLUMNS} FROM jobs WHERE (?1 IS NULL OR state = ?1) \
-             AND (?2 IS NULL OR pipeline = ?2) AND (?3 IS NULL OR recipe_name = ?3) \
-             AND (?5 IS NULL OR id < ?5) AND (?6 IS NULL OR created_ms >= ?6) \
-             AND (?7 IS NULL OR created_ms < ?7) ORDER BY id DESC LIMIT ?4"
-        );
-        let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
-            .bind(filter.state.map(JobState::as_str))
-            .bind(&filter.pipeline)
-            .bind(&filter.recipe)
-            .bind(filter.limit.unwrap_or(100).clamp(1, 100_000))
-            .bind(filter.before)
-            .bind(filter.created_from_ms)
-            .bind(filter.created_until_ms)
-            .fetch_all(&self.reader)
-            .await?;
-        Ok(rows.iter().map(job_from_row).collect::<Result<_, _>>()?)
-    }
-
-    async fn by_fingerprint(&self, fingerprint: &str) -> Result<Vec<Job>, StoreError> {
-        let sql = format!("SELECT {JOB_COLUMNS} FROM jobs WHERE fingerprint = ? ORDER BY id DESC");
-        let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
-            .bind(fingerprint)
-            .fetch_all(&self.reader)
-            .await?;
-        Ok(rows.iter().map(job_from_row).collect::<Result<_, _>>()?)
-    }
-
-    async fn events(&self, id: JobId, after: i64) -> Result<Vec<Event>, StoreError> {
-        let rows = sqlx::query(
-            "SELECT id, job_id, fence, at_ms, kind, data FROM events WHERE job_id = ? AND id > ? \
-             ORDER BY id",
-        )
-        .bind(id)
-        .bind(after)
-        .fetch_all(&self.reader)
-        .await?;
-        events_from_rows(&rows)
-    }
-
-    async fn events_after(&self, after: i64, limit: i64) -> Result<Vec<Event>, StoreError> {
-        let rows = sqlx::query(
-            "SELECT id, job_id, fence, at_ms, kind, data FROM events WHERE id > ? \
-             ORDER BY id LIMIT ?",
-        )
-        .bind(after)
-        .bind(limit.clamp(1, 10_000))
-        .fetch_all(&self.reader)
-        .await?;
-        events_from_rows(&rows)
-    }
-
-    async fn last_event_id(&self) -> Result<i64, StoreError> {
-        let id: Option<i64> = sqlx::query_scalar("SELECT MAX(id) FROM events")
-            .fetch_one(&self.reader)
-            .await?;
-        Ok(id.unwrap_or(0))
-    }
-
-    async fn artifacts(&self, id: JobId) -> Result<Vec<ArtifactRow>, StoreError> {
-        let rows = sqlx::query(
-            "SELECT job_id, name, path, sha256, bytes, media_type FROM artifacts \
-             WHERE job_id = ? ORDER BY name",
-        )
-        .bind(id)
-        .fetch_all(&self.reader)
-        .await?;
-        Ok(rows
-            .iter()
-            .map(artifact_from_row)
-            .collect::<Result<_, _>>()?)
-    }
-
-    async fn find_artifacts(&self, key: &str) -> Result<Vec<ArtifactRow>, StoreError> {
-        let rows = sqlx::query(
-            "SELECT job_id, name, path, sha256, bytes, media_type FROM artifacts \
-             WHERE sha256 = ?1 OR path = ?1 OR name = ?1 ORDER BY id DESC",
-        )
-        .bind(key)
-        .fetch_all(&self.reader)
-        .await?;
-        Ok(rows
-            .iter()
-            .map(artifact_from_row)
-            .collect::<Result<_, _>>()?)
-    }
-
-    async fn find_shape(&self, sha256: &str) -> Result<Option<ShapeRow>, StoreError> {
-        self.shape_where("s.sha256 = ?", sha256).await
-    }
-
-    async fn shape_named(&self, name: &str) -> Result<Option<ShapeRow>, StoreError> {
-        self.shape_where("s.name = ?", name).await
-    }
-
-    async fn saved_shapes(&self, limit: i64) -> Result<Vec<ShapeRow>, StoreError> {
-        let rows = sqlx::query(
-            "SELECT s.name, s.job_id, s.sha256 FROM shapes s JOIN jobs j ON j.id = s.job_id \
-             WHERE j.state = 'succeeded' AND s.id = (SELECT MAX(t.id) FROM shapes t \
-             JOIN jobs k ON k.id = t.job_id WHERE t.name = s.name AND k.state = 'succeeded') \
-             ORDER BY s.id DESC LIMIT ?",
-        )
-        .bind(limit.clamp(1, 100_000))
-        .fetch_all(&self.reader)
-        .await?;
-        Ok(rows.iter().map(shape_from_row).collect::<Result<_, _>>()?)
-    }
-
-    async fn inputs(&self, id: JobId) -> Result<Vec<(String, String)>, StoreError> {
-        let rows =
-            sqlx::query("SELECT path, sha256 FROM job_inputs WHERE job_id = ? ORDER BY path")
-                .bind(id)
-                .fetch_all(&self.reader)
-                .await?;
-        rows.iter()
-            .map(|r| Ok((r.try_get("path")?, r.try_get("sha256")?)))
-            .collect::<Result<_, sqlx::Error>>()
-            .map_err(StoreError::from)
-    }
+    shared_reads!(reader);
 }
