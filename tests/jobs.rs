@@ -22,6 +22,11 @@ fn worker() -> ModelWorker {
         .clone()
 }
 
+/// The bundled model's id: what the tests' jobs need.
+fn model_id() -> String {
+    worker().model().id().to_string()
+}
+
 fn repo(path: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(path)
 }
@@ -486,7 +491,7 @@ macro_rules! on_both_stores {
 /// Asserts that `owner` finds no job to claim, for `why`.
 async fn nothing_to_claim(store: &impl JobStore, owner: &str, why: &str) {
     let claimed = store
-        .claim(owner, Duration::from_secs(5), None)
+        .claim(owner, &model_id(), Duration::from_secs(5), None)
         .await
         .unwrap();
     assert!(claimed.is_none(), "{why}");
@@ -516,7 +521,7 @@ async fn a_stale_attempt_cannot_write_after_a_takeover<S: TestStore>() {
     let store = runner.store();
     let id = store.submit(&plain_job(&runner, 3)).await.unwrap().job.id;
     let old = store
-        .claim("a", Duration::from_millis(50), None)
+        .claim("a", &model_id(), Duration::from_millis(50), None)
         .await
         .unwrap()
         .unwrap();
@@ -526,7 +531,7 @@ async fn a_stale_attempt_cannot_write_after_a_takeover<S: TestStore>() {
     nothing_to_claim(store, "b", "the lease has 1 ms left").await;
     clock.advance(Duration::from_millis(2));
     let new = store
-        .claim("b", Duration::from_secs(5), None)
+        .claim("b", &model_id(), Duration::from_secs(5), None)
         .await
         .unwrap()
         .unwrap();
@@ -573,7 +578,7 @@ async fn retryable_failures_back_off_then_fail_for_good<S: TestStore>() {
         retry: true,
     };
     let lease = store
-        .claim("w", Duration::from_secs(5), None)
+        .claim("w", &model_id(), Duration::from_secs(5), None)
         .await
         .unwrap()
         .unwrap();
@@ -595,7 +600,7 @@ async fn retryable_failures_back_off_then_fail_for_good<S: TestStore>() {
     .await;
     clock.advance(Duration::from_secs(1));
     let lease = store
-        .claim("w", Duration::from_secs(5), None)
+        .claim("w", &model_id(), Duration::from_secs(5), None)
         .await
         .unwrap()
         .unwrap();
@@ -656,12 +661,12 @@ async fn higher_priority_jobs_are_claimed_first<S: TestStore>() {
     urgent.priority = 5;
     let high = store.submit(&urgent).await.unwrap().job.id;
     let first = store
-        .claim("w", Duration::from_secs(5), None)
+        .claim("w", &model_id(), Duration::from_secs(5), None)
         .await
         .unwrap()
         .unwrap();
     let second = store
-        .claim("w", Duration::from_secs(5), None)
+        .claim("w", &model_id(), Duration::from_secs(5), None)
         .await
         .unwrap()
         .unwrap();
@@ -793,7 +798,7 @@ async fn concurrent_claimers_take_every_job_exactly_once<S: TestStore>() {
                 let mut taken = Vec::new();
                 let owner = format!("w{w}");
                 while let Some(lease) = store
-                    .claim(&owner, Duration::from_secs(30), None)
+                    .claim(&owner, &model_id(), Duration::from_secs(30), None)
                     .await
                     .unwrap()
                 {
@@ -835,4 +840,36 @@ async fn concurrent_claimers_take_every_job_exactly_once<S: TestStore>() {
             ]
         );
     }
+}
+
+on_both_stores!(a_job_is_claimed_only_by_a_worker_with_its_model);
+async fn a_job_is_claimed_only_by_a_worker_with_its_model<S: TestStore>() {
+    let (_dir, _clock, runner) = setup_with_manual_clock::<S>(Duration::from_secs(2)).await;
+    let store = runner.store();
+    let mut other = plain_job(&runner, 1);
+    other.model_id = "another-model".into();
+    let theirs = store.submit(&other).await.unwrap().job.id;
+    let mine = store.submit(&plain_job(&runner, 1)).await.unwrap().job.id;
+    let lease = Duration::from_secs(5);
+    // Even asked for by id, a job for another model is left to a worker that has it.
+    let asked = store.claim("w", &model_id(), lease, Some(theirs)).await;
+    assert!(asked.unwrap().is_none());
+    assert!(runner.run_one(theirs).await.unwrap().is_none());
+    let first = store.claim("w", &model_id(), lease, None).await.unwrap();
+    assert_eq!(first.map(|l| l.job.id), Some(mine));
+    nothing_to_claim(store, "w", "the other job needs another model").await;
+    let job = store.get(theirs).await.unwrap().unwrap();
+    assert_eq!(job.state, JobState::Queued);
+    // Replaying it here is refused before anything is submitted.
+    let replay = lineage::replay(&runner, theirs).await;
+    assert!(matches!(
+        replay,
+        Err(lineage::LineageError::OtherModel { .. })
+    ));
+    assert_eq!(store.list(&JobFilter::default()).await.unwrap().len(), 2);
+    let elsewhere = store
+        .claim("v", "another-model", lease, None)
+        .await
+        .unwrap();
+    assert_eq!(elsewhere.map(|l| l.job.id), Some(theirs));
 }

@@ -71,6 +71,19 @@ pub enum LineageError {
     /// The replay could not be submitted.
     #[error(transparent)]
     Recipe(#[from] crate::recipe::RecipeError),
+    /// The job was made with another model than the one loaded here.
+    #[error(
+        "job {job} was made with model {needs}; this process has model {has} \
+         (replay it with that model: --model NAME or a checkpoint folder)"
+    )]
+    OtherModel {
+        /// The job.
+        job: JobId,
+        /// Its model's id.
+        needs: String,
+        /// The loaded model's id.
+        has: String,
+    },
 }
 
 /// Resolves `key` (a job id, `job:ID`, an artifact name, path or SHA-256, or a saved shape
@@ -297,6 +310,14 @@ pub async fn replay<S: JobStore>(
 ) -> Result<ReplayReport, LineageError> {
     let store = runner.store();
     let job: Job = store.get(id).await?.ok_or(StoreError::NoSuchJob(id))?;
+    let has = runner.worker().model().id();
+    if job.model_id != has {
+        return Err(LineageError::OtherModel {
+            job: id,
+            needs: job.model_id,
+            has: has.to_string(),
+        });
+    }
     let mut changed = Vec::new();
     for (path, sha) in store.inputs(id).await? {
         let now = resolve_input(&job.input_roots, &path)

@@ -327,11 +327,13 @@ pub trait JobStore: Clone + Send + Sync + 'static {
     /// Enqueues a job, or returns the job that already holds its idempotency key.
     fn submit(&self, job: &NewJob) -> impl Future<Output = Result<Submitted, StoreError>> + Send;
 
-    /// Claims the best runnable job (queued and due, or running with an expired lease), or
-    /// exactly job `only` when given.
+    /// Claims the best runnable job (queued and due, or running with an expired lease) for
+    /// `model` (a model id: a worker runs only jobs for the model it has, and leaves the rest
+    /// to workers that have theirs), or exactly job `only` when given and for `model`.
     fn claim(
         &self,
         owner: &str,
+        model: &str,
         lease: Duration,
         only: Option<JobId>,
     ) -> impl Future<Output = Result<Option<Lease>, StoreError>> + Send;

@@ -271,6 +271,7 @@ impl JobStore for PgStore {
     async fn claim(
         &self,
         owner: &str,
+        model: &str,
         lease: Duration,
         only: Option<JobId>,
     ) -> Result<Option<Lease>, StoreError> {
@@ -282,7 +283,7 @@ impl JobStore for PgStore {
         remove_staging_of(&reaped);
         let picked = sqlx::query(
             "WITH picked AS (SELECT id, state FROM jobs WHERE cancel_requested = 0 \
-             AND ($2::BIGINT IS NULL OR id = $2) \
+             AND ($2::BIGINT IS NULL OR id = $2) AND model_id = $5 \
              AND ((state = 'queued' AND run_after_ms <= $1) \
                   OR (state = 'running' AND lease_until_ms < $1)) \
              ORDER BY priority DESC, id LIMIT 1 FOR NO KEY UPDATE SKIP LOCKED) \
@@ -296,6 +297,7 @@ impl JobStore for PgStore {
         .bind(only)
         .bind(owner)
         .bind(now + ms(lease))
+        .bind(model)
         .fetch_optional(&mut *tx)
         .await?;
         let Some(picked) = picked else {

@@ -260,12 +260,17 @@ impl<S: JobStore> Runner<S> {
             .collect()
     }
 
-    /// Claims job `id` and runs it here; `None` if another worker holds it or it is not
-    /// runnable.
+    /// Claims job `id` and runs it here; `None` if another worker holds it, it is not
+    /// runnable, or it needs another model than this runner's.
     pub async fn run_one(&self, id: JobId) -> Result<Option<JobState>, StoreError> {
         match self
             .store
-            .claim(&self.config.owner, self.config.lease, Some(id))
+            .claim(
+                &self.config.owner,
+                self.worker.model().id(),
+                self.config.lease,
+                Some(id),
+            )
             .await?
         {
             Some(lease) => self.execute(lease).await.map(Some),
@@ -304,21 +309,6 @@ impl<S: JobStore> Runner<S> {
         let job = &lease.job;
         let no_publish =
             || -> Box<dyn FnOnce() -> std::io::Result<()> + Send> { Box::new(|| Ok(())) };
-        if job.model_id != self.worker.model().id() {
-            let error = json!({
-                "message": format!(
-                    "the job needs model {}, this worker serves {}",
-                    job.model_id,
-                    self.worker.model().id()
-                )
-            });
-            let finish = Finish::Failed {
-                error,
-                retry: false,
-            };
-            self.store.finish(lease, finish, no_publish()).await?;
-            return Ok(JobState::Failed);
-        }
         let staging: PathBuf = staging_folder(&job.output_dir, job.id, lease.fence);
         let setup = remove_stale_staging(&job.output_dir, job.id)
             .map_err(|e| e.to_string())
@@ -460,7 +450,12 @@ impl<S: JobStore> Runner<S> {
             };
             match self
                 .store
-                .claim(&self.config.owner, self.config.lease, None)
+                .claim(
+                    &self.config.owner,
+                    self.worker.model().id(),
+                    self.config.lease,
+                    None,
+                )
                 .await
             {
                 Ok(Some(lease)) => {

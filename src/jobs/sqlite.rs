@@ -318,6 +318,7 @@ impl JobStore for SqliteStore {
     async fn claim(
         &self,
         owner: &str,
+        model: &str,
         lease: Duration,
         only: Option<JobId>,
     ) -> Result<Option<Lease>, StoreError> {
@@ -348,12 +349,13 @@ impl JobStore for SqliteStore {
         remove_staging_of(&reaped);
         let picked: Option<SqliteRow> = sqlx::query(
             "SELECT id, state FROM jobs WHERE cancel_requested = 0 AND (?2 IS NULL OR id = ?2) \
-             AND ((state = 'queued' AND run_after_ms <= ?1) \
+             AND model_id = ?3 AND ((state = 'queued' AND run_after_ms <= ?1) \
                   OR (state = 'running' AND lease_until_ms < ?1)) \
              ORDER BY priority DESC, id LIMIT 1",
         )
         .bind(now)
         .bind(only)
+        .bind(model)
         .fetch_optional(&mut *tx)
         .await?;
         let Some(picked) = picked else {
