@@ -13,15 +13,16 @@ pub mod pipeline;
 pub mod postgres;
 pub mod preview;
 pub mod prune;
-mod rows;
 pub mod runner;
+mod shared;
 pub mod sqlite;
 mod staging;
 pub mod submit;
 
 pub use postgres::PgStore;
 pub use runner::{Runner, RunnerConfig, RunnerMetrics};
-pub use sqlite::{Clock, SqliteStore};
+pub use shared::Clock;
+pub use sqlite::SqliteStore;
 pub use submit::{JobRequest, prepare_job};
 
 use serde::Serialize;

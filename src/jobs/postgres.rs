@@ -12,11 +12,12 @@
 //! before that lock, and never `FOR UPDATE` (which would block the foreign-key checks of the
 //! event inserts), so no two transactions can wait on each other across it.
 
-use super::rows::{
-    Columns, JOB_COLUMNS, artifact_from_row, events_from_rows, expired_lease_outcomes, fenced,
-    finish_attempt, job_from_row, shape_from_row, shape_where, shared_reads,
+use super::shared::{
+    Clock, Columns, JOB_COLUMNS, artifact_from_row, events_from_rows, expired_lease_outcomes,
+    fenced, finish_attempt, job_from_row, ms, remove_staging_of, shape_from_row, shape_where,
+    shared_reads,
 };
-use super::sqlite::{Clock, remove_staging_of};
+
 use super::{
     ArtifactRow, Event, Finish, Job, JobFilter, JobId, JobState, JobStore, Lease, MAX_ATTEMPTS,
     NewJob, ShapeRow, StoreError, Submitted,
@@ -39,10 +40,6 @@ pub struct PgStore {
     backoff: Duration,
     /// Where the time comes from.
     clock: Clock,
-}
-
-fn ms(d: Duration) -> i64 {
-    d.as_millis() as i64
 }
 
 /// A store-written event: job, fence, kind, data.

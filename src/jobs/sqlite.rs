@@ -6,9 +6,9 @@
 //! retried with backoff; transactions that read then write start with `BEGIN IMMEDIATE`, so they
 //! take the write lock up front and never fail half-way on upgrade.
 
-use super::rows::{
-    JOB_COLUMNS, artifact_from_row, events_from_rows, expired_lease_outcomes, fenced,
-    finish_attempt, job_from_row, shape_from_row, shape_where, shared_reads,
+use super::shared::{
+    Clock, JOB_COLUMNS, artifact_from_row, events_from_rows, expired_lease_outcomes, fenced,
+    finish_attempt, job_from_row, ms, remove_staging_of, shape_from_row, shape_where, shared_reads,
 };
 use super::{
     ArtifactRow, Event, Finish, Job, JobFilter, JobId, JobState, JobStore, Lease, MAX_ATTEMPTS,
@@ -21,52 +21,7 @@ use sqlx::sqlite::{
 };
 use sqlx::{Row, SqliteConnection};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicI64, Ordering};
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
-
-/// Where the store reads the time: every lease, deadline, backoff and timestamp comes from
-/// it, so tests of expiry and backoff move a [`Clock::manual`] instead of sleeping.
-#[derive(Clone, Debug, Default)]
-pub struct Clock(Option<Arc<AtomicI64>>);
-
-impl Clock {
-    /// The system clock.
-    pub fn system() -> Self {
-        Self(None)
-    }
-
-    /// A clock that stands at `at_ms` until [`Clock::advance`] moves it.
-    pub fn manual(at_ms: i64) -> Self {
-        Self(Some(Arc::new(AtomicI64::new(at_ms))))
-    }
-
-    /// Milliseconds since the Unix epoch.
-    pub fn now_ms(&self) -> i64 {
-        match &self.0 {
-            Some(t) => t.load(Ordering::SeqCst),
-            None => SystemTime::now()
-                .duration_since(UNIX_EPOCH)
-                .map_or(0, |d| d.as_millis() as i64),
-        }
-    }
-
-    /// Moves a manual clock on by `by` (every copy of it sees the change).
-    ///
-    /// # Panics
-    /// On the system clock, which only time moves.
-    pub fn advance(&self, by: Duration) {
-        let t = self
-            .0
-            .as_ref()
-            .expect("only a manual clock can be advanced");
-        t.fetch_add(ms(by), Ordering::SeqCst);
-    }
-}
-
-fn ms(d: Duration) -> i64 {
-    d.as_millis() as i64
-}
+use std::time::Duration;
 
 /// The embedded job store.
 #[derive(Clone, Debug)]
@@ -212,16 +167,6 @@ impl SqliteStore {
                 .fetch_optional(conn)
                 .await?;
         held.map(drop).ok_or(StoreError::LeaseLost(lease.job.id))
-    }
-}
-
-/// Removes what the killed last attempts of jobs the store is ending left in their output
-/// folders (no attempt will come to clean it up).
-pub(super) fn remove_staging_of(reaped: &[(JobId, PathBuf)]) {
-    for (id, dir) in reaped {
-        if let Err(e) = super::staging::remove_stale_staging(dir, *id) {
-            tracing::warn!(job = id, "removing its staging folder: {e}");
-        }
     }
 }
 

@@ -1,11 +1,68 @@
-//! Rows of either store decoded into jobs, events, artifacts and shapes: both schemas keep the
-//! same columns with the same meanings (JSON as text, flags as 0 or 1, times in milliseconds),
-//! so one decoder per record serves SQLite and PostgreSQL alike.
+//! What both stores share: their clock, rows decoded into jobs, events, artifacts and shapes
+//! (both schemas keep the same columns with the same meanings: JSON as text, flags as 0 or 1,
+//! times in milliseconds, so one decoder per record serves SQLite and PostgreSQL alike), the
+//! rules for expired leases, and the SQL text both read (`$N` parameters).
 
-use super::{ArtifactRow, Event, Job, JobState, Lease, MAX_CRASHES, ShapeRow, StoreError};
+use super::{ArtifactRow, Event, Job, JobId, JobState, Lease, MAX_CRASHES, ShapeRow, StoreError};
 use serde_json::Value;
 use sqlx::Row;
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicI64, Ordering};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+/// Where the store reads the time: every lease, deadline, backoff and timestamp comes from
+/// it, so tests of expiry and backoff move a [`Clock::manual`] instead of sleeping.
+#[derive(Clone, Debug, Default)]
+pub struct Clock(Option<Arc<AtomicI64>>);
+
+impl Clock {
+    /// The system clock.
+    pub fn system() -> Self {
+        Self(None)
+    }
+
+    /// A clock that stands at `at_ms` until [`Clock::advance`] moves it.
+    pub fn manual(at_ms: i64) -> Self {
+        Self(Some(Arc::new(AtomicI64::new(at_ms))))
+    }
+
+    /// Milliseconds since the Unix epoch.
+    pub fn now_ms(&self) -> i64 {
+        match &self.0 {
+            Some(t) => t.load(Ordering::SeqCst),
+            None => SystemTime::now()
+                .duration_since(UNIX_EPOCH)
+                .map_or(0, |d| d.as_millis() as i64),
+        }
+    }
+
+    /// Moves a manual clock on by `by` (every copy of it sees the change).
+    ///
+    /// # Panics
+    /// On the system clock, which only time moves.
+    pub fn advance(&self, by: Duration) {
+        let t = self
+            .0
+            .as_ref()
+            .expect("only a manual clock can be advanced");
+        t.fetch_add(ms(by), Ordering::SeqCst);
+    }
+}
+
+pub(super) fn ms(d: Duration) -> i64 {
+    d.as_millis() as i64
+}
+
+/// Removes what the killed last attempts of jobs the store is ending left in their output
+/// folders (no attempt will come to clean it up).
+pub(super) fn remove_staging_of(reaped: &[(JobId, PathBuf)]) {
+    for (id, dir) in reaped {
+        if let Err(e) = super::staging::remove_stale_staging(dir, *id) {
+            tracing::warn!(job = id, "removing its staging folder: {e}");
+        }
+    }
+}
 
 /// The columns of `jobs` every job read selects.
 pub(super) const JOB_COLUMNS: &str = "id, recipe_name, recipe_text, params, model_id, \
@@ -270,7 +327,7 @@ macro_rules! shared_reads {
             .await?;
             Ok(row
                 .map(|r| -> Result<_, sqlx::Error> {
-                    Ok((shape_from_row(&r)?, $crate::jobs::rows::Columns::bytes(&r, "data")?))
+                    Ok((shape_from_row(&r)?, $crate::jobs::shared::Columns::bytes(&r, "data")?))
                 })
                 .transpose()?)
         }
@@ -405,7 +462,7 @@ macro_rules! shared_reads {
             .fetch_all(&self.$pool)
             .await?;
             rows.iter()
-                .map(|r| Ok(($crate::jobs::rows::Columns::text(r, "path")?, $crate::jobs::rows::Columns::text(r, "sha256")?)))
+                .map(|r| Ok(($crate::jobs::shared::Columns::text(r, "path")?, $crate::jobs::shared::Columns::text(r, "sha256")?)))
                 .collect::<Result<_, sqlx::Error>>()
                 .map_err(StoreError::from)
         }
