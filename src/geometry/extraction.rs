@@ -31,9 +31,9 @@ pub struct RefineOptions {
     /// Cells of the coarse grid with a corner value within this distance of the level are
     /// split even when the surface does not cross them, so surface that appears only at finer
     /// levels (a small piece between coarse samples) is still found; 0 only follows the
-    /// surface of crossing cells. The band halves with every doubling, as the cells do: near the surface the value
-    /// changes about in proportion to the distance, so what can hide between samples shrinks
-    /// with their spacing. It is not applied at the last doubling (final cells are only
+    /// surface of crossing cells. The band halves with every doubling, as the cells do: near
+    /// the surface the value changes about in proportion to the distance, so what can hide
+    /// between samples shrinks with their spacing. It is not applied at the last doubling (final cells are only
     /// reached by following the surface).
     pub band: f32,
     /// Secant steps that move each vertex along its grid edge toward the level crossing of the
