@@ -55,8 +55,10 @@ fn job_state(addr: &str, id: i64) -> String {
 const CHAIR_RECIPE: &str = "let chair = training_shape(3);\nsave_shape(chair, \"studio-chair\");\n\
     export_mesh(chair, \"chair\", #{ resolution: 64 });";
 const LOADING_RECIPE: &str = "let chair = load_shape(\"studio-chair\");\nexport_mesh(chair, \"again\", #{ resolution: 64 });";
-const SLOW_RECIPE: &str = "for i in 0..8 {\n    progress(i.to_float() / 8.0, `mesh ${i}`);\n    \
-    export_mesh(training_shape(i), `m${i}`, #{ resolution: 128, preview: false });\n}";
+/// Long enough (64 meshes) that a cancel from the page always lands while it runs: with 8,
+/// a quiet machine could finish it between the button's appearing and the click.
+const SLOW_RECIPE: &str = "for i in 0..64 {\n    progress(i.to_float() / 64.0, `mesh ${i}`);\n    \
+    export_mesh(training_shape(i % 16), `m${i}`, #{ resolution: 128, preview: false });\n}";
 
 /// A script that says whether the state badge under `selector` shows `state`.
 fn state_is(selector: &str, state: &str) -> String {
