@@ -5,6 +5,7 @@ mod process;
 
 use process::{Daemon, bin, http, json_of, wait_for};
 use serde_json::{Value, json};
+use std::collections::BTreeSet;
 use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
@@ -1036,4 +1037,233 @@ fn quiet_drops_info_lines() {
     };
     assert!(stderr(false).contains("INFO"));
     assert!(!stderr(true).contains("INFO"));
+}
+
+/// Issue 36's fault test: a daemon and three `spaghetti worker`s share one PostgreSQL store
+/// and run 2,000 small jobs (one in ten exports a mesh) while a worker is killed with SIGKILL
+/// 20 times (and restarted) and one is paused with SIGSTOP past its lease while it holds a
+/// job. Every job ends exactly once, keeps the one log event of its final attempt, and has
+/// whole artifacts and no staging folder; the paused attempt's late writes are refused.
+#[test]
+fn workers_on_postgres_survive_kills_and_a_paused_worker_is_fenced_out() {
+    const JOBS: usize = 2000;
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let url = process::postgres_database(&format!("faults_{}", std::process::id()));
+    let shared = ["--store", url.as_str(), "--lease", "2", "--jobs", "1"];
+    let daemon = Daemon::start(&data, &shared);
+    let start_worker = || {
+        bin()
+            .arg("worker")
+            .arg("--data")
+            .arg(&data)
+            .args(shared)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("worker starts")
+    };
+    let mut workers: Vec<std::process::Child> = (0..3).map(|_| start_worker()).collect();
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let db = rt.block_on(sqlx::PgPool::connect(&url)).unwrap();
+    let count = |sql: &str| -> i64 {
+        rt.block_on(sqlx::query_scalar(sqlx::AssertSqlSafe(sql.to_string())).fetch_one(&db))
+            .unwrap()
+    };
+
+    let mut ids = Vec::new();
+    for i in 0..JOBS {
+        let recipe = if i % 10 == 0 {
+            format!(
+                "log(\"job {i}\"); export_mesh(training_shape({}), \"m\", #{{ resolution: 32, preview: false }});",
+                i % 8
+            )
+        } else {
+            format!("log(\"job {i}\");")
+        };
+        let body = json!({ "recipe_text": recipe, "recipe_name": "small.rhai" }).to_string();
+        let (status, reply) = http(&daemon.addr, "POST", "/jobs", &[], &body);
+        assert_eq!(status, 201, "{reply}");
+        ids.push(json_of(&reply)["id"].as_i64().unwrap());
+    }
+
+    let mut random = std::process::id() as u64 | 1;
+    let mut next = |n: u64| {
+        random ^= random << 13;
+        random ^= random >> 7;
+        random ^= random << 17;
+        random % n
+    };
+    let signal = |child: &std::process::Child, sig| {
+        // SAFETY: kill(2) on a child process this test started and has not reaped.
+        assert_eq!(unsafe { libc::kill(child.id() as i32, sig) }, 0);
+    };
+    let mut paused = None;
+    for kill in 0..20 {
+        std::thread::sleep(Duration::from_millis(300 + next(700)));
+        if kill == 5 {
+            // Pause worker 0 at a moment it holds a job, past its 2-second lease.
+            for _ in 0..200 {
+                signal(&workers[0], libc::SIGSTOP);
+                let held: Option<(i64, i64)> = rt
+                    .block_on(
+                        sqlx::query_as(
+                            "SELECT id, fence FROM jobs WHERE state = 'running' \
+                             AND lease_owner LIKE $1",
+                        )
+                        .bind(format!("%-{}", workers[0].id()))
+                        .fetch_optional(&db),
+                    )
+                    .unwrap();
+                if held.is_some() {
+                    paused = held;
+                    break;
+                }
+                signal(&workers[0], libc::SIGCONT);
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            std::thread::sleep(Duration::from_secs(5));
+            signal(&workers[0], libc::SIGCONT);
+        }
+        let victim = next(3) as usize;
+        workers[victim].kill().unwrap();
+        workers[victim].wait().unwrap();
+        workers[victim] = start_worker();
+    }
+    let (paused_job, paused_fence) = paused.expect("worker 0 was paused holding a job");
+
+    wait_for("every job to end", Duration::from_secs(600), || {
+        count("SELECT COUNT(*) FROM jobs WHERE state IN ('succeeded', 'failed', 'cancelled')")
+            == JOBS as i64
+    });
+    for w in &mut workers {
+        w.kill().unwrap();
+        w.wait().unwrap();
+    }
+    drop(daemon);
+
+    // Only a job that crashed its workers three times may fail, and says so.
+    let failed: Vec<(i64, String)> = rt
+        .block_on(
+            sqlx::query_as("SELECT id, COALESCE(error, '') FROM jobs WHERE state <> 'succeeded'")
+                .fetch_all(&db),
+        )
+        .unwrap();
+    assert!(
+        failed.len() <= 3 && failed.iter().all(|(_, e)| e.contains("quarantined")),
+        "{failed:?}"
+    );
+    // Each job ended exactly once.
+    let ends = "SELECT COUNT(*) FROM (SELECT job_id FROM events WHERE kind = 'state' \
+                AND CAST(data AS JSONB) ->> 'state' IN ('succeeded', 'failed', 'cancelled') \
+                GROUP BY job_id HAVING COUNT(*) = 1) ended_once";
+    assert_eq!(count(ends), JOBS as i64);
+    // The log event of each job's final attempt is there, once.
+    let logs = "SELECT COUNT(*) FROM jobs j WHERE j.state = 'succeeded' AND (SELECT COUNT(*) \
+                FROM events e WHERE e.job_id = j.id AND e.kind = 'log' AND e.fence = j.fence) <> 1";
+    assert_eq!(count(logs), 0);
+    // Every mesh job published its one mesh, whole; nothing is left staged.
+    let meshes: Vec<(i64, String, String, i64)> = rt
+        .block_on(
+            sqlx::query_as(
+                "SELECT a.job_id, a.path, a.sha256, a.bytes FROM artifacts a \
+                 JOIN jobs j ON j.id = a.job_id WHERE j.state = 'succeeded'",
+            )
+            .fetch_all(&db),
+        )
+        .unwrap();
+    let mesh_jobs: BTreeSet<i64> = ids.iter().step_by(10).copied().collect();
+    let quarantined: BTreeSet<i64> = failed.iter().map(|(id, _)| *id).collect();
+    let published: BTreeSet<i64> = meshes
+        .iter()
+        .filter(|(_, path, _, _)| path.ends_with("/m.glb"))
+        .map(|(job, ..)| *job)
+        .collect();
+    assert_eq!(published, &mesh_jobs - &quarantined);
+    for (job, path, sha256, bytes) in &meshes {
+        let file = std::fs::read(path).unwrap_or_else(|e| panic!("job {job}: {path}: {e}"));
+        assert_eq!(file.len() as i64, *bytes, "job {job}");
+        let digest = <sha2::Sha256 as sha2::Digest>::digest(&file);
+        assert_eq!(&hex::encode(digest), sha256, "job {job}");
+    }
+    let staged: Vec<_> = files_under(&data.join("jobs"))
+        .into_iter()
+        .filter(|p| p.to_string_lossy().contains(".staging-"))
+        .collect();
+    assert!(staged.is_empty(), "{staged:?}");
+    // The paused attempt was taken over, and wrote nothing after that.
+    let took_over = format!(
+        "SELECT MIN(id) FROM events WHERE job_id = {paused_job} AND fence > {paused_fence}"
+    );
+    let takeover: Option<i64> = rt
+        .block_on(sqlx::query_scalar(sqlx::AssertSqlSafe(took_over)).fetch_one(&db))
+        .unwrap();
+    let takeover = takeover.expect("the paused worker's job was claimed again");
+    let late = format!(
+        "SELECT COUNT(*) FROM events WHERE job_id = {paused_job} AND fence = {paused_fence} \
+         AND id > {takeover}"
+    );
+    assert_eq!(
+        count(&late),
+        0,
+        "the paused attempt wrote after the takeover"
+    );
+}
+
+/// `spaghetti pipeline submit` enqueues a pipeline's jobs in a shared PostgreSQL store and
+/// returns; two `spaghetti worker`s run them; submitting again skips what succeeded; a worker
+/// stops cleanly on SIGTERM.
+#[test]
+fn a_submitted_pipeline_runs_on_workers_sharing_a_postgres_store() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let d = data.to_str().unwrap();
+    let url = process::postgres_database(&format!("pipeline_{}", std::process::id()));
+    let out = dir.path().join("sweep");
+    let submit = [
+        "pipeline",
+        "submit",
+        "pipelines/mix-sweep.yaml",
+        "--store",
+        &url,
+        "--data",
+        d,
+        "--output",
+        out.to_str().unwrap(),
+        "-p",
+        "resolution=64",
+    ];
+    let queued = ok(&submit);
+    assert_eq!(queued.matches("queued").count(), 4, "{queued}");
+    let mut workers: Vec<_> = (0..2)
+        .map(|_| {
+            bin()
+                .args(["worker", "--store", &url, "--data", d, "--jobs", "1"])
+                .stdout(std::process::Stdio::null())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    let listed = ["jobs", "--pipeline", "pipelines/mix-sweep.yaml", "--json"];
+    let states = || -> Vec<String> {
+        let jobs = json_of(&ok(&[&listed[..], &["--store", &url, "--data", d]].concat()));
+        let list = jobs.as_array().unwrap().iter();
+        list.map(|j| j["state"].as_str().unwrap().to_string())
+            .collect()
+    };
+    wait_for("the pipeline's jobs", Duration::from_secs(300), || {
+        states().iter().all(|s| s == "succeeded")
+    });
+    assert_eq!(states().len(), 4);
+    assert_eq!(std::fs::read_dir(&out).unwrap().count(), 4);
+    let again = ok(&submit);
+    assert_eq!(again.matches("skipped").count(), 4, "{again}");
+    for w in &mut workers {
+        // SAFETY: kill(2) on a child process this test started and has not reaped.
+        assert_eq!(unsafe { libc::kill(w.id() as i32, libc::SIGTERM) }, 0);
+        assert!(
+            w.wait().unwrap().success(),
+            "a worker stops cleanly on SIGTERM"
+        );
+    }
 }

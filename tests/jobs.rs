@@ -3,9 +3,12 @@
 //! (fencing, retries and backoff, priorities, paging, the event feed) on both stores, SQLite
 //! and a real PostgreSQL (started by `tools/test`, its URL in `SPAGHETTI_TEST_POSTGRES`).
 
+mod process;
+
 use serde_json::{Value, json};
 use spaghetti::edit::{ModelWorker, ShapeModel};
 use spaghetti::jobs::lineage::{self, InputLineage};
+use spaghetti::jobs::prune::{PruneReport, PruneRule};
 use spaghetti::jobs::{
     Clock, Finish, JobFilter, JobRequest, JobState, JobStore, NewJob, PgStore, Runner,
     RunnerConfig, SqliteStore, StoreError, prepare_job,
@@ -59,7 +62,7 @@ fn request<S: JobStore>(runner: &Runner<S>, r: Recipe, params: Value) -> JobRequ
     req
 }
 
-async fn run(runner: &Runner<SqliteStore>, req: JobRequest) -> spaghetti::jobs::Job {
+async fn run<S: JobStore>(runner: &Runner<S>, req: JobRequest) -> spaghetti::jobs::Job {
     let job = runner
         .store()
         .submit(&prepare_job(req).unwrap())
@@ -415,9 +418,15 @@ trait TestStore: JobStore + Sized {
     async fn fresh(dir: &Path, clock: Clock, backoff: Duration) -> Self;
     /// Whether `sql`, run on the database directly (not through the store), succeeds.
     async fn raw(&self, sql: &str) -> bool;
+    /// The store's prune.
+    async fn prune(&self, rule: PruneRule, dry_run: bool) -> Result<PruneReport, StoreError>;
 }
 
 impl TestStore for SqliteStore {
+    async fn prune(&self, rule: PruneRule, dry_run: bool) -> Result<PruneReport, StoreError> {
+        SqliteStore::prune(self, rule, dry_run).await
+    }
+
     async fn fresh(dir: &Path, clock: Clock, backoff: Duration) -> Self {
         let store = SqliteStore::open(&dir.join("data")).await.unwrap();
         store.with_clock(clock).with_backoff(backoff)
@@ -436,28 +445,14 @@ impl TestStore for SqliteStore {
     }
 }
 
-/// The test server's URL, and a fresh database on it for each store.
-fn postgres_url() -> String {
-    std::env::var("SPAGHETTI_TEST_POSTGRES").expect(
-        "SPAGHETTI_TEST_POSTGRES is not set: run the tests through tools/test, which starts a \
-         throwaway PostgreSQL (tools/postgres)",
-    )
-}
-
 impl TestStore for PgStore {
+    async fn prune(&self, rule: PruneRule, dry_run: bool) -> Result<PruneReport, StoreError> {
+        PgStore::prune(self, rule, dry_run).await
+    }
+
     async fn fresh(dir: &Path, clock: Clock, backoff: Duration) -> Self {
-        use std::str::FromStr;
-        let server = sqlx::postgres::PgConnectOptions::from_str(&postgres_url()).unwrap();
-        let name = format!("test_{}", dir.file_name().unwrap().to_string_lossy())
-            .to_lowercase()
-            .replace(|c: char| !c.is_ascii_alphanumeric(), "_");
-        let admin = sqlx::PgPool::connect_with(server.clone()).await.unwrap();
-        let create = format!("CREATE DATABASE {name}");
-        sqlx::query(sqlx::AssertSqlSafe(create))
-            .execute(&admin)
-            .await
-            .unwrap();
-        let store = PgStore::connect(server.database(&name), &dir.join("data"))
+        let name = format!("test_{}", dir.file_name().unwrap().to_string_lossy());
+        let store = PgStore::open(&process::postgres_database(&name), &dir.join("data"))
             .await
             .unwrap();
         store.with_clock(clock).with_backoff(backoff)
@@ -872,4 +867,95 @@ async fn a_job_is_claimed_only_by_a_worker_with_its_model<S: TestStore>() {
         .await
         .unwrap();
     assert_eq!(elsewhere.map(|l| l.job.id), Some(theirs));
+}
+
+on_both_stores!(a_prune_removes_what_no_kept_job_depends_on);
+/// `prune` removes finished jobs with their events, saved shapes and folders, keeps the jobs
+/// that kept jobs loaded shapes from and the newest shape under each name, archives what it
+/// removed, and leaves what stays append-only (the CLI test adds the file's shrinking).
+async fn a_prune_removes_what_no_kept_job_depends_on<S: TestStore>() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = S::fresh(dir.path(), Clock::system(), Duration::from_secs(2)).await;
+    let runner = Runner::new(store.clone(), worker(), config(Limits::default()));
+    let run_text = async |text: &str| {
+        let job = run(&runner, request(&runner, recipe("p.rhai", text), json!({}))).await;
+        assert_eq!(job.state, JobState::Succeeded, "{text}: {:?}", job.error);
+        job
+    };
+    let saver =
+        run_text(r#"save_shape(training_shape(0), "base"); save_shape(training_shape(1), "old");"#)
+            .await;
+    let replaced = run_text(r#"save_shape(training_shape(2), "old");"#).await;
+    let mut chatters = Vec::new();
+    for _ in 0..5 {
+        chatters.push(run_text("for i in 0..60 { log(`line ${i}`); }").await);
+    }
+    let user = run_text(
+        r#"let b = load_shape("base"); export_mesh(b, "b", #{ resolution: 32, preview: false });"#,
+    )
+    .await;
+    let user_mesh = user.output_dir.join("b.glb");
+    assert!(user_mesh.exists());
+
+    let keep = |keep| PruneRule {
+        before_ms: None,
+        keep: Some(keep),
+    };
+    let dry = store.prune(keep(0), true).await.unwrap();
+    // With nothing kept by the rule, the newest "base" and "old" still keep their jobs.
+    assert_eq!(
+        (dry.matched, dry.removed, dry.prune),
+        (8, 6, None),
+        "{dry:?}"
+    );
+    let report = store.prune(keep(1), false).await.unwrap();
+    // `user` is the newest; `saver` stays for it; `replaced` saved the newest "old".
+    assert_eq!(
+        (report.matched, report.removed, report.kept_for_lineage),
+        (7, 5, 2),
+        "{report:?}"
+    );
+    assert!(report.events > 5 * 60, "{report:?}");
+    let archive = std::fs::read_to_string(report.archive.as_ref().unwrap()).unwrap();
+    let lines: Vec<Value> = archive
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 5);
+    let mut archived: Vec<i64> = lines
+        .iter()
+        .map(|l| l["job"]["id"].as_i64().unwrap())
+        .collect();
+    archived.sort();
+    assert_eq!(archived, chatters.iter().map(|j| j.id).collect::<Vec<_>>());
+    assert!(
+        lines
+            .iter()
+            .all(|l| l["events"].as_array().unwrap().len() > 60)
+    );
+    let mut left: Vec<i64> = store
+        .list(&JobFilter::default())
+        .await
+        .unwrap()
+        .iter()
+        .map(|j| j.id)
+        .collect();
+    left.sort();
+    assert_eq!(left, vec![saver.id, replaced.id, user.id]);
+    for gone in &chatters {
+        assert!(store.events(gone.id, 0).await.unwrap().is_empty());
+    }
+    assert!(user_mesh.exists(), "a kept job's files stay");
+    assert_eq!(
+        store.shape_named("base").await.unwrap().unwrap().job_id,
+        saver.id
+    );
+    // What stays is still append-only.
+    let delete = format!("DELETE FROM events WHERE job_id = {}", user.id);
+    assert!(
+        !store.raw(&delete).await,
+        "an event of a kept job was deleted"
+    );
+    let again = store.prune(keep(1), false).await.unwrap();
+    assert_eq!(again.removed, 0, "{again:?}");
 }

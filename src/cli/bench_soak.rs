@@ -7,7 +7,7 @@
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use serde_json::{Value, json};
-use spaghetti::jobs::prune::{PruneRule, store_bytes};
+use spaghetti::jobs::prune::PruneRule;
 use spaghetti::jobs::{JobFilter, JobState, JobStore, SqliteStore};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
@@ -265,7 +265,6 @@ pub fn run(a: SoakArgs) -> Result<()> {
         .filter(|j| j.state == JobState::Succeeded && j.recipe_text.starts_with("export_mesh"))
         .count();
     let meshes = count_files(&data.join("jobs"), "m.glb");
-    let before = store_bytes(&data);
     let report = rt.block_on(store.prune(
         PruneRule {
             before_ms: None,
@@ -286,7 +285,7 @@ pub fn run(a: SoakArgs) -> Result<()> {
         "not_ended_exactly_once": ended_twice,
         "leftover_staging": leftovers,
         "meshes": [meshes, meshes_expected],
-        "store_bytes_before_prune": before,
+        "store_bytes_before_prune": report.store_bytes[0],
         "store_bytes_after_prune": report.store_bytes[1],
         "pruned": report.removed,
         "kept_for_lineage": report.kept_for_lineage,
@@ -306,7 +305,7 @@ pub fn run(a: SoakArgs) -> Result<()> {
             retries.load(Ordering::Relaxed),
             submit_seconds,
             run_seconds,
-            before as f64 / 1e6,
+            report.store_bytes[0] as f64 / 1e6,
             report.store_bytes[1] as f64 / 1e6,
             report.removed,
             report.kept_for_lineage

@@ -10,7 +10,7 @@ use spaghetti::bundled::DEFAULT_MODEL;
 use spaghetti::checkpoint::ModelSource;
 use spaghetti::edit::{self, Affine, Coloring, ModelWorker, ShapeModel};
 use spaghetti::geometry::RefineOptions;
-use spaghetti::jobs::{Runner, RunnerConfig, SqliteStore};
+use spaghetti::jobs::{Runner, RunnerConfig, SqliteStore, Store};
 use spaghetti::mesh_io::{MeshFormat, encode_mesh};
 use spaghetti::recipe::edit_list::Export;
 use std::io::{Read, Write};
@@ -99,7 +99,7 @@ pub fn run(a: StudioArgs) -> Result<()> {
         .build()?;
     let worker = ModelWorker::start(model);
     let addr = rt.block_on(async {
-        let store = SqliteStore::open(&dir.join("data")).await?;
+        let store = Store::Sqlite(SqliteStore::open(&dir.join("data")).await?);
         let runner = Arc::new(Runner::new(store, worker.clone(), RunnerConfig::default()));
         let state = Arc::new(spaghetti::server::ApiState {
             runner,

@@ -96,6 +96,8 @@ enum Command {
     Prune(jobs::PruneCommand),
     /// The daemon: run queued jobs on one shared model and serve the HTTP API.
     Serve(jobs::ServeCommand),
+    /// A job runner without the HTTP API: more processes or hosts on one shared store.
+    Worker(jobs::WorkerCommand),
     /// YAML pipelines: one job per input.
     #[command(subcommand)]
     Pipeline(jobs::PipelineCommand),
@@ -130,7 +132,7 @@ pub fn main() -> ExitCode {
         LogFormat::Text => logs.init(),
         LogFormat::Json => logs.json().init(),
     }
-    if !matches!(cli.command, Command::Serve(_)) {
+    if !matches!(cli.command, Command::Serve(_) | Command::Worker(_)) {
         restore_default_sigpipe();
     }
     let result = match cli.command {
@@ -156,6 +158,7 @@ pub fn main() -> ExitCode {
         Command::Replay(a) => jobs::replay(a),
         Command::Prune(a) => jobs::prune(a),
         Command::Serve(a) => jobs::serve(a),
+        Command::Worker(a) => jobs::worker(a),
         Command::Pipeline(c) => jobs::pipeline(c),
     };
     match result {

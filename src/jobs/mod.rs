@@ -17,12 +17,14 @@ pub mod runner;
 mod shared;
 pub mod sqlite;
 mod staging;
+pub mod store;
 pub mod submit;
 
 pub use postgres::PgStore;
 pub use runner::{Runner, RunnerConfig, RunnerMetrics};
 pub use shared::Clock;
 pub use sqlite::SqliteStore;
+pub use store::{Store, StoreUrl};
 pub use submit::{JobRequest, prepare_job};
 
 use serde::Serialize;
@@ -451,4 +453,9 @@ pub trait JobStore: Clone + Send + Sync + 'static {
         &self,
         id: JobId,
     ) -> impl Future<Output = Result<Vec<(String, String)>, StoreError>> + Send;
+
+    /// Jobs per state, every state listed, and the queued jobs due now (the queue's depth).
+    fn state_counts(
+        &self,
+    ) -> impl Future<Output = Result<(Vec<(JobState, i64)>, i64), StoreError>> + Send;
 }

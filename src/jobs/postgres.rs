@@ -39,7 +39,7 @@ pub struct PgStore {
     /// First retry delay after a retryable failure (doubles per attempt).
     backoff: Duration,
     /// Where the time comes from.
-    clock: Clock,
+    pub(super) clock: Clock,
 }
 
 /// A store-written event: job, fence, kind, data.
@@ -142,6 +142,40 @@ impl PgStore {
     }
 
     shape_where!(pool);
+
+    /// A transaction no other write to `jobs` runs beside, for [`prune`](Self::prune): it
+    /// reads every job to decide what goes, so a retry or claim must not slip in between.
+    /// Readers and event appends of running jobs go on.
+    pub(super) async fn begin_exclusive(
+        &self,
+    ) -> Result<sqlx::Transaction<'static, sqlx::Postgres>, StoreError> {
+        let mut tx = self.pool.begin().await?;
+        sqlx::query("LOCK TABLE jobs IN SHARE ROW EXCLUSIVE MODE")
+            .execute(&mut *tx)
+            .await?;
+        Ok(tx)
+    }
+
+    /// Bytes of the job tables with their indexes and TOAST.
+    pub(super) async fn store_bytes(&self) -> Result<u64, StoreError> {
+        let bytes: i64 = sqlx::query_scalar(
+            "SELECT CAST(SUM(pg_total_relation_size(c.oid)) AS BIGINT) FROM pg_class c \
+             JOIN pg_namespace n ON n.oid = c.relnamespace \
+             WHERE n.nspname = current_schema() AND c.relkind = 'r'",
+        )
+        .fetch_one(&self.pool)
+        .await?;
+        Ok(bytes.max(0) as u64)
+    }
+
+    /// Vacuums the job tables, so removed rows' space is reused (PostgreSQL keeps the files'
+    /// size; `VACUUM FULL` would shrink them behind an exclusive lock).
+    pub(super) async fn reclaim(&self) -> Result<(), StoreError> {
+        sqlx::raw_sql("VACUUM jobs, events, artifacts, shapes, job_inputs")
+            .execute(&self.pool)
+            .await?;
+        Ok(())
+    }
 
     /// Ends the attempts whose leases expired as [`expired_lease_outcomes`] says. Returns
     /// their folders and events.

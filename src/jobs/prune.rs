@@ -1,6 +1,6 @@
-//! Retention: [`SqliteStore::prune`] removes finished jobs that nothing kept depends on, with
-//! their events, artifact records, inputs, saved shapes and job folders, then reclaims the
-//! space.
+//! Retention: [`SqliteStore::prune`] and [`PgStore::prune`] remove finished jobs that nothing
+//! kept depends on, with their events, artifact records, inputs, saved shapes and job folders,
+//! then give the space back.
 //!
 //! What stays is whole: a job stays when a kept job loaded a shape it saved or replays it, and
 //! when it saved the newest shape under some name (recipes load shapes by name). Events stay
@@ -8,14 +8,13 @@
 //! listed in `pruned_jobs`, and each prune is a row of `prunes` naming its archive, a JSON-lines
 //! file with every removed job, its events, artifacts and inputs.
 
-use super::sqlite::SqliteStore;
-use super::{JobId, StoreError};
+use super::shared::Columns;
+use super::{JobId, PgStore, SqliteStore, StoreError};
 use crate::mesh_io::write_atomically;
 use serde::Serialize;
 use serde_json::{Value, json};
-use sqlx::Row;
 use std::collections::{HashMap, HashSet};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// Which finished jobs a prune may remove (both rules hold when both are given).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
@@ -45,17 +44,9 @@ pub struct PruneReport {
     pub folders: usize,
     /// The archive of what was removed.
     pub archive: Option<PathBuf>,
-    /// Bytes of the database (with its write-ahead log) before and after.
+    /// Bytes of the database before and after (SQLite: the file and its write-ahead log;
+    /// PostgreSQL: the job tables and their indexes).
     pub store_bytes: [u64; 2],
-}
-
-/// Bytes of the database file and its write-ahead log.
-pub fn store_bytes(data_dir: &Path) -> u64 {
-    ["spaghetti.db", "spaghetti.db-wal"]
-        .iter()
-        .filter_map(|f| std::fs::metadata(data_dir.join(f)).ok())
-        .map(|m| m.len())
-        .sum()
 }
 
 /// The ids to remove: `matched` less everything a kept job depends on, transitively.
@@ -82,14 +73,13 @@ fn removable(
     matched.difference(&keep).copied().collect()
 }
 
-impl SqliteStore {
-    /// Removes the finished jobs `rule` matches that nothing kept depends on (see the module
-    /// docs), archives them under `DATA/archive/`, removes their default job folders
-    /// (`DATA/jobs/ID`; files published to a folder the submitter chose stay), then vacuums the
-    /// database. `dry_run` only counts.
-    pub async fn prune(&self, rule: PruneRule, dry_run: bool) -> Result<PruneReport, StoreError> {
-        let before_bytes = store_bytes(self.data_dir());
-        let mut tx = self.begin().await?;
+/// The body of both stores' `prune`, in SQL both read. Each store brings `begin_exclusive`
+/// (a transaction no other write runs beside), `store_bytes` and `reclaim` (give the space of
+/// removed rows back).
+macro_rules! prune {
+    ($self:ident, $rule:ident, $dry_run:ident) => {{
+        let before_bytes = $self.store_bytes().await?;
+        let mut tx = $self.begin_exclusive().await?;
         let rows = sqlx::query(
             "SELECT id, state, finished_ms, replay_of, output_dir FROM jobs ORDER BY id DESC",
         )
@@ -101,37 +91,50 @@ impl SqliteStore {
         let mut folders: HashMap<JobId, PathBuf> = HashMap::new();
         let mut finished_seen = 0u64;
         for r in &rows {
-            let id: JobId = r.try_get("id")?;
-            let state: String = r.try_get("state")?;
-            let finished: Option<i64> = r.try_get("finished_ms")?;
+            let id = r.int("id")?;
+            let state = r.text("state")?;
+            let finished = r.int_or_null("finished_ms")?;
             all.push(id);
-            folders.insert(id, PathBuf::from(r.try_get::<String, _>("output_dir")?));
-            if let Some(of) = r.try_get::<Option<JobId>, _>("replay_of")? {
+            folders.insert(id, PathBuf::from(r.text("output_dir")?));
+            if let Some(of) = r.int_or_null("replay_of")? {
                 depends.entry(id).or_default().push(of);
             }
             if !matches!(state.as_str(), "succeeded" | "failed" | "cancelled") {
                 continue;
             }
             finished_seen += 1;
-            let old = rule
+            let old = $rule
                 .before_ms
                 .is_none_or(|b| finished.is_some_and(|f| f < b));
-            let beyond_keep = rule.keep.is_none_or(|k| finished_seen > k);
+            let beyond_keep = $rule.keep.is_none_or(|k| finished_seen > k);
             if old && beyond_keep {
                 matched.insert(id);
             }
         }
-        // A job depends on the jobs whose saved shapes it loaded.
+        // A job depends on the jobs whose saved shapes it loaded (the shape's SHA-256 is the
+        // `load_shape` operation's first input).
+        let makers = sqlx::query("SELECT sha256, job_id FROM shapes")
+            .fetch_all(&mut *tx)
+            .await?;
+        let mut made_by: HashMap<String, Vec<JobId>> = HashMap::new();
+        for r in &makers {
+            made_by.entry(r.text("sha256")?).or_default().push(r.int("job_id")?);
+        }
         let loads = sqlx::query(
-            "SELECT DISTINCT e.job_id AS user, s.job_id AS maker FROM events e \
-             JOIN shapes s ON s.sha256 = json_extract(e.data, '$.inputs[0]') \
-             WHERE e.kind = 'operation' AND json_extract(e.data, '$.name') = 'load_shape'",
+            "SELECT job_id, data FROM events WHERE kind = 'operation' AND data LIKE '%load_shape%'",
         )
         .fetch_all(&mut *tx)
         .await?;
         for r in &loads {
-            let (user, maker): (JobId, JobId) = (r.try_get("user")?, r.try_get("maker")?);
-            depends.entry(user).or_default().push(maker);
+            let data: Value = serde_json::from_str(&r.text("data")?).unwrap_or_default();
+            if data["name"] != "load_shape" {
+                continue;
+            }
+            let loaded = data["inputs"][0].as_str().and_then(|sha| made_by.get(sha));
+            depends
+                .entry(r.int("job_id")?)
+                .or_default()
+                .extend(loaded.into_iter().flatten());
         }
         let newest = sqlx::query(
             "SELECT DISTINCT job_id FROM shapes WHERE id IN (SELECT MAX(id) FROM shapes GROUP BY name)",
@@ -140,7 +143,7 @@ impl SqliteStore {
         .await?;
         let pinned: HashSet<JobId> = newest
             .iter()
-            .map(|r| r.try_get("job_id"))
+            .map(|r| r.int("job_id"))
             .collect::<Result<_, _>>()?;
         let mut remove: Vec<JobId> = removable(&all, &matched, &depends, &pinned)
             .into_iter()
@@ -158,56 +161,58 @@ impl SqliteStore {
             archive: None,
             store_bytes: [before_bytes, before_bytes],
         };
-        if dry_run || remove.is_empty() {
+        if $dry_run || remove.is_empty() {
             tx.rollback().await?;
             return Ok(report);
         }
 
-        let at = self.clock.now_ms();
         let prune: i64 = sqlx::query(
-            "INSERT INTO prunes (at_ms, rule, jobs, events) VALUES (?, ?, ?, 0) RETURNING id",
+            "INSERT INTO prunes (at_ms, rule, jobs, events) VALUES ($1, $2, $3, 0) RETURNING id",
         )
-        .bind(at)
-        .bind(json!(rule).to_string())
+        .bind($self.clock.now_ms())
+        .bind(json!($rule).to_string())
         .bind(remove.len() as i64)
         .fetch_one(&mut *tx)
         .await?
-        .try_get("id")?;
-        let archive = self
+        .int("id")?;
+        let archive = $self
             .data_dir()
             .join("archive")
             .join(format!("prune-{prune}.jsonl"));
         let mut lines = String::new();
         for &id in &remove {
-            let job = sqlx::query("SELECT * FROM jobs WHERE id = ?")
-                .bind(id)
-                .fetch_one(&mut *tx)
-                .await?;
+            let job = sqlx::query(
+                "SELECT recipe_name, recipe_text, params, model_id, state, attempts, error, \
+                 created_ms, finished_ms, output_dir FROM jobs WHERE id = $1",
+            )
+            .bind(id)
+            .fetch_one(&mut *tx)
+            .await?;
             let events = sqlx::query(
-                "SELECT id, fence, at_ms, kind, data FROM events WHERE job_id = ? ORDER BY id",
+                "SELECT id, fence, at_ms, kind, data FROM events WHERE job_id = $1 ORDER BY id",
             )
             .bind(id)
             .fetch_all(&mut *tx)
             .await?;
             let artifacts = sqlx::query(
-                "SELECT name, path, sha256, bytes, media_type FROM artifacts WHERE job_id = ?",
+                "SELECT name, path, sha256, bytes, media_type FROM artifacts WHERE job_id = $1",
             )
             .bind(id)
             .fetch_all(&mut *tx)
             .await?;
-            let shapes = sqlx::query("SELECT name, sha256 FROM shapes WHERE job_id = ?")
+            let shapes = sqlx::query("SELECT name, sha256 FROM shapes WHERE job_id = $1")
                 .bind(id)
                 .fetch_all(&mut *tx)
                 .await?;
             let event_values: Vec<Value> = events
                 .iter()
                 .map(|e| -> Result<Value, sqlx::Error> {
-                    let data: String = e.try_get("data")?;
+                    let data = e.text("data")?;
                     Ok(json!({
-                        "id": e.try_get::<i64, _>("id")?,
-                        "fence": e.try_get::<i64, _>("fence")?,
-                        "at_ms": e.try_get::<i64, _>("at_ms")?,
-                        "kind": e.try_get::<String, _>("kind")?,
+                        "id": e.int("id")?,
+                        "fence": e.int("fence")?,
+                        "at_ms": e.int("at_ms")?,
+                        "kind": e.text("kind")?,
                         "data": serde_json::from_str::<Value>(&data).unwrap_or(Value::String(data)),
                     }))
                 })
@@ -217,50 +222,47 @@ impl SqliteStore {
             let line = json!({
                 "job": {
                     "id": id,
-                    "recipe_name": job.try_get::<String, _>("recipe_name")?,
-                    "recipe_text": job.try_get::<String, _>("recipe_text")?,
-                    "params": job.try_get::<String, _>("params")?,
-                    "model_id": job.try_get::<String, _>("model_id")?,
-                    "state": job.try_get::<String, _>("state")?,
-                    "attempts": job.try_get::<i64, _>("attempts")?,
-                    "error": job.try_get::<Option<String>, _>("error")?,
-                    "created_ms": job.try_get::<i64, _>("created_ms")?,
-                    "finished_ms": job.try_get::<Option<i64>, _>("finished_ms")?,
-                    "output_dir": job.try_get::<String, _>("output_dir")?,
+                    "recipe_name": job.text("recipe_name")?,
+                    "recipe_text": job.text("recipe_text")?,
+                    "params": job.text("params")?,
+                    "model_id": job.text("model_id")?,
+                    "state": job.text("state")?,
+                    "attempts": job.int("attempts")?,
+                    "error": job.text_or_null("error")?,
+                    "created_ms": job.int("created_ms")?,
+                    "finished_ms": job.int_or_null("finished_ms")?,
+                    "output_dir": job.text("output_dir")?,
                 },
                 "events": event_values,
                 "artifacts": artifacts.iter().map(|a| -> Result<Value, sqlx::Error> {
                     Ok(json!({
-                        "name": a.try_get::<String, _>("name")?,
-                        "path": a.try_get::<String, _>("path")?,
-                        "sha256": a.try_get::<String, _>("sha256")?,
-                        "bytes": a.try_get::<i64, _>("bytes")?,
-                        "media_type": a.try_get::<String, _>("media_type")?,
+                        "name": a.text("name")?,
+                        "path": a.text("path")?,
+                        "sha256": a.text("sha256")?,
+                        "bytes": a.int("bytes")?,
+                        "media_type": a.text("media_type")?,
                     }))
                 }).collect::<Result<Vec<_>, _>>()?,
                 "shapes": shapes.iter().map(|s| -> Result<Value, sqlx::Error> {
-                    Ok(json!({
-                        "name": s.try_get::<String, _>("name")?,
-                        "sha256": s.try_get::<String, _>("sha256")?,
-                    }))
+                    Ok(json!({ "name": s.text("name")?, "sha256": s.text("sha256")? }))
                 }).collect::<Result<Vec<_>, _>>()?,
             });
             lines.push_str(&line.to_string());
             lines.push('\n');
-            sqlx::query("INSERT INTO pruned_jobs (job_id, prune_id) VALUES (?, ?)")
+            sqlx::query("INSERT INTO pruned_jobs (job_id, prune_id) VALUES ($1, $2)")
                 .bind(id)
                 .bind(prune)
                 .execute(&mut *tx)
                 .await?;
             for table in ["events", "artifacts", "shapes", "job_inputs"] {
                 sqlx::query(sqlx::AssertSqlSafe(format!(
-                    "DELETE FROM {table} WHERE job_id = ?"
+                    "DELETE FROM {table} WHERE job_id = $1"
                 )))
                 .bind(id)
                 .execute(&mut *tx)
                 .await?;
             }
-            sqlx::query("DELETE FROM jobs WHERE id = ?")
+            sqlx::query("DELETE FROM jobs WHERE id = $1")
                 .bind(id)
                 .execute(&mut *tx)
                 .await?;
@@ -270,7 +272,7 @@ impl SqliteStore {
             std::fs::create_dir_all(dir)?;
         }
         write_atomically(&archive, lines.as_bytes())?;
-        sqlx::query("UPDATE prunes SET events = ?, archive = ? WHERE id = ?")
+        sqlx::query("UPDATE prunes SET events = $1, archive = $2 WHERE id = $3")
             .bind(report.events as i64)
             .bind(archive.to_string_lossy().into_owned())
             .bind(prune)
@@ -278,7 +280,7 @@ impl SqliteStore {
             .await?;
         tx.commit().await?;
 
-        let owned = self.data_dir().join("jobs");
+        let owned = $self.data_dir().join("jobs");
         for id in &remove {
             let dir = &folders[id];
             if dir.starts_with(&owned) && dir.exists() {
@@ -286,17 +288,28 @@ impl SqliteStore {
                 report.folders += 1;
             }
         }
-        sqlx::query("PRAGMA wal_checkpoint(TRUNCATE)")
-            .execute(&self.writer)
-            .await?;
-        sqlx::query("VACUUM").execute(&self.writer).await?;
-        sqlx::query("PRAGMA wal_checkpoint(TRUNCATE)")
-            .execute(&self.writer)
-            .await?;
+        $self.reclaim().await?;
         report.prune = Some(prune);
         report.archive = Some(archive);
-        report.store_bytes[1] = store_bytes(self.data_dir());
+        report.store_bytes[1] = $self.store_bytes().await?;
         Ok(report)
+    }};
+}
+
+impl SqliteStore {
+    /// Removes the finished jobs `rule` matches that nothing kept depends on (see the module
+    /// docs), archives them under `DATA/archive/`, removes their default job folders
+    /// (`DATA/jobs/ID`; files published to a folder the submitter chose stay), then gives the
+    /// space back. `dry_run` only counts.
+    pub async fn prune(&self, rule: PruneRule, dry_run: bool) -> Result<PruneReport, StoreError> {
+        prune!(self, rule, dry_run)
+    }
+}
+
+impl PgStore {
+    /// [`SqliteStore::prune`] on PostgreSQL.
+    pub async fn prune(&self, rule: PruneRule, dry_run: bool) -> Result<PruneReport, StoreError> {
+        prune!(self, rule, dry_run)
     }
 }
 

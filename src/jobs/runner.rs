@@ -39,13 +39,22 @@ pub struct RunnerConfig {
 impl Default for RunnerConfig {
     fn default() -> Self {
         Self {
-            owner: format!("worker-{}", std::process::id()),
+            owner: format!("{}-{}", host_name(), std::process::id()),
             lease: Duration::from_secs(30),
             heartbeat: Duration::from_secs(5),
             poll: Duration::from_millis(250),
             limits: Limits::default(),
         }
     }
+}
+
+/// This host's name (a process id alone repeats across the hosts sharing a store).
+fn host_name() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|h| h.trim().to_string())
+        .ok()
+        .filter(|h| !h.is_empty())
+        .unwrap_or_else(|| "worker".to_string())
 }
 
 /// Why a running job was told to stop.
@@ -228,6 +237,11 @@ impl<S: JobStore> Runner<S> {
     /// What this runner's attempts did.
     pub fn metrics(&self) -> &RunnerMetrics {
         &self.metrics
+    }
+
+    /// The name this runner's claims record.
+    pub fn owner(&self) -> &str {
+        &self.config.owner
     }
 
     /// The store.

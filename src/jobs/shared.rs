@@ -466,6 +466,27 @@ macro_rules! shared_reads {
                 .collect::<Result<_, sqlx::Error>>()
                 .map_err(StoreError::from)
         }
+
+        async fn state_counts(&self) -> Result<(Vec<(JobState, i64)>, i64), StoreError> {
+            let rows = sqlx::query(
+                "SELECT state, COUNT(*) AS n, \
+                 COUNT(*) FILTER (WHERE state = 'queued' AND run_after_ms <= $1) AS due \
+                 FROM jobs GROUP BY state",
+            )
+            .bind(self.clock.now_ms())
+            .fetch_all(&self.$pool)
+            .await?;
+            let mut counts: Vec<(JobState, i64)> = JobState::ALL.iter().map(|&s| (s, 0)).collect();
+            let mut due = 0;
+            for r in &rows {
+                let state = $crate::jobs::shared::Columns::text(r, "state")?;
+                if let Some(c) = counts.iter_mut().find(|(s, _)| s.as_str() == state) {
+                    c.1 = $crate::jobs::shared::Columns::int(r, "n")?;
+                }
+                due += $crate::jobs::shared::Columns::int(r, "due")?;
+            }
+            Ok((counts, due))
+        }
     };
 }
 pub(super) use shared_reads;

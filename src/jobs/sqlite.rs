@@ -28,6 +28,7 @@ use std::time::Duration;
 pub struct SqliteStore {
     pub(super) writer: SqlitePool,
     pub(super) reader: SqlitePool,
+    file: PathBuf,
     data_dir: PathBuf,
     /// First retry delay after a retryable failure (doubles per attempt).
     backoff: Duration,
@@ -56,13 +57,21 @@ async fn store_event(
 }
 
 impl SqliteStore {
-    /// Opens (creating if needed) `DATA_DIR/spaghetti.db` and applies the migrations. The
-    /// folder is made absolute, so the paths the store records (job folders, artifacts) name
-    /// the same files from any working directory.
+    /// Opens (creating if needed) `DATA_DIR/spaghetti.db` and applies the migrations.
     pub async fn open(data_dir: &Path) -> Result<Self, StoreError> {
+        Self::open_file(&data_dir.join("spaghetti.db"), data_dir).await
+    }
+
+    /// Opens (creating if needed) the database `file` and applies the migrations, with
+    /// `data_dir` as the artifact root. The folder is made absolute, so the paths the store
+    /// records (job folders, artifacts) name the same files from any working directory.
+    pub async fn open_file(file: &Path, data_dir: &Path) -> Result<Self, StoreError> {
         let data_dir = &std::path::absolute(data_dir)?;
         std::fs::create_dir_all(data_dir)?;
-        let file = data_dir.join("spaghetti.db");
+        let file = std::path::absolute(file)?;
+        if let Some(parent) = file.parent() {
+            std::fs::create_dir_all(parent)?;
+        }
         let options = SqliteConnectOptions::new()
             .filename(&file)
             .create_if_missing(true)
@@ -82,36 +91,21 @@ impl SqliteStore {
         Ok(Self {
             writer,
             reader,
+            file,
             data_dir: data_dir.to_path_buf(),
             backoff: Duration::from_secs(2),
             clock: Clock::system(),
         })
     }
 
-    /// The data folder (the database, default job outputs, replays).
+    /// The data folder (default job outputs, replays, archives).
     pub fn data_dir(&self) -> &Path {
         &self.data_dir
     }
 
-    /// Jobs per state, every state listed, and the queued jobs due now (the queue's depth).
-    pub async fn state_counts(&self) -> Result<(Vec<(JobState, i64)>, i64), StoreError> {
-        let rows = sqlx::query(
-            "SELECT state, COUNT(*) AS n, SUM(state = 'queued' AND run_after_ms <= ?) AS due \
-             FROM jobs GROUP BY state",
-        )
-        .bind(self.clock.now_ms())
-        .fetch_all(&self.reader)
-        .await?;
-        let mut counts: Vec<(JobState, i64)> = JobState::ALL.iter().map(|&s| (s, 0)).collect();
-        let mut due = 0;
-        for r in rows {
-            let state: String = r.try_get("state")?;
-            if let Some(c) = counts.iter_mut().find(|(s, _)| s.as_str() == state) {
-                c.1 = r.try_get("n")?;
-            }
-            due += r.try_get::<Option<i64>, _>("due")?.unwrap_or(0);
-        }
-        Ok((counts, due))
+    /// The database file.
+    pub fn file(&self) -> &Path {
+        &self.file
     }
 
     /// Sets the first retry delay.
@@ -156,6 +150,36 @@ impl SqliteStore {
             }
         }
         Ok(self.writer.begin_with("BEGIN IMMEDIATE").await?)
+    }
+
+    /// A write transaction, for [`prune`](Self::prune) (SQLite has one writer anyway).
+    pub(super) async fn begin_exclusive(
+        &self,
+    ) -> Result<sqlx::Transaction<'static, sqlx::Sqlite>, StoreError> {
+        self.begin().await
+    }
+
+    /// Bytes of the database file and its write-ahead log.
+    pub(super) async fn store_bytes(&self) -> Result<u64, StoreError> {
+        let mut wal = self.file.clone().into_os_string();
+        wal.push("-wal");
+        Ok([self.file.as_os_str(), &wal]
+            .iter()
+            .filter_map(|f| std::fs::metadata(f).ok())
+            .map(|m| m.len())
+            .sum())
+    }
+
+    /// Shrinks the file to its rows: checkpoints the log, vacuums, truncates the log.
+    pub(super) async fn reclaim(&self) -> Result<(), StoreError> {
+        for step in [
+            "PRAGMA wal_checkpoint(TRUNCATE)",
+            "VACUUM",
+            "PRAGMA wal_checkpoint(TRUNCATE)",
+        ] {
+            sqlx::query(step).execute(&self.writer).await?;
+        }
+        Ok(())
     }
 
     /// Checks, inside a transaction, that `lease` still holds its job.

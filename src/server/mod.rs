@@ -1,4 +1,4 @@
-//! The daemon's HTTP API (axum) over a [`Runner`] and its [`SqliteStore`].
+//! The daemon's HTTP API (axum) over a [`Runner`] and its [`Store`].
 //!
 //! | method | path | what |
 //! |---|---|---|
@@ -30,9 +30,7 @@ pub use editor::Thumbnails;
 
 use crate::jobs::lineage::{LineageError, job_lineage};
 use crate::jobs::submit::{JobRequest, prepare_job};
-use crate::jobs::{
-    JobFilter, JobId, JobState, JobStore, Runner, RunnerMetrics, SqliteStore, StoreError,
-};
+use crate::jobs::{JobFilter, JobId, JobState, JobStore, Runner, RunnerMetrics, Store, StoreError};
 use crate::recipe::{Recipe, RecipeError};
 use axum::body::{Body, Bytes};
 use axum::extract::{Path as UrlPath, Query, Request, State};
@@ -60,7 +58,7 @@ pub const MAX_CONCURRENT_REQUESTS: usize = 256;
 /// What the API serves.
 pub struct ApiState {
     /// The runner (and through it the store and the model).
-    pub runner: Arc<Runner<SqliteStore>>,
+    pub runner: Arc<Runner<Store>>,
     /// Folder of named recipes (`{"recipe": "demo.rhai"}`); `None`: the bundled ones.
     pub recipes: Option<PathBuf>,
     /// Input roots given to submitted jobs.

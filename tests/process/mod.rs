@@ -161,3 +161,30 @@ pub fn wait_for(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
         std::thread::sleep(Duration::from_millis(100));
     }
 }
+
+/// A new, empty database `name` on the test PostgreSQL server (started by `tools/test`, its
+/// URL in `SPAGHETTI_TEST_POSTGRES`), and its URL. Works from sync and async tests alike.
+pub fn postgres_database(name: &str) -> String {
+    let server = std::env::var("SPAGHETTI_TEST_POSTGRES").expect(
+        "SPAGHETTI_TEST_POSTGRES is not set: run the tests through tools/test, which starts a \
+         throwaway PostgreSQL (tools/postgres)",
+    );
+    let name = name
+        .to_lowercase()
+        .replace(|c: char| !c.is_ascii_alphanumeric(), "_");
+    let (admin, create) = (server.clone(), format!("CREATE DATABASE {name}"));
+    std::thread::spawn(move || {
+        tokio::runtime::Runtime::new().unwrap().block_on(async {
+            let pool = sqlx::PgPool::connect(&admin).await.unwrap();
+            sqlx::query(sqlx::AssertSqlSafe(create))
+                .execute(&pool)
+                .await
+                .unwrap();
+        })
+    })
+    .join()
+    .unwrap();
+    let (base, query) = server.split_once('?').unwrap_or((&server, ""));
+    let (host, _) = base.rsplit_once('/').expect("the URL names a database");
+    format!("{host}/{name}?{query}")
+}

@@ -28,7 +28,7 @@ pub struct JobsCommand {
 
 /// Lists jobs.
 pub fn jobs(a: JobsCommand) -> Result<()> {
-    with_store(&a.store.data, async |store| {
+    with_store(&a.store, async |store| {
         let filter = JobFilter {
             state: a.state,
             pipeline: a.pipeline,
@@ -69,7 +69,7 @@ pub enum JobAction {
 
 /// `spaghetti job | cancel | retry`.
 pub fn job(a: JobCommand, action: JobAction) -> Result<()> {
-    with_store(&a.store.data, async |store| {
+    with_store(&a.store, async |store| {
         let job = match action {
             JobAction::Show => store
                 .get(a.id)
@@ -109,7 +109,7 @@ pub struct EventsCommand {
 
 /// Prints a job's event log.
 pub fn events(a: EventsCommand) -> Result<()> {
-    with_store(&a.store.data, async |store| {
+    with_store(&a.store, async |store| {
         store
             .get(a.id)
             .await?
@@ -145,7 +145,7 @@ pub struct HistoryCommand {
 
 /// Prints the lineage tree of an artifact, shape or job.
 pub fn history(a: HistoryCommand) -> Result<()> {
-    with_store(&a.store.data, async |store| {
+    with_store(&a.store, async |store| {
         let key = match std::path::absolute(&a.key) {
             Ok(p) if p.exists() => p.to_string_lossy().into_owned(),
             _ => a.key.clone(),

@@ -8,6 +8,7 @@ mod prune;
 mod replay;
 mod run;
 mod serve;
+mod worker;
 
 pub use inspect::{
     EventsCommand, HistoryCommand, JobAction, JobCommand, JobsCommand, events, history, job, jobs,
@@ -19,6 +20,7 @@ pub use run::{
     DemoCommand, ExamplesCommand, RunCommand, SubmitCommand, demo, examples, run, submit,
 };
 pub use serve::{ServeCommand, serve};
+pub use worker::{WorkerCommand, worker};
 
 use crate::cli::limits::BudgetArgs;
 use anyhow::{Context, Result};
@@ -30,20 +32,26 @@ use spaghetti::edit::{ModelWorker, ShapeModel};
 use spaghetti::jobs::lineage::{self, Lineage};
 use spaghetti::jobs::submit::parse_param;
 use spaghetti::jobs::{
-    Job, JobId, JobRequest, JobState, JobStore, Runner, RunnerConfig, SqliteStore,
+    Job, JobId, JobRequest, JobState, JobStore, Runner, RunnerConfig, Store, StoreUrl,
 };
 use spaghetti::limits::Budget;
 use spaghetti::recipe::{Limits, Recipe};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
 /// Where the store lives and how results are printed (shared by the job commands).
 #[derive(Args, Clone)]
 pub struct StoreArgs {
-    /// Data folder: the SQLite file `spaghetti.db` and the default job output folders.
+    /// Data folder: the artifact root (default job output folders, archives, replays) and,
+    /// unless `--store` names another, the SQLite file `spaghetti.db`. Every process sharing a
+    /// store must see it at the same path.
     #[arg(long, env = "SPAGHETTI_DATA", default_value = "spaghetti-data")]
     pub data: PathBuf,
+    /// Job store: `sqlite://FILE` or `postgres://USER[:PASSWORD]@HOST[:PORT]/DATABASE`
+    /// (default: `sqlite://DATA/spaghetti.db`).
+    #[arg(long, env = "SPAGHETTI_STORE", value_name = "URL")]
+    pub store: Option<StoreUrl>,
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,
@@ -133,21 +141,31 @@ impl RecipeArgs {
     }
 }
 
-/// Runs `work` on a fresh runtime with the store under `data` open: how every job command
+impl StoreArgs {
+    /// The store's URL: `--store`, or the SQLite file in `--data`.
+    fn url(&self) -> StoreUrl {
+        self.store
+            .clone()
+            .unwrap_or_else(|| StoreUrl::in_data_dir(&self.data))
+    }
+}
+
+/// Runs `work` on a fresh runtime with the store `args` names open: how every job command
 /// starts.
-fn with_store<T>(data: &Path, work: impl AsyncFnOnce(SqliteStore) -> Result<T>) -> Result<T> {
+fn with_store<T>(args: &StoreArgs, work: impl AsyncFnOnce(Store) -> Result<T>) -> Result<T> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
+    let url = args.url();
     runtime.block_on(async {
-        let store = SqliteStore::open(data)
+        let store = Store::open(&url, &args.data)
             .await
-            .with_context(|| format!("opening the job store in {}", data.display()))?;
+            .with_context(|| format!("opening the job store {url}"))?;
         work(store).await
     })
 }
 
-fn runner(store: SqliteStore, r: &RunArgs) -> Result<Arc<Runner<SqliteStore>>> {
+fn runner(store: Store, r: &RunArgs) -> Result<Arc<Runner<Store>>> {
     let model = ShapeModel::load(&r.model)?;
     Ok(Arc::new(Runner::new(
         store,
@@ -197,7 +215,7 @@ fn summary(job: &Job) -> String {
 }
 
 /// Prints log and progress events of a job as they arrive, until `done` is set.
-async fn tail(store: SqliteStore, id: JobId, done: Arc<std::sync::atomic::AtomicBool>) {
+async fn tail(store: Store, id: JobId, done: Arc<std::sync::atomic::AtomicBool>) {
     let mut after = 0;
     loop {
         let finished = done.load(std::sync::atomic::Ordering::SeqCst);
@@ -228,7 +246,7 @@ async fn tail(store: SqliteStore, id: JobId, done: Arc<std::sync::atomic::Atomic
 }
 
 /// Runs job `id` here (or waits for the worker that holds it) while printing its events.
-async fn run_here(runner: &Runner<SqliteStore>, id: JobId, quiet: bool) -> Result<Job> {
+async fn run_here(runner: &Runner<Store>, id: JobId, quiet: bool) -> Result<Job> {
     let done = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let printer = (!quiet).then(|| tokio::spawn(tail(runner.store().clone(), id, done.clone())));
     let job = loop {
@@ -250,7 +268,7 @@ async fn run_here(runner: &Runner<SqliteStore>, id: JobId, quiet: bool) -> Resul
     Ok(job)
 }
 
-async fn print_outcome(store: &SqliteStore, job: &Job, json_out: bool) -> Result<()> {
+async fn print_outcome(store: &Store, job: &Job, json_out: bool) -> Result<()> {
     let artifacts = store.artifacts(job.id).await?;
     if json_out {
         return print_json(&json!({ "job": job, "artifacts": artifacts }));

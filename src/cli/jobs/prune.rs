@@ -62,7 +62,7 @@ fn parse_utc_ms(s: &str) -> Result<i64, String> {
 
 /// Removes finished jobs (and what only they need), archives them, reclaims space.
 pub fn prune(a: PruneCommand) -> Result<()> {
-    with_store(&a.store.data, async |store| {
+    with_store(&a.store, async |store| {
         let rule = PruneRule {
             before_ms: a.before,
             keep: a.keep,

@@ -18,7 +18,7 @@ pub struct ReplayCommand {
 
 /// Re-runs a job and reports whether every artifact is byte-identical.
 pub fn replay(a: ReplayCommand) -> Result<()> {
-    with_store(&a.store.data, async |store| {
+    with_store(&a.store, async |store| {
         let runner = runner(store, &a.run)?;
         let report = lineage::replay(&runner, a.id).await?;
         if a.store.json {

@@ -25,7 +25,7 @@ pub struct RunCommand {
 
 /// Submits a recipe and runs it here, through the store (no daemon needed).
 pub fn run(a: RunCommand) -> Result<()> {
-    with_store(&a.store.data, async |store| {
+    with_store(&a.store, async |store| {
         let runner = runner(store.clone(), &a.run)?;
         let request = a.recipe.request(runner.worker().model().id())?;
         let job = store.submit(&prepare_job(request)?).await?.job;
@@ -59,7 +59,7 @@ pub struct SubmitCommand {
 
 /// Enqueues a recipe for a daemon (`spaghetti serve`) to run.
 pub fn submit(a: SubmitCommand) -> Result<()> {
-    with_store(&a.store.data, async |store| {
+    with_store(&a.store, async |store| {
         let mut request = a.recipe.request(&a.model.id()?)?;
         request.idempotency_key = a.idempotency_key;
         request.max_attempts = a.max_attempts;
@@ -95,18 +95,14 @@ pub fn demo(a: DemoCommand) -> Result<()> {
             .context("demo.rhai is bundled")?
             .into(),
     };
-    with_store(&a.store.data, async |store| {
+    with_store(&a.store, async |store| {
         let examples = std::path::absolute(a.store.data.join("examples"))?;
         write_examples(&examples)?;
         let runner = runner(store.clone(), &a.run)?;
         let mut request = JobRequest::new(recipe, runner.worker().model().id(), vec![examples]);
         request.params = params(&a.params)?;
         let job = store.submit(&prepare_job(request)?).await?.job;
-        println!(
-            "job {} queued in {}",
-            job.id,
-            a.store.data.join("spaghetti.db").display()
-        );
+        println!("job {} queued in {}", job.id, a.store.url());
         let job = run_here(&runner, job.id, a.store.json).await?;
         print_outcome(&store, &job, a.store.json).await?;
         if job.state != JobState::Succeeded {

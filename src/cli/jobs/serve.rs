@@ -3,10 +3,12 @@
 use super::{RunArgs, StoreArgs, runner, with_store};
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use spaghetti::jobs::{Runner, Store};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
+use tokio::sync::watch;
 
 /// `spaghetti serve`.
 #[derive(Args)]
@@ -18,9 +20,8 @@ pub struct ServeCommand {
     /// Address of the HTTP API (port 0 picks a free one; the address is printed).
     #[arg(long, default_value = "127.0.0.1:7878")]
     listen: SocketAddr,
-    /// Jobs run at once (1 to 64).
-    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..=64))]
-    jobs: u64,
+    #[command(flatten)]
+    runner: RunnerArgs,
     /// Bearer token (required when listening on a non-loopback address).
     #[arg(long, env = "SPAGHETTI_TOKEN")]
     token: Option<String>,
@@ -31,6 +32,14 @@ pub struct ServeCommand {
     /// Folder jobs may read (repeatable; default: the current folder).
     #[arg(long = "input-root", value_name = "DIR")]
     input_roots: Vec<PathBuf>,
+}
+
+/// How a daemon or worker runs jobs.
+#[derive(Args)]
+pub(super) struct RunnerArgs {
+    /// Jobs run at once (1 to 64).
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..=64))]
+    jobs: u64,
     /// Seconds running jobs get to finish after SIGTERM/SIGINT before they are handed back.
     #[arg(long, default_value_t = 30)]
     grace: u64,
@@ -46,6 +55,24 @@ async fn shutdown_signal() {
     }
 }
 
+/// Runs jobs until SIGTERM or SIGINT; then tells `stop`'s receivers (and the runner) to stop,
+/// and returns once running jobs have finished or, after the grace period, been handed back.
+pub(super) async fn run_until_signal(
+    runner: Arc<Runner<Store>>,
+    args: &RunnerArgs,
+    stop: watch::Sender<bool>,
+) -> Result<()> {
+    let jobs = tokio::spawn(runner.serve(
+        args.jobs as usize,
+        stop.subscribe(),
+        Duration::from_secs(args.grace),
+    ));
+    shutdown_signal().await;
+    tracing::info!("signal received: stopping");
+    let _ = stop.send(true);
+    Ok(jobs.await?)
+}
+
 /// Runs the daemon: the job runner and the HTTP API.
 pub fn serve(a: ServeCommand) -> Result<()> {
     if a.token.as_deref().is_some_and(|t| t.trim().is_empty()) {
@@ -57,7 +84,7 @@ pub fn serve(a: ServeCommand) -> Result<()> {
             a.listen
         );
     }
-    with_store(&a.store.data, async |store| {
+    with_store(&a.store, async |store| {
         let runner = runner(store, &a.run)?;
         let listener = tokio::net::TcpListener::bind(a.listen)
             .await
@@ -75,20 +102,11 @@ pub fn serve(a: ServeCommand) -> Result<()> {
             thumbnails: Default::default(),
         });
         println!("listening on http://{}", listener.local_addr()?);
-        let (stop, stopped) = tokio::sync::watch::channel(false);
-        let mut http_stopped = stopped.clone();
+        let (stop, mut stopped) = watch::channel(false);
         let http = tokio::spawn(spaghetti::server::serve(state, listener, async move {
-            let _ = http_stopped.wait_for(|s| *s).await;
+            let _ = stopped.wait_for(|s| *s).await;
         }));
-        let jobs = tokio::spawn(runner.clone().serve(
-            a.jobs as usize,
-            stopped,
-            Duration::from_secs(a.grace),
-        ));
-        shutdown_signal().await;
-        tracing::info!("signal received: stopping");
-        let _ = stop.send(true);
-        jobs.await?;
+        run_until_signal(runner, &a.runner, stop).await?;
         // Open event streams of jobs that were handed back never end by themselves.
         match tokio::time::timeout(Duration::from_secs(5), http).await {
             Ok(served) => served??,

@@ -1,0 +1,45 @@
+# The `medium` preset: `small` with a wider surface code, a deeper occupancy decoder and
+# stretched part moves at half the weight of `small-stretch`, for catalogs of every style, where
+# `small` underfits (docs/experiments.md). About twice the cost of `small` per step.
+model:
+  dim_z: 128
+  parts: 16
+  dim_h: 192
+  decomposition:
+    Mlp:
+      hidden: 256
+  symmetric: true
+  mixing: true
+  mixing_layers: 2
+  mixing_heads: 4
+  center_frequencies: 4
+  d_pe: 192
+  occupancy_layers: 4
+  occupancy_heads: 4
+  ffn_ratio: 2
+  head_hidden: [192, 192]
+  head_skip: null
+  pe_frequency: 30.0
+loss:
+  gmm_weight: 1.0
+  latent_weight: 0.0001
+  disentangle: true
+  dis_min_parts: 2
+  dis_max_parts: 12
+  dis_fraction: 0.4
+  dis_interior: 0.25
+  move_shift: 0.15
+  move_fraction: 0.25
+  move_stretch: 0.25
+  augment_scale: 0.1
+  augment_translate: 0.15
+  augment_rotate: 0.0
+steps: 12000
+batch_shapes: 16
+occupancy_points: 1000
+interior_points: 500
+lr: 0.001
+latent_lr: 0.01
+warmup: 100
+final_lr_fraction: 0.05
+seed: 1
