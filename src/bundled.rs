@@ -117,6 +117,7 @@ pub fn model(name: &str) -> Option<&'static BundledModel> {
 
 /// The training presets (`configs/*.yaml`), which `--config` may name without the folder.
 pub static PRESETS: &[BundledFile] = embed!(
+    "configs/medium.yaml",
     "configs/paper.yaml",
     "configs/small-half-augmentation.yaml",
     "configs/small-no-dis.yaml",

@@ -86,8 +86,7 @@ fn the_dashboard_submits_follows_and_shows_jobs_with_their_meshes_and_lineage() 
     save_screenshot(&browser, "01-empty-dashboard.png");
 
     // Submit a recipe through the form: a bundled recipe's text, edited.
-    let nav = browser.wait("[data-nav=submit]", SECONDS_30);
-    browser.click(&nav);
+    browser.click_on("[data-nav=submit]", SECONDS_30);
     browser.wait_until(
         "the bundled recipe's text in the form",
         "return (document.getElementById('recipe-text')?.value ?? '').length > 0;",
@@ -98,7 +97,7 @@ fn the_dashboard_submits_follows_and_shows_jobs_with_their_meshes_and_lineage() 
         json!([CHAIR_RECIPE]),
     );
     save_screenshot(&browser, "02-submit-form.png");
-    browser.click(&browser.wait("#submit-job", SECONDS_30));
+    browser.click_on("#submit-job", SECONDS_30);
     browser.wait_until(
         "the job's page",
         "return /^#\\/jobs\\/\\d+$/.test(location.hash);",
@@ -186,10 +185,10 @@ fn the_dashboard_submits_follows_and_shows_jobs_with_their_meshes_and_lineage() 
         SECONDS_30,
     );
     assert!(browser.text(&lineage).contains(&format!("job #{first}")));
-    let link = browser
-        .find(&format!("#lineage ul a[href=\"#/jobs/{first}\"]"))
-        .expect("a link to the job that saved the shape");
-    browser.click(&link);
+    browser.click_on(
+        &format!("#lineage ul a[href=\"#/jobs/{first}\"]"),
+        SECONDS_30,
+    );
     browser.wait_until(
         "the first job's page",
         &format!(
@@ -201,21 +200,20 @@ fn the_dashboard_submits_follows_and_shows_jobs_with_their_meshes_and_lineage() 
     // Cancel from the dashboard, then retry.
     let slow = submit(&daemon.addr, SLOW_RECIPE, "slow.rhai");
     browser.goto(&format!("{base}/#/jobs"));
-    let cancel = browser.wait(
+    browser.click_on(
         &format!("#jobs tr[data-job=\"{slow}\"] [data-action=cancel]"),
         SECONDS_30,
     );
-    browser.click(&cancel);
     browser.wait_until(
         "the slow job to be cancelled",
         &state_is(&format!("#jobs tr[data-job=\"{slow}\"]"), "cancelled"),
         JOB_TIMEOUT,
     );
     assert_eq!(job_state(&daemon.addr, slow), "cancelled");
-    browser.click(&browser.wait(
+    browser.click_on(
         &format!("#jobs tr[data-job=\"{slow}\"] [data-action=retry]"),
         SECONDS_30,
-    ));
+    );
     wait_for("the retried job to leave 'cancelled'", SECONDS_30, || {
         job_state(&daemon.addr, slow) != "cancelled"
     });
@@ -238,7 +236,7 @@ fn the_dashboard_submits_follows_and_shows_jobs_with_their_meshes_and_lineage() 
         ),
         SECONDS_30,
     );
-    browser.click(&browser.wait("#older", SECONDS_30));
+    browser.click_on("#older", SECONDS_30);
     browser.wait_until(
         "the older page",
         &format!(
@@ -455,7 +453,7 @@ const PART_MEAN: &str = "const v = document.getElementById('editor-canvas').view
 fn click_and_wait_for_decodes(browser: &Browser, button: &str, edits: usize, decodes: i64) {
     let shown = "return Number(document.getElementById('editor-canvas').dataset.version);";
     let before = browser.run(shown, json!([])).as_i64().unwrap();
-    browser.click(&browser.wait(button, SECONDS_30));
+    browser.click_on(button, SECONDS_30);
     browser.wait_until(
         &format!("{button}'s edit decoded at 256^3"),
         &format!(
@@ -480,10 +478,10 @@ fn the_editor_picks_a_part_moves_it_and_keeps_the_edit_as_a_job() {
         JOB_TIMEOUT,
     );
     save_screenshot(&browser, "05-library.png");
-    browser.click(&browser.wait(
+    browser.click_on(
         "#training-shapes figure[data-shape=\"training:3\"]",
         SECONDS_30,
-    ));
+    );
     browser.wait_until(
         "the editor's full decode",
         "const c = document.getElementById('editor-canvas'); return c?.dataset.resolution === '256';",
@@ -532,7 +530,7 @@ fn the_editor_picks_a_part_moves_it_and_keeps_the_edit_as_a_job() {
     save_screenshot(&browser, "07-editor-moved.png");
 
     // Undo brings the shape back; redo the move again.
-    browser.click(&browser.wait("#undo", SECONDS_30));
+    browser.click_on("#undo", SECONDS_30);
     browser.wait_until(
         "the undone move",
         "return document.querySelectorAll('#edit-list li[data-edit]').length === 0;",
@@ -568,11 +566,11 @@ fn the_editor_picks_a_part_moves_it_and_keeps_the_edit_as_a_job() {
     );
 
     // Swap the selection for a part of a donor picked on the donor's own view.
-    browser.click(&browser.wait("#choose-donor", SECONDS_30));
-    browser.click(&browser.wait(
+    browser.click_on("#choose-donor", SECONDS_30);
+    browser.click_on(
         "#donor-picker figure[data-shape=\"training:5\"]",
         SECONDS_30,
-    ));
+    );
     browser.wait_until(
         "the donor drawn",
         "return Number(document.getElementById('donor-canvas').dataset.version) > 0;",
@@ -611,7 +609,7 @@ fn the_editor_picks_a_part_moves_it_and_keeps_the_edit_as_a_job() {
         "document.getElementById('keep-name').value = 'moved-chair';",
         json!([]),
     );
-    browser.click(&browser.wait("#keep", SECONDS_30));
+    browser.click_on("#keep", SECONDS_30);
     let link = browser.wait("#kept-job", JOB_TIMEOUT);
     let recipe = browser.text(&browser.wait("#kept-recipe", SECONDS_30));
     assert!(

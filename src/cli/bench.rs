@@ -27,6 +27,9 @@ pub enum BenchCommand {
     Network(super::bench_network::NetworkArgs),
     /// The job system's cost: mesh exports direct, as jobs one at a time, and concurrently.
     Jobs(super::bench_jobs::JobsArgs),
+    /// Worker processes on one store: the claim rate of trivial jobs (SQLite, PostgreSQL with
+    /// `--postgres`), and inversion jobs/s and CPU use with one worker process and with two.
+    Workers(super::bench_workers::WorkersArgs),
     /// The studio editor's round trip through HTTP (coarse while dragging, 256^3 on release):
     /// p50 and p95, against the same edits on the model directly.
     Studio(super::bench_studio::StudioArgs),
@@ -133,6 +136,7 @@ pub fn run(command: BenchCommand) -> Result<()> {
         BenchCommand::Network(a) => super::bench_network::run(a)?,
         BenchCommand::Jobs(a) => super::bench_jobs::run(a)?,
         BenchCommand::Soak(a) => super::bench_soak::run(a)?,
+        BenchCommand::Workers(a) => super::bench_workers::run(a)?,
         BenchCommand::Studio(a) => super::bench_studio::run(a)?,
         BenchCommand::Mcubes { sizes, repeats } => {
             for n in sizes {

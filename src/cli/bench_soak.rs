@@ -349,7 +349,7 @@ fn count_files(jobs: &Path, name: &str) -> usize {
         .count()
 }
 
-fn machine() -> Value {
+pub(super) fn machine() -> Value {
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
         .and_then(|t| {

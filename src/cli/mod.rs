@@ -9,6 +9,7 @@ mod bench_jobs;
 mod bench_network;
 mod bench_soak;
 mod bench_studio;
+mod bench_workers;
 mod data;
 mod eval;
 mod eval_quality;

@@ -71,6 +71,58 @@ async fn append_events(
     Ok(())
 }
 
+/// Creates the empty database `name` (lowercase letters, digits, `_`) on the server `url` names
+/// (connecting to `url`'s own database) and returns the new database's URL: a fresh store for
+/// a benchmark or a test.
+pub async fn create_database(url: &str, name: &str) -> Result<String, StoreError> {
+    if name.is_empty()
+        || !name
+            .chars()
+            .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_')
+    {
+        return Err(StoreError::Invalid(format!(
+            "database name '{name}': use lowercase letters, digits and '_'"
+        )));
+    }
+    let admin = PgPoolOptions::new()
+        .max_connections(1)
+        .connect_with(PgConnectOptions::from_str(url)?)
+        .await?;
+    sqlx::query(sqlx::AssertSqlSafe(format!("CREATE DATABASE {name}")))
+        .execute(&admin)
+        .await?;
+    admin.close().await;
+    let (base, query) = url
+        .split_once('?')
+        .map_or((url, None), |(b, q)| (b, Some(q)));
+    let authority = base.find("://").map_or(0, |i| i + 3);
+    let server = match base[authority..].find('/') {
+        Some(slash) => &base[..authority + slash],
+        None => base,
+    };
+    Ok(match query {
+        Some(q) => format!("{server}/{name}?{q}"),
+        None => format!("{server}/{name}"),
+    })
+}
+
+/// Drops the database `name` that [`create_database`] made on the server `url` names, closing
+/// its connections.
+pub async fn drop_database(url: &str, name: &str) -> Result<(), StoreError> {
+    let admin = PgPoolOptions::new()
+        .max_connections(1)
+        .connect_with(PgConnectOptions::from_str(url)?)
+        .await?;
+    let quoted = name.replace('"', "\"\"");
+    sqlx::query(sqlx::AssertSqlSafe(format!(
+        "DROP DATABASE IF EXISTS \"{quoted}\" WITH (FORCE)"
+    )))
+    .execute(&admin)
+    .await?;
+    admin.close().await;
+    Ok(())
+}
+
 impl PgStore {
     /// Connects to `url` (`postgres://user@host/db`, or with `?host=/socket/dir`) and applies
     /// the migrations. `data_dir` is the artifact root: default job folders go under

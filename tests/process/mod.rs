@@ -172,19 +172,11 @@ pub fn postgres_database(name: &str) -> String {
     let name = name
         .to_lowercase()
         .replace(|c: char| !c.is_ascii_alphanumeric(), "_");
-    let (admin, create) = (server.clone(), format!("CREATE DATABASE {name}"));
     std::thread::spawn(move || {
-        tokio::runtime::Runtime::new().unwrap().block_on(async {
-            let pool = sqlx::PgPool::connect(&admin).await.unwrap();
-            sqlx::query(sqlx::AssertSqlSafe(create))
-                .execute(&pool)
-                .await
-                .unwrap();
-        })
+        let rt = tokio::runtime::Runtime::new().unwrap();
+        rt.block_on(spaghetti::jobs::postgres::create_database(&server, &name))
+            .unwrap()
     })
     .join()
-    .unwrap();
-    let (base, query) = server.split_once('?').unwrap_or((&server, ""));
-    let (host, _) = base.rsplit_once('/').expect("the URL names a database");
-    format!("{host}/{name}?{query}")
+    .unwrap()
 }

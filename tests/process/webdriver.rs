@@ -137,6 +137,17 @@ impl Browser {
         self.session_command("POST", &format!("/element/{element}/click"), json!({}));
     }
 
+    /// Waits up to `timeout` for an element matching `selector` and clicks it, finding it again
+    /// when the page replaced it between the two (a list that re-renders as jobs move on).
+    pub fn click_on(&self, selector: &str, timeout: Duration) {
+        wait_for(selector, timeout, || {
+            self.find(selector).is_some_and(|element| {
+                let path = format!("/session/{}/element/{element}/click", self.session);
+                http(&self.addr, "POST", &path, &[], "{}").0 == 200
+            })
+        });
+    }
+
     /// A mouse click `dx`, `dy` pixels from the centre of `element`, as a user's would be:
     /// pointer events at that spot.
     pub fn click_at(&self, element: &str, dx: i64, dy: i64) {
