@@ -9,7 +9,9 @@ use clap::Args;
 use serde_json::{Value, json};
 use spaghetti::bundled::{self, DEFAULT_MODEL};
 use spaghetti::checkpoint::ModelSource;
-use spaghetti::jobs::{JobRequest, JobStore, Store, StoreUrl, postgres, prepare_job};
+use spaghetti::jobs::{
+    JobFilter, JobRequest, JobState, JobStore, Store, StoreUrl, postgres, prepare_job,
+};
 use spaghetti::recipe::Recipe;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -31,7 +33,7 @@ pub struct WorkersArgs {
     /// Jobs at once in each worker of the trivial runs.
     #[arg(long, default_value_t = 4)]
     claimer_jobs: u64,
-    /// Inversion jobs (one example chair each) per run; 0 skips the inversion runs.
+    /// Inversion jobs (one example chair each, in turn) per run; 0 skips the inversion runs.
     #[arg(long, default_value_t = 8)]
     inversions: usize,
     /// Cells per axis of each inverted chair's mesh.
@@ -206,9 +208,16 @@ async fn timed_run(
         .find(|(s, _)| s.as_str() == "succeeded")
         .map_or(0, |c| c.1);
     if succeeded as usize != n {
+        let failed = JobFilter {
+            state: Some(JobState::Failed),
+            limit: Some(1),
+            ..JobFilter::default()
+        };
+        let first = store.list(&failed).await?.into_iter().next();
         bail!(
-            "{} of {n} benchmark jobs did not succeed: {counts:?}",
-            n - succeeded as usize
+            "{} of {n} benchmark jobs did not succeed ({counts:?}); the first failure: {:?}",
+            n - succeeded as usize,
+            first.and_then(|j| j.error)
         );
     }
     let run = Run {
@@ -294,11 +303,17 @@ pub fn run(a: WorkersArgs) -> Result<()> {
             let examples = dir.join("examples");
             bundled::write_files(bundled::EXAMPLES, &examples, None)?;
             let text = bundled::script("invert.rhai").context("invert.rhai is bundled")?;
+            let mut chairs: Vec<String> = std::fs::read_dir(examples.join("chairs"))?
+                .filter_map(|e| e.ok()?.file_name().into_string().ok())
+                .filter(|f| f.ends_with(".ply"))
+                .map(|f| format!("chairs/{f}"))
+                .collect();
+            chairs.sort();
             for processes in [1, 2] {
                 let data = dir.join(format!("invert-{processes}"));
                 let requests = (0..a.inversions)
                     .map(|i| {
-                        let mesh = format!("chairs/chair_{:05}.ply", i % 8);
+                        let mesh = &chairs[i % chairs.len()];
                         let params = json!({ "mesh": mesh, "resolution": a.resolution });
                         request(
                             &model_id,

@@ -13,14 +13,14 @@
 //! event inserts), so no two transactions can wait on each other across it.
 
 use super::shared::{
-    Clock, Columns, JOB_COLUMNS, artifact_from_row, events_from_rows, expired_lease_outcomes,
-    fenced, finish_attempt, job_from_row, ms, remove_staging_of, shape_from_row, shape_where,
-    shared_reads,
+    Clock, Columns, JOB_COLUMNS, artifact_from_row, events_from_rows, expired_for_good, fenced,
+    finish_attempt, job_from_row, ms, reap_sql, reaped_from_row, remove_staging_of, shape_from_row,
+    shape_where, shared_reads,
 };
 
 use super::{
     ArtifactRow, Event, Finish, Job, JobFilter, JobId, JobState, JobStore, Lease, MAX_ATTEMPTS,
-    NewJob, ShapeRow, StoreError, Submitted,
+    MAX_CRASHES, NewJob, ShapeRow, StoreError, Submitted,
 };
 use serde_json::{Value, json};
 use sqlx::postgres::{PgConnectOptions, PgConnection, PgPool, PgPoolOptions};
@@ -46,28 +46,32 @@ pub struct PgStore {
 type StoreEvent = (JobId, i64, &'static str, Value);
 
 /// Appends the events of an open transaction, its last writes: under the event order lock,
-/// held to its commit.
-async fn append_events(
+/// held to its commit. One statement takes the lock and inserts them, so the lock is held for
+/// two round trips (this and the commit): every event-writing transaction passes through it.
+async fn append_events<K: AsRef<str>>(
     conn: &mut PgConnection,
     at_ms: i64,
-    events: &[StoreEvent],
+    events: &[(JobId, i64, K, Value)],
 ) -> Result<(), sqlx::Error> {
-    sqlx::query("SELECT pg_advisory_xact_lock($1)")
-        .bind(EVENT_ORDER_LOCK)
-        .execute(&mut *conn)
-        .await?;
-    for (job, fence, kind, data) in events {
-        sqlx::query(
-            "INSERT INTO events (job_id, fence, at_ms, kind, data) VALUES ($1, $2, $3, $4, $5)",
-        )
-        .bind(job)
-        .bind(fence)
-        .bind(at_ms)
-        .bind(kind)
-        .bind(data.to_string())
-        .execute(&mut *conn)
-        .await?;
-    }
+    let jobs: Vec<JobId> = events.iter().map(|e| e.0).collect();
+    let fences: Vec<i64> = events.iter().map(|e| e.1).collect();
+    let kinds: Vec<&str> = events.iter().map(|e| e.2.as_ref()).collect();
+    let data: Vec<String> = events.iter().map(|e| e.3.to_string()).collect();
+    sqlx::query(
+        "INSERT INTO events (job_id, fence, at_ms, kind, data) \
+         SELECT e.job_id, e.fence, $2, e.kind, e.data \
+         FROM (SELECT pg_advisory_xact_lock($1)) AS ordered, \
+         UNNEST($3::BIGINT[], $4::BIGINT[], $5::TEXT[], $6::TEXT[]) WITH ORDINALITY \
+         AS e(job_id, fence, kind, data, n) ORDER BY e.n",
+    )
+    .bind(EVENT_ORDER_LOCK)
+    .bind(at_ms)
+    .bind(jobs)
+    .bind(fences)
+    .bind(kinds)
+    .bind(data)
+    .execute(conn)
+    .await?;
     Ok(())
 }
 
@@ -229,36 +233,25 @@ impl PgStore {
         Ok(())
     }
 
-    /// Ends the attempts whose leases expired as [`expired_lease_outcomes`] says. Returns
-    /// their folders and events.
+    /// Ends the attempts of [`expired_for_good`] (skipping rows another transaction holds).
+    /// Returns their folders and events.
     async fn reap(
         conn: &mut PgConnection,
         now: i64,
     ) -> Result<(Vec<(JobId, PathBuf)>, Vec<StoreEvent>), StoreError> {
+        let target = format!(
+            "id IN (SELECT id FROM jobs WHERE {} FOR NO KEY UPDATE SKIP LOCKED)",
+            expired_for_good()
+        );
+        let rows = sqlx::query(sqlx::AssertSqlSafe(reap_sql(&target)))
+            .bind(now)
+            .fetch_all(&mut *conn)
+            .await?;
         let (mut reaped, mut events) = (Vec::new(), Vec::new());
-        for (state, error, cond, reason) in expired_lease_outcomes() {
-            let sql = format!(
-                "UPDATE jobs SET state = '{state}', error = COALESCE({error}, error), \
-                 finished_ms = $1, lease_owner = NULL, lease_until_ms = NULL, \
-                 crashes = crashes + 1 \
-                 WHERE id IN (SELECT id FROM jobs WHERE state = 'running' \
-                 AND lease_until_ms < $1 AND {cond} FOR NO KEY UPDATE SKIP LOCKED) \
-                 RETURNING id, fence, output_dir"
-            );
-            let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
-                .bind(now)
-                .fetch_all(&mut *conn)
-                .await?;
-            for r in rows {
-                let (id, fence) = (r.int("id")?, r.int("fence")?);
-                events.push((
-                    id,
-                    fence,
-                    "state",
-                    json!({ "state": state, "reason": reason }),
-                ));
-                reaped.push((id, PathBuf::from(r.text("output_dir")?)));
-            }
+        for r in &rows {
+            let (id, fence, folder, data) = reaped_from_row(r)?;
+            events.push((id, fence, "state", data));
+            reaped.push((id, folder));
         }
         Ok((reaped, events))
     }
@@ -364,23 +357,27 @@ impl JobStore for PgStore {
         // Before the commit, so that a job seen ended has no staging folder left; should the
         // commit fail, the next claim reaps the job again and removing is idempotent.
         remove_staging_of(&reaped);
+        // The job comes back with every column. An expired attempt the reap skipped (another
+        // transaction held its row) is not taken over if it should end for good.
         let picked = sqlx::query(
             "WITH picked AS (SELECT id, state FROM jobs WHERE cancel_requested = 0 \
              AND ($2::BIGINT IS NULL OR id = $2) AND model_id = $5 \
              AND ((state = 'queued' AND run_after_ms <= $1) \
-                  OR (state = 'running' AND lease_until_ms < $1)) \
+                  OR (state = 'running' AND lease_until_ms < $1 AND crashes + 1 < $6 \
+                      AND attempts < max_attempts)) \
              ORDER BY priority DESC, id LIMIT 1 FOR NO KEY UPDATE SKIP LOCKED) \
              UPDATE jobs j SET state = 'running', fence = j.fence + 1, \
              attempts = j.attempts + 1, \
              crashes = j.crashes + CASE WHEN picked.state = 'running' THEN 1 ELSE 0 END, \
              lease_owner = $3, lease_until_ms = $4, started_ms = $1, finished_ms = NULL \
-             FROM picked WHERE j.id = picked.id RETURNING j.id, picked.state AS was",
+             FROM picked WHERE j.id = picked.id RETURNING j.*, picked.state AS was",
         )
         .bind(now)
         .bind(only)
         .bind(owner)
         .bind(now + ms(lease))
         .bind(model)
+        .bind(MAX_CRASHES)
         .fetch_optional(&mut *tx)
         .await?;
         let Some(picked) = picked else {
@@ -390,16 +387,17 @@ impl JobStore for PgStore {
             tx.commit().await?;
             return Ok(None);
         };
-        let (id, was) = (picked.int("id")?, picked.text("was")?);
-        let job = Self::job_in(&mut tx, id)
-            .await?
-            .ok_or(StoreError::NoSuchJob(id))?;
-        // Shapes saved by an attempt that never finished are not part of any result.
-        sqlx::query("DELETE FROM shapes WHERE job_id = $1 AND fence < $2")
-            .bind(id)
-            .bind(job.fence)
-            .execute(&mut *tx)
-            .await?;
+        let (job, was) = (job_from_row(&picked)?, picked.text("was")?);
+        let id = job.id;
+        // Shapes saved by an attempt that never finished are not part of any result (a first
+        // attempt has none).
+        if job.attempts > 1 {
+            sqlx::query("DELETE FROM shapes WHERE job_id = $1 AND fence < $2")
+                .bind(id)
+                .bind(job.fence)
+                .execute(&mut *tx)
+                .await?;
+        }
         let data = json!({
             "state": "running",
             "attempt": job.attempts,
@@ -444,20 +442,8 @@ impl JobStore for PgStore {
         if held.is_none() {
             return Err(StoreError::LeaseLost(lease.job.id));
         }
-        sqlx::query("SELECT pg_advisory_xact_lock($1)")
-            .bind(EVENT_ORDER_LOCK)
-            .execute(&mut *tx)
-            .await?;
-        sqlx::query(
-            "INSERT INTO events (job_id, fence, at_ms, kind, data) VALUES ($1, $2, $3, $4, $5)",
-        )
-        .bind(lease.job.id)
-        .bind(lease.fence)
-        .bind(self.clock.now_ms())
-        .bind(kind)
-        .bind(data.to_string())
-        .execute(&mut *tx)
-        .await?;
+        let event = (lease.job.id, lease.fence, kind, data.clone());
+        append_events(&mut tx, self.clock.now_ms(), &[event]).await?;
         tx.commit().await?;
         Ok(())
     }

@@ -188,35 +188,49 @@ pub(super) fn fenced(rows: u64, lease: &Lease) -> Result<(), StoreError> {
     Ok(())
 }
 
-/// How an attempt whose lease expired (its worker stopped mid-attempt: a crash) ends, in
-/// order: cancelled if a cancel was asked, quarantined after [`MAX_CRASHES`] crashes (a job
-/// that takes its worker down would otherwise take down every worker that claims it), failed
-/// if out of attempts; otherwise it stays running until a claim takes it over. Each is the
-/// state, the error (SQL), the condition (SQL) and the event's reason.
-pub(super) fn expired_lease_outcomes() -> [(&'static str, String, String, &'static str); 3] {
-    [
-        (
-            "cancelled",
-            "NULL".into(),
-            "cancel_requested = 1".into(),
-            "lease expired",
-        ),
-        (
-            "failed",
-            format!(
-                "'{{\"message\":\"quarantined: the worker running this job stopped {MAX_CRASHES} \
-                 times (a job that crashes its worker is not tried again)\"}}'"
-            ),
-            format!("crashes + 1 >= {MAX_CRASHES}"),
-            "quarantined",
-        ),
-        (
-            "failed",
-            "'{\"message\":\"the worker stopped and no attempts are left\"}'".into(),
-            "attempts >= max_attempts".into(),
-            "lease expired",
-        ),
-    ]
+/// The attempts whose lease expired (their worker stopped mid-attempt: a crash) and that end
+/// for good, as SQL over `jobs` with `$1` the time: cancelled if a cancel was asked,
+/// quarantined after [`MAX_CRASHES`] crashes (a job that takes its worker down would otherwise
+/// take down every worker that claims it), failed if out of attempts. Any other expired
+/// attempt stays running until a claim takes it over.
+pub(super) fn expired_for_good() -> String {
+    format!(
+        "state = 'running' AND lease_until_ms < $1 AND (cancel_requested = 1 \
+         OR crashes + 1 >= {MAX_CRASHES} OR attempts >= max_attempts)"
+    )
+}
+
+/// The one statement that ends the attempts of [`expired_for_good`] that `target` (SQL over
+/// `jobs`) selects, in that order of outcomes, returning what [`reaped_from_row`] reads.
+pub(super) fn reap_sql(target: &str) -> String {
+    format!(
+        "UPDATE jobs SET state = CASE WHEN cancel_requested = 1 THEN 'cancelled' ELSE 'failed' END, \
+         error = CASE WHEN cancel_requested = 1 THEN error \
+         WHEN crashes + 1 >= {MAX_CRASHES} THEN '{{\"message\":\"quarantined: the worker running \
+         this job stopped {MAX_CRASHES} times (a job that crashes its worker is not tried \
+         again)\"}}' \
+         ELSE '{{\"message\":\"the worker stopped and no attempts are left\"}}' END, \
+         finished_ms = $1, lease_owner = NULL, lease_until_ms = NULL, crashes = crashes + 1 \
+         WHERE {target} RETURNING id, fence, output_dir, state, crashes"
+    )
+}
+
+/// A job [`reap_sql`] ended: id, fence, output folder, and its `state` event's data.
+pub(super) fn reaped_from_row(
+    row: &impl Columns,
+) -> Result<(JobId, i64, PathBuf, serde_json::Value), sqlx::Error> {
+    let state = row.text("state")?;
+    let reason = if state == "failed" && row.int("crashes")? >= MAX_CRASHES {
+        "quarantined"
+    } else {
+        "lease expired"
+    };
+    Ok((
+        row.int("id")?,
+        row.int("fence")?,
+        PathBuf::from(row.text("output_dir")?),
+        serde_json::json!({ "state": state, "reason": reason }),
+    ))
 }
 
 /// The writes that end an attempt, after the store checked its fence inside transaction `$tx`

@@ -7,8 +7,9 @@
 //! take the write lock up front and never fail half-way on upgrade.
 
 use super::shared::{
-    Clock, JOB_COLUMNS, artifact_from_row, events_from_rows, expired_lease_outcomes, fenced,
-    finish_attempt, job_from_row, ms, remove_staging_of, shape_from_row, shape_where, shared_reads,
+    Clock, JOB_COLUMNS, artifact_from_row, events_from_rows, expired_for_good, fenced,
+    finish_attempt, job_from_row, ms, reap_sql, reaped_from_row, remove_staging_of, shape_from_row,
+    shape_where, shared_reads,
 };
 use super::{
     ArtifactRow, Event, Finish, Job, JobFilter, JobId, JobState, JobStore, Lease, MAX_ATTEMPTS,
@@ -294,24 +295,14 @@ impl JobStore for SqliteStore {
         let now = self.clock.now_ms();
         let mut tx = self.begin().await?;
         let mut reaped = Vec::new();
-        for (state, error, cond, reason) in expired_lease_outcomes() {
-            let sql = format!(
-                "UPDATE jobs SET state = '{state}', error = COALESCE({error}, error), \
-                 finished_ms = ?1, lease_owner = NULL, lease_until_ms = NULL, \
-                 crashes = crashes + 1 \
-                 WHERE state = 'running' AND lease_until_ms < ?1 AND {cond} \
-                 RETURNING id, fence, output_dir"
-            );
-            let rows = sqlx::query(sqlx::AssertSqlSafe(sql))
-                .bind(now)
-                .fetch_all(&mut *tx)
-                .await?;
-            for r in rows {
-                let (id, fence): (JobId, i64) = (r.try_get("id")?, r.try_get("fence")?);
-                let data = json!({ "state": state, "reason": reason });
-                store_event(&mut tx, self.clock.now_ms(), id, fence, "state", &data).await?;
-                reaped.push((id, PathBuf::from(r.try_get::<String, _>("output_dir")?)));
-            }
+        let rows = sqlx::query(sqlx::AssertSqlSafe(reap_sql(&expired_for_good())))
+            .bind(now)
+            .fetch_all(&mut *tx)
+            .await?;
+        for r in &rows {
+            let (id, fence, folder, data) = reaped_from_row(r)?;
+            store_event(&mut tx, now, id, fence, "state", &data).await?;
+            reaped.push((id, folder));
         }
         // Before the commit, so that a job seen ended has no staging folder left; should the
         // commit fail, the next claim reaps the job again and removing is idempotent.
