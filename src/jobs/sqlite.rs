@@ -104,11 +104,6 @@ impl SqliteStore {
         &self.data_dir
     }
 
-    /// The database file.
-    pub fn file(&self) -> &Path {
-        &self.file
-    }
-
     /// Sets the first retry delay.
     pub fn with_backoff(mut self, backoff: Duration) -> Self {
         self.backoff = backoff;

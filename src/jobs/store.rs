@@ -100,14 +100,6 @@ impl Store {
         }
     }
 
-    /// Sets the first retry delay.
-    pub fn with_backoff(self, backoff: Duration) -> Self {
-        match self {
-            Self::Sqlite(s) => Self::Sqlite(s.with_backoff(backoff)),
-            Self::Postgres(s) => Self::Postgres(s.with_backoff(backoff)),
-        }
-    }
-
     /// Removes the finished jobs `rule` matches that nothing kept depends on
     /// ([`prune`](super::prune)).
     pub async fn prune(&self, rule: PruneRule, dry_run: bool) -> Result<PruneReport, StoreError> {
