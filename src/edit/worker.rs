@@ -5,8 +5,9 @@
 //! one parallel batch, so many small requests from concurrent jobs keep all cores busy. Results
 //! are the same bits as [`ShapeModel::occupancy`] and [`ShapeModel::occupancy_and_parts`]: each
 //! chunk of points is decoded on its own, whatever else is in the batch. Inversions run one at
-//! a time (each is batched over its own shapes and uses every core); batching inversions of
-//! different jobs together would make one job's result depend on what else was running.
+//! a time; each fits its meshes on their own, two side by side, so a one-mesh inversion keeps
+//! about one core busy, and merging the waiting inversions of several jobs into one call would
+//! use the others without changing any job's result.
 
 use super::decode::{CHUNK, Coloring, PreparedShape};
 use super::error::EditError;
