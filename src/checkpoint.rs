@@ -31,7 +31,7 @@ use std::path::{Path, PathBuf};
 pub const CHECKPOINT_VERSION: u32 = 1;
 
 /// A config, checkpoint or weights problem, naming the file.
-#[derive(Debug, thiserror::Error)]
+#[derive(Clone, Debug, thiserror::Error)]
 #[error("{path}: {message}")]
 pub struct CheckpointError {
     /// The file or folder.

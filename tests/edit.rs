@@ -70,6 +70,80 @@ fn a_shapes_inversion_does_not_depend_on_its_batch() {
     );
 }
 
+/// Inversions of different callers that wait for the model worker together run as one call,
+/// and each caller gets what it would have got alone, bit for bit; a caller that cancels
+/// gets `Cancelled` and leaves the others' results as they were.
+#[test]
+fn waiting_inversions_of_several_callers_share_one_call_and_keep_their_results() {
+    use spaghetti::edit::{ModelWorker, ShapeModel, WorkerError};
+    use spaghetti::limits::CancelToken;
+    let dir = tempfile::tempdir().unwrap();
+    let (_, samples) = unseen_chairs(dir.path(), 3);
+    let short = InversionConfig::new()
+        .with_latent_steps(3)
+        .with_part_steps(3)
+        .with_code_steps(3)
+        .with_min_steps(3);
+    let worker = ModelWorker::start(ShapeModel::bundled().unwrap());
+    let name = |i: usize| vec![format!("unseen_{i}")];
+    let alone = |i: usize| {
+        let one = std::slice::from_ref(&samples[i]);
+        (worker.invert(one, &name(i), &short, &CancelToken::new(), |_| {}))
+            .unwrap()
+            .0
+    };
+    let (first_alone, second_alone) = (alone(1), alone(2));
+    let calls = worker.stats().inversion_calls();
+
+    // A longer inversion holds the turn until three others wait; then the two that were not
+    // cancelled run together in one call.
+    let longer = short.clone().with_code_steps(4).with_min_steps(4);
+    let cancelled = CancelToken::new();
+    let released = std::sync::atomic::AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        let holder = scope.spawn(|| {
+            let mut held = false;
+            let one = std::slice::from_ref(&samples[0]);
+            worker.invert(one, &name(0), &longer, &CancelToken::new(), |_| {
+                let start = std::time::Instant::now();
+                while !held && worker.inversions_waiting() < 3 {
+                    assert!(start.elapsed().as_secs() < 60, "the others never queued");
+                    std::thread::sleep(std::time::Duration::from_millis(5));
+                }
+                held = true;
+                released.store(true, std::sync::atomic::Ordering::SeqCst);
+            })
+        });
+        while worker.stats().inversion_calls() == calls {
+            std::thread::yield_now();
+        }
+        let run = |i: usize, cancel: CancelToken| {
+            let (worker, samples, short) = (&worker, &samples, &short);
+            scope.spawn(move || {
+                let one = std::slice::from_ref(&samples[i]);
+                worker.invert(one, &name(i), short, &cancel, |_| {})
+            })
+        };
+        let first = run(1, CancelToken::new());
+        let second = run(2, CancelToken::new());
+        let gone = run(1, cancelled.clone());
+        // Cancel the third once the holder has seen all three wait.
+        while !released.load(std::sync::atomic::Ordering::SeqCst) {
+            std::thread::yield_now();
+        }
+        cancelled.cancel();
+        assert!(holder.join().unwrap().is_ok());
+        assert_eq!(first.join().unwrap().unwrap().0, first_alone);
+        assert_eq!(second.join().unwrap().unwrap().0, second_alone);
+        assert!(matches!(gone.join().unwrap(), Err(WorkerError::Cancelled)));
+    });
+    assert_eq!(
+        worker.stats().inversion_calls() - calls,
+        2,
+        "the holder's call, then one call for both waiting inversions"
+    );
+}
+
 #[test]
 fn part_moves_measure_one_part_and_refuse_a_missing_one() {
     // The measurement behind `eval moves` (how closely a part's region follows its Gaussian:

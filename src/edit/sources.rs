@@ -65,8 +65,8 @@ impl ShapeModel {
     /// get ground-truth labels where the samples have them ([`PartSet::assign_labels`]).
     /// Shapes run two or more at a time (as many as rayon has threads); `progress` hears
     /// every step with [`InversionProgress::shape`] set, from whichever shape took it; when
-    /// it breaks, the running shapes end early and the rest are not inverted (callers that
-    /// cancel discard the result).
+    /// it breaks for a shape, that shape ends early (a caller that cancels discards it) and
+    /// the others go on, so inversions of several callers can share one call.
     pub fn invert(
         &self,
         samples: &[ShapeSamples],
@@ -92,17 +92,14 @@ impl ShapeModel {
         // Shapes run side by side, two at a time on two cores: each inversion's steps are too
         // small to keep every core busy alone. Which core runs a shape changes no bit of it.
         let progress = std::sync::Mutex::new(progress);
-        let stopped = std::sync::atomic::AtomicBool::new(false);
-        let inverted: Vec<Option<(PartSet, Inversion)>> = samples
+        let inverted: Vec<(PartSet, Inversion)> = samples
             .par_iter()
             .zip(names)
             .enumerate()
             .with_max_len(1)
             .map(|(k, (s, name))| {
-                if stopped.load(std::sync::atomic::Ordering::Relaxed) {
-                    return None;
-                }
                 let own = config.clone().with_seed(config.seed ^ s.header.seed);
+                let mut stopped = false;
                 let result = invert(
                     network,
                     &starts[k * d..(k + 1) * d],
@@ -110,11 +107,11 @@ impl ShapeModel {
                     &own,
                     &device,
                     |p| {
-                        let mut report = progress.lock().unwrap_or_else(|e| e.into_inner());
-                        if report(InversionProgress { shape: k, ..p }).is_break() {
-                            stopped.store(true, std::sync::atomic::Ordering::Relaxed);
+                        if !stopped {
+                            let mut report = progress.lock().unwrap_or_else(|e| e.into_inner());
+                            stopped = report(InversionProgress { shape: k, ..p }).is_break();
                         }
-                        if stopped.load(std::sync::atomic::Ordering::Relaxed) {
+                        if stopped {
                             ControlFlow::Break(())
                         } else {
                             ControlFlow::Continue(())
@@ -125,11 +122,10 @@ impl ShapeModel {
                     .part_sets(&result.parts, std::slice::from_ref(name))
                     .remove(0);
                 set.assign_labels(s);
-                Some((set, result))
+                (set, result)
             })
             .collect();
-        let (sets, results) = inverted.into_iter().flatten().unzip();
-        Ok((sets, results))
+        Ok(inverted.into_iter().unzip())
     }
 
     /// One starting shape code per sample (row-major): the training code whose Gaussians give
