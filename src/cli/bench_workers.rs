@@ -36,6 +36,10 @@ pub struct WorkersArgs {
     /// Inversion jobs (one example chair each, in turn) per run; 0 skips the inversion runs.
     #[arg(long, default_value_t = 8)]
     inversions: usize,
+    /// Inversion jobs at once in all, split over the worker processes (so one process runs
+    /// this many, and each of two half of it).
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(2..=64))]
+    inversion_slots: u64,
     /// Cells per axis of each inverted chair's mesh.
     #[arg(long, default_value_t = 128)]
     resolution: u32,
@@ -325,7 +329,9 @@ pub fn run(a: WorkersArgs) -> Result<()> {
                     })
                     .collect();
                 let store = StoreUrl::in_data_dir(&data);
-                let (run, _) = timed_run(&store, &data, processes, 1, &a.model, requests).await?;
+                let slots = (a.inversion_slots / processes as u64).max(1);
+                let (run, _) =
+                    timed_run(&store, &data, processes, slots, &a.model, requests).await?;
                 inversions.push(run);
             }
         }
@@ -371,8 +377,8 @@ pub fn run(a: WorkersArgs) -> Result<()> {
     }
     if let [one, two] = inversions.as_slice() {
         println!(
-            "inversion jobs (one chair each, {}^3 mesh), one job per worker process:",
-            a.resolution
+            "inversion jobs (one chair each, {}^3 mesh), {} at once over the worker processes:",
+            a.resolution, a.inversion_slots
         );
         for r in [one, two] {
             println!(
