@@ -339,7 +339,7 @@ impl ModelWorker {
     /// `own_progress`, the others' through their channels.
     fn run_inversions(
         &self,
-        call: Vec<PendingInversion>,
+        mut call: Vec<PendingInversion>,
         own: u64,
         own_progress: &mut (dyn FnMut(InversionProgress) + Send),
     ) {
@@ -351,13 +351,21 @@ impl ModelWorker {
             }
         }
         let _turn = Turn(self);
-        let samples: Vec<ShapeSamples> = call.iter().flat_map(|w| w.samples.clone()).collect();
-        let names: Vec<String> = call.iter().flat_map(|w| w.names.clone()).collect();
         // Shape `k` of the call is shape `owner[k].1` of inversion `owner[k].0`.
         let owner: Vec<(usize, usize)> = call
             .iter()
             .enumerate()
             .flat_map(|(i, w)| (0..w.samples.len()).map(move |k| (i, k)))
+            .collect();
+        let counts: Vec<usize> = call.iter().map(|w| w.samples.len()).collect();
+        // The samples were copied once, into the queue; the call takes them from there.
+        let samples: Vec<ShapeSamples> = call
+            .iter_mut()
+            .flat_map(|w| std::mem::take(&mut w.samples))
+            .collect();
+        let names: Vec<String> = call
+            .iter_mut()
+            .flat_map(|w| std::mem::take(&mut w.names))
             .collect();
         self.stats.inversion_calls.fetch_add(1, Ordering::Relaxed);
         let result = self.model.invert(&samples, &names, &call[0].config, |p| {
@@ -376,8 +384,8 @@ impl ModelWorker {
         });
         match result {
             Ok((mut sets, mut inversions)) => {
-                for w in call.iter().rev() {
-                    let at = sets.len() - w.samples.len();
+                for (w, count) in call.iter().zip(counts).rev() {
+                    let at = sets.len() - count;
                     let mine = (sets.split_off(at), inversions.split_off(at));
                     let _ = w.events.send(InversionEvent::Done(Ok(mine)));
                 }
