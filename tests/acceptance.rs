@@ -9,6 +9,7 @@ use spaghetti::data::synth::PrimitiveRecord;
 use spaghetti::edit::{Affine, select_where};
 use spaghetti::eval::probes;
 use spaghetti::geometry::SeededRng;
+use spaghetti::limits::CancelToken;
 use spaghetti::model::InversionConfig;
 use spaghetti::model::decoder::Chunking;
 use spaghetti::model::metrics::{PartGroundTruth, PartScores, mean_scores, part_scores};
@@ -28,9 +29,13 @@ fn unseen_chairs_invert_to_their_exact_occupancy() {
     let (shapes, samples) = unseen_chairs(dir.path(), count);
     let names: Vec<String> = (0..count).map(|i| format!("unseen_{i}")).collect();
     let (sets, results) = model()
-        .invert(&samples, &names, &InversionConfig::new(), |_| {
-            std::ops::ControlFlow::Continue(())
-        })
+        .invert(
+            &samples,
+            &names,
+            &InversionConfig::new(),
+            &CancelToken::new(),
+            |_| {},
+        )
         .unwrap();
     for r in &results {
         assert!(r.steps.iter().all(|&n| n > 0), "{:?}", r.steps);

@@ -7,6 +7,7 @@ use spaghetti::data::samples::ShapeSamples;
 use spaghetti::edit::{self, Affine, Coloring, PartSet};
 use spaghetti::eval::probes;
 use spaghetti::geometry::{RefineOptions, TriMesh, marching_cubes};
+use spaghetti::limits::CancelToken;
 use spaghetti::mesh_io::{read_mesh, write_mesh};
 use spaghetti::model::InversionConfig;
 
@@ -25,9 +26,7 @@ fn inversion_weighs_the_gmm_term_as_training_did_unless_told() {
         .with_min_steps(3);
     let tokens = |config: &InversionConfig| {
         let (sets, _) = model()
-            .invert(&samples, &names, config, |_| {
-                std::ops::ControlFlow::Continue(())
-            })
+            .invert(&samples, &names, config, &CancelToken::new(), |_| {})
             .unwrap();
         sets
     };
@@ -51,9 +50,7 @@ fn a_shapes_inversion_does_not_depend_on_its_batch() {
         let batch: Vec<ShapeSamples> = picked.iter().map(|&i| samples[i].clone()).collect();
         let names: Vec<String> = picked.iter().map(|i| format!("unseen_{i}")).collect();
         model()
-            .invert(&batch, &names, &short, |_| {
-                std::ops::ControlFlow::Continue(())
-            })
+            .invert(&batch, &names, &short, &CancelToken::new(), |_| {})
             .unwrap()
     };
     let (alone, _) = invert(&[1]);
@@ -70,13 +67,14 @@ fn a_shapes_inversion_does_not_depend_on_its_batch() {
     );
 }
 
-/// Inversions of different callers that wait for the model worker together run as one call,
-/// and each caller gets what it would have got alone, bit for bit; a caller that cancels
-/// gets `Cancelled` and leaves the others' results as they were.
+/// Inversions of different callers share the model's lanes: one that arrives while another
+/// runs starts at once on a free lane instead of waiting for it, each caller gets what it
+/// would have got alone, bit for bit, and a caller that cancels (waiting for a lane or
+/// running) gets `Cancelled` and leaves the others' results as they were.
 #[test]
-fn waiting_inversions_of_several_callers_share_one_call_and_keep_their_results() {
-    use spaghetti::edit::{ModelWorker, ShapeModel, WorkerError};
-    use spaghetti::limits::CancelToken;
+fn a_latecomer_inversion_runs_beside_a_running_one_and_keeps_its_result() {
+    use spaghetti::edit::{ShapeModel, WorkerError};
+    use std::sync::atomic::{AtomicBool, Ordering::SeqCst};
     let dir = tempfile::tempdir().unwrap();
     let (_, samples) = unseen_chairs(dir.path(), 3);
     let short = InversionConfig::new()
@@ -84,63 +82,62 @@ fn waiting_inversions_of_several_callers_share_one_call_and_keep_their_results()
         .with_part_steps(3)
         .with_code_steps(3)
         .with_min_steps(3);
-    let worker = ModelWorker::start(ShapeModel::bundled().unwrap());
+    let model = ShapeModel::bundled().unwrap().with_inversion_lanes(2);
     let name = |i: usize| vec![format!("unseen_{i}")];
-    let alone = |i: usize| {
+    let invert = |i: usize, config: &InversionConfig, cancel: &CancelToken| {
         let one = std::slice::from_ref(&samples[i]);
-        (worker.invert(one, &name(i), &short, &CancelToken::new(), |_| {}))
-            .unwrap()
-            .0
+        model.invert(one, &name(i), config, cancel, |_| {})
     };
-    let (first_alone, second_alone) = (alone(1), alone(2));
-    let calls = worker.stats().inversion_calls();
+    let first_alone = invert(1, &short, &CancelToken::new()).unwrap().0;
+    let second_alone = invert(2, &short, &CancelToken::new()).unwrap().0;
 
-    // A longer inversion holds the turn until three others wait; then the two that were not
-    // cancelled run together in one call.
-    let longer = short.clone().with_code_steps(4).with_min_steps(4);
+    // A long inversion holds one lane; the latecomers take the other, one after another, and
+    // all are done before the long one ends.
+    let long = InversionConfig::new()
+        .with_latent_steps(60)
+        .with_part_steps(60)
+        .with_code_steps(60)
+        .with_min_steps(60);
+    let long_started = AtomicBool::new(false);
+    let latecomers_done = AtomicBool::new(false);
     let cancelled = CancelToken::new();
-    let released = std::sync::atomic::AtomicBool::new(false);
     std::thread::scope(|scope| {
         let holder = scope.spawn(|| {
-            let mut held = false;
             let one = std::slice::from_ref(&samples[0]);
-            worker.invert(one, &name(0), &longer, &CancelToken::new(), |_| {
-                let start = std::time::Instant::now();
-                while !held && worker.inversions_waiting() < 3 {
-                    assert!(start.elapsed().as_secs() < 60, "the others never queued");
-                    std::thread::sleep(std::time::Duration::from_millis(5));
+            let mut done_before_the_end = false;
+            let result = model.invert(one, &name(0), &long, &CancelToken::new(), |p| {
+                long_started.store(true, SeqCst);
+                if p.stage == 3 && p.step + 1 == p.steps {
+                    done_before_the_end = latecomers_done.load(SeqCst);
                 }
-                held = true;
-                released.store(true, std::sync::atomic::Ordering::SeqCst);
-            })
+            });
+            (result, done_before_the_end)
         });
-        while worker.stats().inversion_calls() == calls {
+        while !long_started.load(SeqCst) {
             std::thread::yield_now();
         }
-        let run = |i: usize, cancel: CancelToken| {
-            let (worker, samples, short) = (&worker, &samples, &short);
-            scope.spawn(move || {
-                let one = std::slice::from_ref(&samples[i]);
-                worker.invert(one, &name(i), short, &cancel, |_| {})
-            })
-        };
-        let first = run(1, CancelToken::new());
-        let second = run(2, CancelToken::new());
-        let gone = run(1, cancelled.clone());
-        // Cancel the third once the holder has seen all three wait.
-        while !released.load(std::sync::atomic::Ordering::SeqCst) {
-            std::thread::yield_now();
-        }
+        // The first latecomer alone must find the free lane.
+        assert_eq!(
+            invert(1, &short, &CancelToken::new()).unwrap().0,
+            first_alone
+        );
+        let gone = scope.spawn(|| invert(1, &short, &cancelled));
+        let second = scope.spawn(|| invert(2, &short, &CancelToken::new()));
         cancelled.cancel();
-        assert!(holder.join().unwrap().is_ok());
-        assert_eq!(first.join().unwrap().unwrap().0, first_alone);
-        assert_eq!(second.join().unwrap().unwrap().0, second_alone);
         assert!(matches!(gone.join().unwrap(), Err(WorkerError::Cancelled)));
+        assert_eq!(second.join().unwrap().unwrap().0, second_alone);
+        latecomers_done.store(true, SeqCst);
+        let (result, done_before_the_end) = holder.join().unwrap();
+        assert!(result.is_ok());
+        assert!(
+            done_before_the_end,
+            "the latecomers waited for the long inversion to end"
+        );
     });
     assert_eq!(
-        worker.stats().inversion_calls() - calls,
+        model.idle_inversion_lanes(),
         2,
-        "the holder's call, then one call for both waiting inversions"
+        "every lane was handed back"
     );
 }
 

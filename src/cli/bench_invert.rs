@@ -9,6 +9,7 @@ use spaghetti::data::prepare::PrepareOptions;
 use spaghetti::data::synth::{Category, ProceduralShape};
 use spaghetti::edit::ShapeModel;
 use spaghetti::geometry::SeededRng;
+use spaghetti::limits::CancelToken;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -56,9 +57,8 @@ pub fn run(a: InvertArgs) -> Result<()> {
     let t = Instant::now();
     // When each stage reported its first step.
     let mut first_step: [Option<f64>; 3] = [None; 3];
-    let (sets, results) = model.invert(&samples, &names, &config, |p| {
+    let (sets, results) = model.invert(&samples, &names, &config, &CancelToken::new(), |p| {
         first_step[usize::from(p.stage - 1)].get_or_insert_with(|| t.elapsed().as_secs_f64());
-        std::ops::ControlFlow::Continue(())
     })?;
     let s = t.elapsed().as_secs_f64();
     let mean_steps = |stage: usize| {

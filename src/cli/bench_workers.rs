@@ -43,6 +43,13 @@ pub struct WorkersArgs {
     /// Cells per axis of each inverted chair's mesh.
     #[arg(long, default_value_t = 128)]
     resolution: u32,
+    /// Only the inversion run with this many worker processes (1 or 2; both unless given).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=2))]
+    processes: Option<u64>,
+    /// Most steps of the inversions' stages 2 and 3 each (`invert.rhai`'s 500 unless given):
+    /// fewer make a long pipeline short enough to measure.
+    #[arg(long, value_name = "N")]
+    stage_steps: Option<u32>,
     /// Model: a checkpoint folder, or the name of a bundled model.
     #[arg(long, default_value = DEFAULT_MODEL)]
     model: ModelSource,
@@ -313,12 +320,19 @@ pub fn run(a: WorkersArgs) -> Result<()> {
                 .map(|f| format!("chairs/{f}"))
                 .collect();
             chairs.sort();
-            for processes in [1, 2] {
+            for processes in [1, 2]
+                .into_iter()
+                .filter(|&p| a.processes.is_none_or(|only| only == p as u64))
+            {
                 let data = dir.join(format!("invert-{processes}"));
                 let requests = (0..a.inversions)
                     .map(|i| {
                         let mesh = &chairs[i % chairs.len()];
-                        let params = json!({ "mesh": mesh, "resolution": a.resolution });
+                        let mut params = json!({ "mesh": mesh, "resolution": a.resolution });
+                        if let Some(n) = a.stage_steps {
+                            params["part_steps"] = json!(n);
+                            params["code_steps"] = json!(n);
+                        }
                         request(
                             &model_id,
                             "invert.rhai",
@@ -375,12 +389,14 @@ pub fn run(a: WorkersArgs) -> Result<()> {
     if a.postgres.is_none() {
         println!("  postgres  not measured (give --postgres URL, or run tools/bench-workers)");
     }
-    if let [one, two] = inversions.as_slice() {
+    if !inversions.is_empty() {
         println!(
-            "inversion jobs (one chair each, {}^3 mesh), {} at once over the worker processes:",
-            a.resolution, a.inversion_slots
+            "inversion jobs (one chair each, {}^3 mesh, {} steps in stages 2 and 3), {} at once over the worker processes:",
+            a.resolution,
+            a.stage_steps.map_or("500".into(), |n| n.to_string()),
+            a.inversion_slots
         );
-        for r in [one, two] {
+        for r in &inversions {
             println!(
                 "  {} process{}: {} jobs in {:>6.1} s: {:.3} jobs/s, {:.1} s/job, CPU {:>3.0}%, {:.4} jobs per busy core-second",
                 r.processes,
@@ -393,6 +409,8 @@ pub fn run(a: WorkersArgs) -> Result<()> {
                 r.jobs_per_second() / r.busy_cores()
             );
         }
+    }
+    if let [one, two] = inversions.as_slice() {
         let per_core = |r: &Run| r.jobs_per_second() / r.busy_cores();
         println!(
             "  ratio two/one: throughput {:.2}x, per busy core {:.2}x",

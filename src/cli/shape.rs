@@ -16,6 +16,7 @@ use spaghetti::edit::{
 };
 use spaghetti::eval::inversion::occupancy_iou;
 use spaghetti::geometry::{MAX_VERTEX_STEPS, RefineOptions};
+use spaghetti::limits::CancelToken;
 use spaghetti::mesh_io::{write_atomically, write_mesh};
 use spaghetti::render;
 use std::path::{Path, PathBuf};
@@ -243,7 +244,7 @@ pub fn invert(a: InvertArgs) -> Result<()> {
             .expect("valid template"),
     );
     let start = Instant::now();
-    let (sets, results) = model.invert(&samples, &names, &config, |p| {
+    let (sets, results) = model.invert(&samples, &names, &config, &CancelToken::new(), |p| {
         bar.set_position(config.position(&p) as u64);
         bar.set_message(format!(
             "shape {} stage {} loss {:.4}",
@@ -251,7 +252,6 @@ pub fn invert(a: InvertArgs) -> Result<()> {
             p.stage,
             p.loss
         ));
-        std::ops::ControlFlow::Continue(())
     })?;
     bar.finish_and_clear();
     let seconds = start.elapsed().as_secs_f64();

@@ -1,5 +1,6 @@
 //! [`EditError`]: what the edit operations and the decoder refuse, shared by `ops` and
-//! `shape_model` (neither depends on the other for it).
+//! `shape_model` (neither depends on the other for it); [`WorkerError`]: why a call that may
+//! be cancelled (inversion, meshing through the model worker) did not finish.
 
 /// Why an edit or decode cannot run.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -40,4 +41,21 @@ pub enum EditError {
     /// Invalid extraction options.
     #[error(transparent)]
     Refine(#[from] crate::geometry::extraction::RefineOptionsError),
+}
+
+/// Why a call that may be cancelled did not finish.
+#[derive(Debug, thiserror::Error)]
+pub enum WorkerError {
+    /// The caller's token was cancelled.
+    #[error("cancelled")]
+    Cancelled,
+    /// The operation itself failed.
+    #[error(transparent)]
+    Edit(#[from] EditError),
+    /// The model could not be loaded for inversion.
+    #[error(transparent)]
+    Checkpoint(#[from] crate::checkpoint::CheckpointError),
+    /// The operation panicked (a bug); the process goes on.
+    #[error("{0}")]
+    Panicked(String),
 }

@@ -7,6 +7,7 @@
 
 pub mod decode;
 pub mod error;
+mod lanes;
 pub mod ops;
 pub mod part_set;
 pub mod shape_model;
@@ -14,11 +15,11 @@ pub mod sources;
 pub mod worker;
 
 pub use decode::{Coloring, PreparedShape};
-pub use error::EditError;
+pub use error::{EditError, WorkerError};
 pub use ops::{
     Affine, MIRROR_TWIN_TOLERANCE, add, centroid, interpolation_target, remove, replace,
     select_labelled, select_where, transform, twin,
 };
 pub use part_set::{Part, PartOrigin, PartSet, PartSetFileError};
 pub use shape_model::ShapeModel;
-pub use worker::{ModelWorker, WorkerError, WorkerStats};
+pub use worker::{ModelWorker, WorkerStats};

@@ -2,6 +2,7 @@
 //! binary), and what it is. Part sets come from it in `sources.rs` (training shapes,
 //! generation, inversion); decoding is in `decode.rs`.
 
+use super::lanes::InversionLanes;
 use crate::checkpoint::{CheckpointError, LatentDistribution, ModelSource, load_model};
 use crate::model::train::TrainConfig;
 use crate::model::{Decoder, Spaghetti};
@@ -21,6 +22,9 @@ pub struct ShapeModel {
     pub(super) distribution: LatentDistribution,
     pub(super) device: Device,
     pub(super) trainable: OnceLock<Spaghetti>,
+    /// The training shapes' part sets, made on the first inversion (its starting points).
+    pub(super) training_sets: OnceLock<Vec<super::PartSet>>,
+    pub(super) lanes: InversionLanes,
 }
 
 impl ShapeModel {
@@ -47,6 +51,8 @@ impl ShapeModel {
             distribution: ckpt.distribution,
             device,
             trainable: OnceLock::new(),
+            training_sets: OnceLock::new(),
+            lanes: InversionLanes::new(rayon::current_num_threads()),
         })
     }
 
@@ -76,12 +82,20 @@ impl ShapeModel {
             },
             device,
             trainable: OnceLock::new(),
+            training_sets: OnceLock::new(),
+            lanes: InversionLanes::new(rayon::current_num_threads()),
         }
     }
 
     /// Loads the default bundled model ([`crate::bundled::DEFAULT_MODEL`]).
     pub fn bundled() -> Result<Self, CheckpointError> {
         Self::load(&ModelSource::default())
+    }
+
+    /// This model with `count` inversion lanes (at least one) instead of one per rayon thread.
+    pub fn with_inversion_lanes(mut self, count: usize) -> Self {
+        self.lanes = InversionLanes::new(count);
+        self
     }
 
     /// The model identifier (SHA-256 of the weights, hex).

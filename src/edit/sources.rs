@@ -2,18 +2,23 @@
 //! distribution, and inversions of meshes the model has not seen (each started from the
 //! training code that explains it best).
 
-use super::decode::PreparedShape;
-use super::error::EditError;
+use super::error::{EditError, WorkerError};
 use super::part_set::{Part, PartOrigin, PartSet};
 use super::shape_model::{ShapeModel, to_vec};
 use crate::checkpoint::{CheckpointError, load_model};
 use crate::data::samples::ShapeSamples;
 use crate::geometry::{Gaussian, SeededRng, mixture_log_likelihood};
+use crate::limits::CancelToken;
 use crate::model::{Inversion, InversionConfig, InversionProgress, Parts, invert};
 use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
-use std::collections::HashMap;
 use std::ops::ControlFlow;
+use std::panic::AssertUnwindSafe;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// One shape's inversion, or why it has none.
+type Inverted = Result<(PartSet, Inversion), WorkerError>;
 
 impl ShapeModel {
     /// The part set of training shape `index`.
@@ -55,28 +60,106 @@ impl ShapeModel {
         self.from_shape_codes(&codes, &names)
     }
 
-    /// Inverts prepared samples of unseen shapes, named by `names`, one shape at a time, so
-    /// each result depends only on its samples, the model, `config` and the seed, never on the
-    /// other shapes of the call: each shape draws its points from its own stream (`config.seed`
-    /// mixed with the samples' seed, which derives from the mesh's name) and stops on its own
-    /// plateau. Each starts from the training code that explains it best
-    /// ([`InversionConfig::candidates`]) or from the mean of the fitted latent distribution;
-    /// the GMM loss weighs what it weighed in training unless `config` says otherwise. Parts
-    /// get ground-truth labels where the samples have them ([`PartSet::assign_labels`]).
-    /// Shapes run two or more at a time (as many as rayon has threads); `progress` hears
-    /// every step with [`InversionProgress::shape`] set, from whichever shape took it; when
-    /// it breaks for a shape, that shape ends early (a caller that cancels discards it) and
-    /// the others go on, so inversions of several callers can share one call.
+    /// Inverts prepared samples of unseen shapes, named by `names`, each shape on its own
+    /// ([`ShapeModel::invert_one`]) on one of the model's inversion lanes (one per core,
+    /// shared by every caller: see `lanes.rs`). The call takes as many idle lanes as it has
+    /// shapes, waiting for one when none is idle, and keeps them until its shapes are done;
+    /// which lane runs a shape changes no bit of it. `progress` hears every step with
+    /// [`InversionProgress::shape`] set, from whichever shape took it. Stops, with
+    /// [`WorkerError::Cancelled`], once `cancel` is set.
     pub fn invert(
         &self,
         samples: &[ShapeSamples],
         names: &[String],
         config: &InversionConfig,
-        progress: impl FnMut(InversionProgress) -> ControlFlow<()> + Send,
-    ) -> Result<(Vec<PartSet>, Vec<Inversion>), CheckpointError> {
+        cancel: &CancelToken,
+        progress: impl FnMut(InversionProgress) + Send,
+    ) -> Result<(Vec<PartSet>, Vec<Inversion>), WorkerError> {
         if samples.is_empty() {
             return Ok((Vec::new(), Vec::new()));
         }
+        let lanes = self
+            .lanes
+            .take(samples.len(), || cancel.is_cancelled())
+            .ok_or(WorkerError::Cancelled)?;
+        let next = AtomicUsize::new(0);
+        let progress = Mutex::new(progress);
+        let inverted: Mutex<Vec<Option<Inverted>>> =
+            Mutex::new(samples.iter().map(|_| None).collect());
+        let lane = |pool: &rayon::ThreadPool| {
+            pool.install(|| {
+                loop {
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    if k >= samples.len() || cancel.is_cancelled() {
+                        break;
+                    }
+                    let report = |p: InversionProgress| {
+                        let mut report = progress.lock().unwrap_or_else(|e| e.into_inner());
+                        report(InversionProgress { shape: k, ..p });
+                        if cancel.is_cancelled() {
+                            ControlFlow::Break(())
+                        } else {
+                            ControlFlow::Continue(())
+                        }
+                    };
+                    let result = std::panic::catch_unwind(AssertUnwindSafe(|| {
+                        self.invert_one(&samples[k], &names[k], config, report)
+                    }));
+                    let result = match result {
+                        Ok(result) => result.map_err(WorkerError::from),
+                        Err(_) => Err(WorkerError::Panicked(format!(
+                            "the inversion of {} panicked",
+                            names[k]
+                        ))),
+                    };
+                    inverted.lock().unwrap_or_else(|e| e.into_inner())[k] = Some(result);
+                }
+            });
+        };
+        std::thread::scope(|scope| {
+            for pool in &lanes[1..] {
+                scope.spawn(|| lane(pool));
+            }
+            lane(&lanes[0]);
+        });
+        for pool in lanes {
+            self.lanes.give(pool);
+        }
+        if cancel.is_cancelled() {
+            return Err(WorkerError::Cancelled);
+        }
+        let inverted = inverted.into_inner().unwrap_or_else(|e| e.into_inner());
+        let mut sets = Vec::with_capacity(inverted.len());
+        let mut results = Vec::with_capacity(inverted.len());
+        for shape in inverted {
+            let (set, result) = shape.expect("every shape is inverted unless cancelled")?;
+            sets.push(set);
+            results.push(result);
+        }
+        Ok((sets, results))
+    }
+
+    /// Inversion lanes not lent to a call now.
+    pub fn idle_inversion_lanes(&self) -> usize {
+        self.lanes.idle()
+    }
+
+    /// Inverts the prepared samples of one unseen shape, named `name`. The result depends
+    /// only on the samples, the model, `config` and the seed: the shape draws its points from
+    /// its own stream (`config.seed` mixed with the samples' seed, which derives from the
+    /// mesh's name) and stops on its own plateau. It starts from the training code that
+    /// explains it best ([`InversionConfig::candidates`]) or from the mean of the fitted
+    /// latent distribution; the GMM loss weighs what it weighed in training unless `config`
+    /// says otherwise. Parts get ground-truth labels where the samples have them
+    /// ([`PartSet::assign_labels`]). `progress` hears every step; when it breaks, the shape
+    /// ends early.
+    pub fn invert_one(
+        &self,
+        samples: &ShapeSamples,
+        name: &str,
+        config: &InversionConfig,
+        progress: impl FnMut(InversionProgress) -> ControlFlow<()>,
+    ) -> Result<(PartSet, Inversion), CheckpointError> {
         let device = Device::flex().autodiff();
         let network = match self.trainable.get() {
             Some(n) => n,
@@ -85,94 +168,63 @@ impl ShapeModel {
                 self.trainable.get_or_init(|| ckpt.model)
             }
         };
-        let mut config = config.clone();
+        let mut config = config.clone().with_seed(config.seed ^ samples.header.seed);
         config.gmm_weight.get_or_insert(self.config.loss.gmm_weight);
-        let starts = self.inversion_starts(samples, &config);
-        let d = self.dim_z();
-        // Shapes run side by side, two at a time on two cores: each inversion's steps are too
-        // small to keep every core busy alone. Which core runs a shape changes no bit of it.
-        let progress = std::sync::Mutex::new(progress);
-        let inverted: Vec<(PartSet, Inversion)> = samples
-            .par_iter()
-            .zip(names)
-            .enumerate()
-            .with_max_len(1)
-            .map(|(k, (s, name))| {
-                let own = config.clone().with_seed(config.seed ^ s.header.seed);
-                let mut stopped = false;
-                let result = invert(
-                    network,
-                    &starts[k * d..(k + 1) * d],
-                    std::slice::from_ref(s),
-                    &own,
-                    &device,
-                    |p| {
-                        if !stopped {
-                            let mut report = progress.lock().unwrap_or_else(|e| e.into_inner());
-                            stopped = report(InversionProgress { shape: k, ..p }).is_break();
-                        }
-                        if stopped {
-                            ControlFlow::Break(())
-                        } else {
-                            ControlFlow::Continue(())
-                        }
-                    },
-                );
-                let mut set = self
-                    .part_sets(&result.parts, std::slice::from_ref(name))
-                    .remove(0);
-                set.assign_labels(s);
-                (set, result)
-            })
-            .collect();
-        Ok(inverted.into_iter().unzip())
+        let start = self.inversion_start(samples, &config);
+        let result = invert(
+            network,
+            &start,
+            std::slice::from_ref(samples),
+            &config,
+            &device,
+            progress,
+        );
+        let mut set = self.part_sets(&result.parts, &[name.to_string()]).remove(0);
+        set.assign_labels(samples);
+        Ok((set, result))
     }
 
-    /// One starting shape code per sample (row-major): the training code whose Gaussians give
-    /// the sample's interior points the highest likelihood, among `c.candidates` such codes the
-    /// one whose decoded occupancy has the lowest cross-entropy on the sample's labelled
-    /// points; the latent distribution's mean without training codes or candidates.
-    fn inversion_starts(&self, samples: &[ShapeSamples], c: &InversionConfig) -> Vec<f32> {
+    /// The starting shape code of an inversion of `samples`: the training code whose
+    /// Gaussians give the sample's interior points the highest likelihood, among
+    /// `c.candidates` such codes the one whose decoded occupancy has the lowest cross-entropy
+    /// on the sample's labelled points; the latent distribution's mean without training codes
+    /// or candidates.
+    fn inversion_start(&self, samples: &ShapeSamples, c: &InversionConfig) -> Vec<f32> {
         let d = self.dim_z();
-        let count = self.latents.len() / d;
-        if c.candidates == 0 || count == 0 {
-            let mean: Vec<f32> = self.distribution.mean.iter().map(|&x| x as f32).collect();
-            return samples.iter().flat_map(|_| mean.iter().copied()).collect();
-        }
-        let names: Vec<String> = (0..count).map(|t| format!("training-{t}")).collect();
-        let sets = self.from_shape_codes(&self.latents, &names);
-        let gaussians: Vec<Vec<Gaussian>> = sets
-            .iter()
-            .map(|s| s.parts.iter().map(|p| p.gaussian).collect())
-            .collect();
-        let mut prepared: HashMap<usize, PreparedShape> = HashMap::new();
-        let mut starts = Vec::with_capacity(samples.len() * d);
-        for s in samples {
-            let interior = evenly_spaced(&s.interior, c.interior_points);
-            let mut ranked: Vec<(f64, usize)> = gaussians
-                .par_iter()
-                .enumerate()
-                .map(|(t, g)| (-mixture_log_likelihood(g, &interior), t))
+        let training = self.training_sets.get_or_init(|| {
+            let names: Vec<String> = (0..self.latents.len() / d)
+                .map(|t| format!("training-{t}"))
                 .collect();
-            ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
-            let points = evenly_spaced(&s.points, c.occupancy_points);
-            let labels = evenly_spaced(&s.labels, c.occupancy_points);
-            let best = ranked
-                .iter()
-                .take(c.candidates)
-                .map(|&(_, t)| {
-                    let shape = prepared.entry(t).or_insert_with(|| {
-                        self.prepare(&sets[t])
-                            .expect("a training part set of this model")
-                    });
-                    let logits = self.occupancy(shape, &points);
-                    (mean_cross_entropy(&logits, &labels), t)
-                })
-                .min_by(|a, b| a.0.total_cmp(&b.0))
-                .map_or(ranked[0].1, |(_, t)| t);
-            starts.extend_from_slice(&self.latents[best * d..(best + 1) * d]);
+            self.from_shape_codes(&self.latents, &names)
+        });
+        if c.candidates == 0 || training.is_empty() {
+            return self.distribution.mean.iter().map(|&x| x as f32).collect();
         }
-        starts
+        let interior = evenly_spaced(&samples.interior, c.interior_points);
+        let mut ranked: Vec<(f64, usize)> = training
+            .par_iter()
+            .enumerate()
+            .map(|(t, set)| {
+                let gaussians: Vec<Gaussian> = set.parts.iter().map(|p| p.gaussian).collect();
+                (-mixture_log_likelihood(&gaussians, &interior), t)
+            })
+            .collect();
+        ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let points = evenly_spaced(&samples.points, c.occupancy_points);
+        let labels = evenly_spaced(&samples.labels, c.occupancy_points);
+        let best = ranked
+            .iter()
+            .take(c.candidates)
+            .map(|&(_, t)| {
+                let shape = self
+                    .prepare(&training[t])
+                    .expect("a training part set of this model");
+                let logits = self.occupancy(&shape, &points);
+                (mean_cross_entropy(&logits, &labels), t)
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map_or(ranked[0].1, |(_, t)| t);
+        self.latents[best * d..(best + 1) * d].to_vec()
     }
 
     fn part_sets(&self, parts: &Parts, names: &[String]) -> Vec<PartSet> {

@@ -4,41 +4,20 @@
 //! callers go through one queue; the worker thread takes everything waiting and evaluates it as
 //! one parallel batch, so many small requests from concurrent jobs keep all cores busy. Results
 //! are the same bits as [`ShapeModel::occupancy`] and [`ShapeModel::occupancy_and_parts`]: each
-//! chunk of points is decoded on its own, whatever else is in the batch. Inversions queue too:
-//! one call runs at a time, and it takes every waiting inversion with the same settings, from
-//! any job. [`ShapeModel::invert`] fits each mesh on its own (two side by side), so a job's
-//! result is the same whatever it was merged with, and two one-mesh jobs keep two cores busy
-//! where each alone keeps one.
+//! chunk of points is decoded on its own, whatever else is in the batch. Inversions need no
+//! queue here: [`ShapeModel::invert`] shares the model's inversion lanes between callers.
 
 use super::decode::{CHUNK, Coloring, PreparedShape};
-use super::error::EditError;
+use super::error::{EditError, WorkerError};
 use super::part_set::PartSet;
 use super::shape_model::ShapeModel;
-use crate::checkpoint::CheckpointError;
-use crate::data::samples::ShapeSamples;
 use crate::geometry::{ExtractionStats, RefineOptions, TriMesh, extract_labelled_coarse_to_fine};
 use crate::histogram::Histogram;
 use crate::limits::CancelToken;
-use crate::model::{Inversion, InversionConfig, InversionProgress};
 use rayon::prelude::*;
-use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, mpsc};
+use std::sync::{Arc, mpsc};
 use std::time::Instant;
-
-/// Why a worker call did not finish.
-#[derive(Debug, thiserror::Error)]
-pub enum WorkerError {
-    /// The caller's token was cancelled.
-    #[error("cancelled")]
-    Cancelled,
-    /// The operation itself failed.
-    #[error(transparent)]
-    Edit(#[from] EditError),
-    /// The model could not be loaded for inversion.
-    #[error(transparent)]
-    Checkpoint(#[from] crate::checkpoint::CheckpointError),
-}
 
 /// Counters of the decoder queue.
 #[derive(Debug)]
@@ -46,7 +25,6 @@ pub struct WorkerStats {
     requests: AtomicU64,
     batches: AtomicU64,
     points: AtomicU64,
-    inversion_calls: AtomicU64,
     /// Requests per evaluated batch.
     pub batch_requests: Histogram,
     /// Seconds a request waited in the queue before its batch started.
@@ -59,7 +37,6 @@ impl Default for WorkerStats {
             requests: AtomicU64::new(0),
             batches: AtomicU64::new(0),
             points: AtomicU64::new(0),
-            inversion_calls: AtomicU64::new(0),
             batch_requests: Histogram::new(&[1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0]),
             queue_wait: Histogram::new(&[0.001, 0.01, 0.1, 1.0, 10.0]),
         }
@@ -67,11 +44,6 @@ impl Default for WorkerStats {
 }
 
 impl WorkerStats {
-    /// Inversion calls run so far (each may hold the inversions of several jobs).
-    pub fn inversion_calls(&self) -> u64 {
-        self.inversion_calls.load(Ordering::Relaxed)
-    }
-
     /// Requests answered, batches evaluated and points decoded so far.
     pub fn snapshot(&self) -> (u64, u64, u64) {
         (
@@ -116,41 +88,11 @@ struct Request {
     queued: Instant,
 }
 
-/// The result of one caller's inversion.
-type Inverted = Result<(Vec<PartSet>, Vec<Inversion>), CheckpointError>;
-
-/// What a waiting inversion hears from the call that runs it.
-enum InversionEvent {
-    Progress(InversionProgress),
-    Done(Inverted),
-}
-
-/// An inversion waiting for its turn.
-struct PendingInversion {
-    id: u64,
-    samples: Vec<ShapeSamples>,
-    names: Vec<String>,
-    config: InversionConfig,
-    /// The config as JSON: inversions with equal keys run in one call.
-    key: String,
-    cancel: CancelToken,
-    events: mpsc::Sender<InversionEvent>,
-}
-
-/// Inversions waiting, and whether a call is running.
-#[derive(Default)]
-struct InversionQueue {
-    waiting: Vec<PendingInversion>,
-    running: bool,
-    next_id: u64,
-}
-
 /// Shared handle to the process's model: cheap to clone, safe to use from any thread.
 #[derive(Clone)]
 pub struct ModelWorker {
     model: Arc<ShapeModel>,
     queue: mpsc::Sender<Request>,
-    inversions: Arc<Mutex<InversionQueue>>,
     stats: Arc<WorkerStats>,
 }
 
@@ -168,7 +110,6 @@ impl ModelWorker {
         Self {
             model,
             queue,
-            inversions: Arc::default(),
             stats,
         }
     }
@@ -247,155 +188,6 @@ impl ModelWorker {
             return Err(WorkerError::Cancelled);
         }
         Ok((shape.label_mesh(mesh, &labels, coloring), stats))
-    }
-
-    /// [`ShapeModel::invert`], in one call with the other waiting inversions of the same
-    /// `config` (the result does not change); stops when `cancel` is set. The caller whose
-    /// turn it is runs the call on its own thread for everyone in it.
-    pub fn invert(
-        &self,
-        samples: &[ShapeSamples],
-        names: &[String],
-        config: &InversionConfig,
-        cancel: &CancelToken,
-        mut progress: impl FnMut(InversionProgress) + Send,
-    ) -> Result<(Vec<PartSet>, Vec<Inversion>), WorkerError> {
-        let (events, heard) = mpsc::channel();
-        let id = {
-            let mut queue = self.inversion_queue();
-            queue.next_id += 1;
-            let id = queue.next_id;
-            queue.waiting.push(PendingInversion {
-                id,
-                samples: samples.to_vec(),
-                names: names.to_vec(),
-                config: config.clone(),
-                key: serde_json::to_string(config).unwrap_or_default(),
-                cancel: cancel.clone(),
-                events,
-            });
-            id
-        };
-        loop {
-            if let Some(call) = self.take_turn(id) {
-                self.run_inversions(call, id, &mut progress);
-            }
-            match heard.recv_timeout(std::time::Duration::from_millis(20)) {
-                Ok(InversionEvent::Progress(p)) => progress(p),
-                Ok(InversionEvent::Done(result)) => {
-                    let result = result?;
-                    if cancel.is_cancelled() {
-                        return Err(WorkerError::Cancelled);
-                    }
-                    return Ok(result);
-                }
-                Err(mpsc::RecvTimeoutError::Timeout) => {
-                    if cancel.is_cancelled() {
-                        let mut queue = self.inversion_queue();
-                        if let Some(i) = queue.waiting.iter().position(|w| w.id == id) {
-                            queue.waiting.remove(i);
-                            return Err(WorkerError::Cancelled);
-                        }
-                    }
-                }
-                Err(mpsc::RecvTimeoutError::Disconnected) => {
-                    return Err(WorkerError::Checkpoint(CheckpointError {
-                        path: "inversion".into(),
-                        message: "the call running this inversion stopped".into(),
-                    }));
-                }
-            }
-        }
-    }
-
-    /// Inversions waiting for their turn.
-    pub fn inversions_waiting(&self) -> usize {
-        self.inversion_queue().waiting.len()
-    }
-
-    fn inversion_queue(&self) -> std::sync::MutexGuard<'_, InversionQueue> {
-        self.inversions.lock().unwrap_or_else(|e| e.into_inner())
-    }
-
-    /// When no inversion call runs and inversion `id` still waits, marks a call running and
-    /// takes the waiting inversions it runs: the first one's, and every other with the same
-    /// config (so a caller runs calls only until its own has run).
-    fn take_turn(&self, id: u64) -> Option<Vec<PendingInversion>> {
-        let mut queue = self.inversion_queue();
-        if queue.running || !queue.waiting.iter().any(|w| w.id == id) {
-            return None;
-        }
-        queue.running = true;
-        let key = queue.waiting[0].key.clone();
-        let (call, rest) = std::mem::take(&mut queue.waiting)
-            .into_iter()
-            .partition(|w| w.key == key);
-        queue.waiting = rest;
-        Some(call)
-    }
-
-    /// Runs one call for `call`'s inversions and hands each its part of the result; the
-    /// progress of inversion `own` (the caller's, when it is in the call) goes straight to
-    /// `own_progress`, the others' through their channels.
-    fn run_inversions(
-        &self,
-        mut call: Vec<PendingInversion>,
-        own: u64,
-        own_progress: &mut (dyn FnMut(InversionProgress) + Send),
-    ) {
-        /// Ends the turn however the call ends (a panic included).
-        struct Turn<'a>(&'a ModelWorker);
-        impl Drop for Turn<'_> {
-            fn drop(&mut self) {
-                self.0.inversion_queue().running = false;
-            }
-        }
-        let _turn = Turn(self);
-        // Shape `k` of the call is shape `owner[k].1` of inversion `owner[k].0`.
-        let owner: Vec<(usize, usize)> = call
-            .iter()
-            .enumerate()
-            .flat_map(|(i, w)| (0..w.samples.len()).map(move |k| (i, k)))
-            .collect();
-        let counts: Vec<usize> = call.iter().map(|w| w.samples.len()).collect();
-        // The samples were copied once, into the queue; the call takes them from there.
-        let samples: Vec<ShapeSamples> = call
-            .iter_mut()
-            .flat_map(|w| std::mem::take(&mut w.samples))
-            .collect();
-        let names: Vec<String> = call
-            .iter_mut()
-            .flat_map(|w| std::mem::take(&mut w.names))
-            .collect();
-        self.stats.inversion_calls.fetch_add(1, Ordering::Relaxed);
-        let result = self.model.invert(&samples, &names, &call[0].config, |p| {
-            let (i, shape) = owner[p.shape];
-            let p = InversionProgress { shape, ..p };
-            if call[i].id == own {
-                own_progress(p);
-            } else {
-                let _ = call[i].events.send(InversionEvent::Progress(p));
-            }
-            if call[i].cancel.is_cancelled() {
-                ControlFlow::Break(())
-            } else {
-                ControlFlow::Continue(())
-            }
-        });
-        match result {
-            Ok((mut sets, mut inversions)) => {
-                for (w, count) in call.iter().zip(counts).rev() {
-                    let at = sets.len() - count;
-                    let mine = (sets.split_off(at), inversions.split_off(at));
-                    let _ = w.events.send(InversionEvent::Done(Ok(mine)));
-                }
-            }
-            Err(e) => {
-                for w in &call {
-                    let _ = w.events.send(InversionEvent::Done(Err(e.clone())));
-                }
-            }
-        }
     }
 }
 

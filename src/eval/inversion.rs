@@ -8,6 +8,7 @@ use crate::data::prepare::{PrepareOptions, prepare_one};
 use crate::data::samples::ShapeSamples;
 use crate::edit::{Coloring, PartSet, PreparedShape, ShapeModel};
 use crate::geometry::{ComparisonOptions, RefineOptions, TriMesh, compare_meshes};
+use crate::limits::CancelToken;
 use crate::mesh_io::read_mesh;
 use crate::model::InversionConfig;
 use std::path::{Path, PathBuf};
@@ -231,9 +232,13 @@ pub fn evaluate_inversions(
             None => {
                 let samples: Vec<ShapeSamples> = ready.iter().map(|(_, s, ..)| s.clone()).collect();
                 model
-                    .invert(&samples, &names, &options.inversion, |_| {
-                        std::ops::ControlFlow::Continue(())
-                    })?
+                    .invert(
+                        &samples,
+                        &names,
+                        &options.inversion,
+                        &CancelToken::new(),
+                        |_| {},
+                    )?
                     .0
             }
         };

@@ -34,6 +34,9 @@ pub enum EvalError {
     /// Decoding failed.
     #[error(transparent)]
     Edit(#[from] EditError),
+    /// An inversion did not finish.
+    #[error(transparent)]
+    Inversion(#[from] crate::edit::WorkerError),
 }
 
 /// Mean and median of a set of values.

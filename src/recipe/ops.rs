@@ -207,21 +207,23 @@ impl Api {
         let names: Vec<String> = paths.iter().map(|p| stem(p)).collect();
         let total = (config.total_steps() * samples.len()).max(1) as f64;
         let mut last = Instant::now();
-        let (sets, _) = worker(
-            self.worker
-                .invert(&samples, &names, &config, &self.cancel, |p| {
-                    if last.elapsed().as_millis() >= 500 {
-                        last = Instant::now();
-                        let _ = self.host.progress(
-                            config.position(&p) as f64 / total,
-                            &format!(
-                                "inverting: stage {} step {} loss {:.4}",
-                                p.stage, p.step, p.loss
-                            ),
-                        );
-                    }
-                }),
-        )?;
+        let (sets, _) =
+            worker(
+                self.worker
+                    .model()
+                    .invert(&samples, &names, &config, &self.cancel, |p| {
+                        if last.elapsed().as_millis() >= 500 {
+                            last = Instant::now();
+                            let _ = self.host.progress(
+                                config.position(&p) as f64 / total,
+                                &format!(
+                                    "inverting: stage {} step {} loss {:.4}",
+                                    p.stage, p.step, p.loss
+                                ),
+                            );
+                        }
+                    }),
+            )?;
         let shapes: Vec<Shape> = sets
             .into_iter()
             .zip(names)
