@@ -825,6 +825,18 @@ fn generate_invert_and_edit_write_meshes_and_previews() {
         &["invert", &d("broken.obj"), "--out", &d("bad")],
         "broken.obj",
     );
+    #[cfg(not(feature = "wgpu"))]
+    fails(
+        &[
+            "invert",
+            &d("broken.obj"),
+            "--out",
+            &d("bad"),
+            "--device",
+            "gpu",
+        ],
+        "without the `wgpu` feature",
+    );
 }
 
 /// Chairs 9000.. of data set 7, which the bundled model (trained on 0..256) has not seen.

@@ -38,7 +38,7 @@ pub struct InvertArgs {
 }
 
 pub fn run(a: InvertArgs) -> Result<()> {
-    let model = ShapeModel::load(&a.model)?;
+    let model = a.fit.on_device(ShapeModel::load(&a.model)?)?;
     let config = a.fit.config();
     let samples = super::bench_chairs::prepared_chairs(
         a.data_seed,

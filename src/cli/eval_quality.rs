@@ -215,7 +215,7 @@ fn expand_meshes(args: &[String]) -> Result<Vec<PathBuf>> {
 
 pub fn inversion(a: InversionArgs) -> Result<()> {
     let meshes = expand_meshes(&a.meshes)?;
-    let model = ShapeModel::load(&a.model)?;
+    let model = a.fit.on_device(ShapeModel::load(&a.model)?)?;
     let options = InversionEvalOptions {
         comparison: ComparisonOptions {
             surface_points: a.surface_points,

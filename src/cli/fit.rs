@@ -1,7 +1,10 @@
 //! How meshes the model has not seen are fitted: the inversion flags shared by `invert`,
 //! `eval inversion` and `bench invert` (defaults as `InversionConfig`).
 
+use super::device::DeviceArg;
+use anyhow::Result;
 use clap::Args;
+use spaghetti::edit::ShapeModel;
 use spaghetti::model::InversionConfig;
 
 /// The inversion's seed, stage lengths and, for experiments, its other settings.
@@ -46,6 +49,10 @@ pub struct FitArgs {
     /// Training codes considered as starting points (0: the distribution's mean).
     #[arg(long)]
     pub candidates: Option<usize>,
+    /// Where the inversion's steps run: `cpu`, or `gpu` (a build with `--features wgpu`).
+    /// Meshes are decoded on the CPU either way.
+    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
+    pub device: DeviceArg,
 }
 
 impl FitArgs {
@@ -66,5 +73,10 @@ impl FitArgs {
         set(&mut c.code_lr, self.code_lr);
         set(&mut c.occupancy_interior, self.occupancy_interior);
         c
+    }
+
+    /// `model`, inverting on the chosen device.
+    pub fn on_device(&self, model: ShapeModel) -> Result<ShapeModel> {
+        Ok(model.with_inversion_device(self.device.device()?))
     }
 }

@@ -11,6 +11,7 @@ mod bench_soak;
 mod bench_studio;
 mod bench_workers;
 mod data;
+mod device;
 mod eval;
 mod eval_quality;
 mod fit;

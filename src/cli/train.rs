@@ -1,7 +1,7 @@
 //! `spaghetti train`: the auto-decoder on a folder of sample files.
 
+use super::device::DeviceArg;
 use anyhow::{Context, Result, bail};
-use burn::tensor::Device;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use spaghetti::checkpoint::{CheckpointManifest, load_checkpoint, save_checkpoint};
@@ -34,33 +34,8 @@ pub struct TrainArgs {
     resume: bool,
     /// Where to train: `cpu` (burn's flex backend) or `gpu` (burn's wgpu backend: needs a build
     /// with `--features wgpu` and a Vulkan, Metal or DirectX GPU).
-    #[arg(long, value_enum, default_value_t = TrainDevice::Cpu)]
-    device: TrainDevice,
-}
-
-/// Training devices.
-#[derive(Clone, Copy, Debug, clap::ValueEnum)]
-enum TrainDevice {
-    /// burn's flex CPU backend.
-    Cpu,
-    /// The default GPU adapter through wgpu (cargo feature `wgpu`).
-    Gpu,
-}
-
-impl TrainDevice {
-    fn device(self) -> Result<Device> {
-        match self {
-            TrainDevice::Cpu => Ok(Device::flex()),
-            #[cfg(feature = "wgpu")]
-            TrainDevice::Gpu => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
-            #[cfg(not(feature = "wgpu"))]
-            TrainDevice::Gpu => {
-                bail!(
-                    "--device gpu: this binary was built without the `wgpu` feature (cargo build --release --features wgpu)"
-                )
-            }
-        }
-    }
+    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
+    device: DeviceArg,
 }
 
 /// The checkpoint with the most steps under `out` (`model/` or `checkpoints/step-N/`).

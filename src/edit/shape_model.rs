@@ -21,6 +21,9 @@ pub struct ShapeModel {
     pub(super) shapes: Vec<String>,
     pub(super) distribution: LatentDistribution,
     pub(super) device: Device,
+    /// Where inversion runs its steps (autodiff on top), and the network loaded there on the
+    /// first inversion.
+    pub(super) inversion_device: Device,
     pub(super) trainable: OnceLock<Spaghetti>,
     /// The training shapes' part sets, made on the first inversion (its starting points).
     pub(super) training_sets: OnceLock<Vec<super::PartSet>>,
@@ -49,7 +52,8 @@ impl ShapeModel {
             latents,
             shapes: ckpt.shapes,
             distribution: ckpt.distribution,
-            device,
+            device: device.clone(),
+            inversion_device: device,
             trainable: OnceLock::new(),
             training_sets: OnceLock::new(),
             lanes: InversionLanes::new(rayon::current_num_threads()),
@@ -80,7 +84,8 @@ impl ShapeModel {
                 mean: vec![0.0; d],
                 covariance,
             },
-            device,
+            device: device.clone(),
+            inversion_device: device,
             trainable: OnceLock::new(),
             training_sets: OnceLock::new(),
             lanes: InversionLanes::new(rayon::current_num_threads()),
@@ -90,6 +95,14 @@ impl ShapeModel {
     /// Loads the default bundled model ([`crate::bundled::DEFAULT_MODEL`]).
     pub fn bundled() -> Result<Self, CheckpointError> {
         Self::load(&ModelSource::default())
+    }
+
+    /// This model inverting meshes on `device` (a GPU, say) instead of the CPU; part sets,
+    /// generation and decoding stay on the CPU.
+    pub fn with_inversion_device(mut self, device: Device) -> Self {
+        self.inversion_device = device;
+        self.trainable = OnceLock::new();
+        self
     }
 
     /// This model with `count` inversion lanes (at least one) instead of one per rayon thread.

@@ -10,7 +10,7 @@ use crate::data::samples::ShapeSamples;
 use crate::geometry::{Gaussian, SeededRng, mixture_log_likelihood};
 use crate::limits::CancelToken;
 use crate::model::{Inversion, InversionConfig, InversionProgress, Parts, invert};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
 use std::ops::ControlFlow;
 use std::panic::AssertUnwindSafe;
@@ -160,7 +160,7 @@ impl ShapeModel {
         config: &InversionConfig,
         progress: impl FnMut(InversionProgress) -> ControlFlow<()>,
     ) -> Result<(PartSet, Inversion), CheckpointError> {
-        let device = Device::flex().autodiff();
+        let device = self.inversion_device.clone().autodiff();
         let network = match self.trainable.get() {
             Some(n) => n,
             None => {

@@ -22,6 +22,7 @@ pub use run::{
 pub use serve::{ServeCommand, serve};
 pub use worker::{WorkerCommand, worker};
 
+use crate::cli::device::DeviceArg;
 use crate::cli::limits::BudgetArgs;
 use anyhow::{Context, Result};
 use clap::Args;
@@ -77,6 +78,10 @@ pub struct RunArgs {
     /// Most events (logs, progress reports, operations, artifacts) per job attempt.
     #[arg(long, default_value_t = Budget::default().max_events)]
     pub max_events: u64,
+    /// Where recipes' inversions run their steps: `cpu`, or `gpu` (a build with `--features
+    /// wgpu`). Meshes are decoded on the CPU either way.
+    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
+    pub device: DeviceArg,
 }
 
 impl RunArgs {
@@ -166,7 +171,7 @@ fn with_store<T>(args: &StoreArgs, work: impl AsyncFnOnce(Store) -> Result<T>) -
 }
 
 fn runner(store: Store, r: &RunArgs) -> Result<Arc<Runner<Store>>> {
-    let model = ShapeModel::load(&r.model)?;
+    let model = ShapeModel::load(&r.model)?.with_inversion_device(r.device.device()?);
     Ok(Arc::new(Runner::new(
         store,
         ModelWorker::start(model),
