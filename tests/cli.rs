@@ -831,11 +831,16 @@ fn generate_invert_and_edit_write_meshes_and_previews() {
             "invert",
             &d("broken.obj"),
             "--out",
-            &d("bad"),
+            &d("bad-device"),
             "--device",
             "gpu",
         ],
         "without the `wgpu` feature",
+    );
+    #[cfg(not(feature = "wgpu"))]
+    assert!(
+        !dir.path().join("bad-device").exists(),
+        "a refused device writes nothing"
     );
 }
 

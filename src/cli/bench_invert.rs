@@ -38,7 +38,8 @@ pub struct InvertArgs {
 }
 
 pub fn run(a: InvertArgs) -> Result<()> {
-    let model = a.fit.on_device(ShapeModel::load(&a.model)?)?;
+    let device = a.fit.device.device()?;
+    let model = ShapeModel::load(&a.model)?.with_inversion_device(device);
     let config = a.fit.config();
     let samples = super::bench_chairs::prepared_chairs(
         a.data_seed,

@@ -215,7 +215,8 @@ fn expand_meshes(args: &[String]) -> Result<Vec<PathBuf>> {
 
 pub fn inversion(a: InversionArgs) -> Result<()> {
     let meshes = expand_meshes(&a.meshes)?;
-    let model = a.fit.on_device(ShapeModel::load(&a.model)?)?;
+    let device = a.fit.device.device()?;
+    let model = ShapeModel::load(&a.model)?.with_inversion_device(device);
     let options = InversionEvalOptions {
         comparison: ComparisonOptions {
             surface_points: a.surface_points,

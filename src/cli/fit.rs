@@ -2,9 +2,7 @@
 //! `eval inversion` and `bench invert` (defaults as `InversionConfig`).
 
 use super::device::DeviceArg;
-use anyhow::Result;
 use clap::Args;
-use spaghetti::edit::ShapeModel;
 use spaghetti::model::InversionConfig;
 
 /// The inversion's seed, stage lengths and, for experiments, its other settings.
@@ -73,10 +71,5 @@ impl FitArgs {
         set(&mut c.code_lr, self.code_lr);
         set(&mut c.occupancy_interior, self.occupancy_interior);
         c
-    }
-
-    /// `model`, inverting on the chosen device.
-    pub fn on_device(&self, model: ShapeModel) -> Result<ShapeModel> {
-        Ok(model.with_inversion_device(self.device.device()?))
     }
 }

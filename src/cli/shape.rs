@@ -215,7 +215,8 @@ pub struct InvertArgs {
 /// Fits part sets to unseen meshes.
 pub fn invert(a: InvertArgs) -> Result<()> {
     a.output.budget.check_shapes("invert", a.meshes.len())?;
-    let model = a.fit.on_device(load_model(&a.output)?)?;
+    let device = a.fit.device.device()?;
+    let model = load_model(&a.output)?.with_inversion_device(device);
     let options = PrepareOptions {
         seed: a.fit.seed,
         up: a.orientation.up,

@@ -171,7 +171,8 @@ fn with_store<T>(args: &StoreArgs, work: impl AsyncFnOnce(Store) -> Result<T>) -
 }
 
 fn runner(store: Store, r: &RunArgs) -> Result<Arc<Runner<Store>>> {
-    let model = ShapeModel::load(&r.model)?.with_inversion_device(r.device.device()?);
+    let device = r.device.device()?;
+    let model = ShapeModel::load(&r.model)?.with_inversion_device(device);
     Ok(Arc::new(Runner::new(
         store,
         ModelWorker::start(model),
