@@ -118,9 +118,9 @@ impl LatentDistribution {
 }
 
 impl LatentDistribution {
-    /// Draws one code `x = mean + L e` with `L L^T` the covariance (Cholesky) and `e` standard
-    /// normal from `rng`.
-    pub fn sample(&self, rng: &mut SeededRng) -> Vec<f32> {
+    /// Draws one code `x = c + spread L e`, with `c` the `center` (the mean when `None`),
+    /// `L L^T` the covariance (Cholesky) and `e` standard normal from `rng`.
+    pub fn sample(&self, center: Option<&[f32]>, spread: f64, rng: &mut SeededRng) -> Vec<f32> {
         let n = self.mean.len();
         let c = &self.covariance;
         let mut l = vec![0.0f64; n * n];
@@ -138,7 +138,8 @@ impl LatentDistribution {
         (0..n)
             .map(|i| {
                 let x: f64 = (0..=i).map(|k| l[i * n + k] * e[k]).sum();
-                (self.mean[i] + x) as f32
+                let c = center.map_or(self.mean[i], |c| f64::from(c[i]));
+                (c + spread * x) as f32
             })
             .collect()
     }
@@ -431,4 +432,31 @@ fn load_training_state(dir: &Path, step: usize) -> Result<Option<TrainingState>,
         model_optimizer: load("model_optimizer.bpk")?,
         latent_optimizer: load("latent_optimizer.bpk")?,
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn samples_scale_the_same_noise_around_any_center() {
+        let codes = [0.0, 1.0, 2.0, 0.5, 1.0, 3.0, -1.0, 0.0, 1.0, 0.5, 2.0, 0.0];
+        let d = LatentDistribution::fit(&codes, 3);
+        let center = [5.0f32, -5.0, 1.0];
+        let draw =
+            |center: Option<&[f32]>, spread| d.sample(center, spread, &mut SeededRng::new(9));
+        assert_eq!(
+            draw(Some(&center), 0.0),
+            center,
+            "no spread: the center itself"
+        );
+        let around_mean = draw(None, 1.0);
+        let around_center = draw(Some(&center), 0.5);
+        for i in 0..3 {
+            let from_mean = f64::from(around_mean[i]) - d.mean[i];
+            let from_center = f64::from(around_center[i] - center[i]);
+            assert!(from_mean.abs() > 1e-3, "the noise is not zero");
+            assert!((from_center - 0.5 * from_mean).abs() < 1e-5, "axis {i}");
+        }
+    }
 }

@@ -66,7 +66,7 @@ enum Command {
     Train(train::TrainArgs),
     /// Load a model for editing (the bundled one by default) and describe it.
     Model(shape::ModelArgs),
-    /// Sample new shapes from the model's fitted latent distribution.
+    /// Sample new shapes around the model's training codes.
     Generate(shape::GenerateArgs),
     /// Fit part sets to meshes the model has not seen.
     Invert(shape::InvertArgs),

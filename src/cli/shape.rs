@@ -171,7 +171,7 @@ pub struct GenerateArgs {
     seed: u64,
 }
 
-/// Samples new shapes from the fitted latent distribution.
+/// Samples new shapes around the model's training codes.
 pub fn generate(a: GenerateArgs) -> Result<()> {
     a.output
         .budget

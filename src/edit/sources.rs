@@ -20,6 +20,12 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 /// One shape's inversion, or why it has none.
 type Inverted = Result<(PartSet, Inversion), WorkerError>;
 
+/// How far a generated code strays from the training code it starts from, in units of the
+/// latent distribution's spread. Generated this way, chairs come closer to 256 unseen ones
+/// (coverage, 1-NNA) than from the paper's one Gaussian, or from the training codes themselves
+/// (docs/experiments.md, "Generation around the training codes").
+pub const GENERATION_SPREAD: f64 = 0.5;
+
 impl ShapeModel {
     /// The part set of training shape `index`.
     pub fn training_shape(&self, index: usize) -> Result<PartSet, EditError> {
@@ -45,14 +51,27 @@ impl ShapeModel {
         self.part_sets(&self.network.decompose(z), names)
     }
 
-    /// `count` new shapes from the fitted latent distribution, reproducible by `seed`.
+    /// `count` new shapes, reproducible by `seed`: each a random training shape's code plus
+    /// noise of the fitted latent distribution's covariance scaled by [`GENERATION_SPREAD`]
+    /// (a kernel density over the training codes); a model without training codes samples its
+    /// distribution itself.
     pub fn generate(&self, count: usize, seed: u64) -> Vec<PartSet> {
         if count == 0 {
             return Vec::new();
         }
         let mut rng = SeededRng::new(seed);
+        let d = self.dim_z();
+        let training = self.latents.len() / d;
         let codes: Vec<f32> = (0..count)
-            .flat_map(|_| self.distribution.sample(&mut rng))
+            .flat_map(|_| {
+                if training == 0 {
+                    return self.distribution.sample(None, 1.0, &mut rng);
+                }
+                let i = rng.int(0, training as u32 - 1) as usize;
+                let center = &self.latents[i * d..(i + 1) * d];
+                self.distribution
+                    .sample(Some(center), GENERATION_SPREAD, &mut rng)
+            })
             .collect();
         let names: Vec<String> = (0..count)
             .map(|i| format!("generated-s{seed}-{i}"))
