@@ -118,9 +118,9 @@ impl LatentDistribution {
 }
 
 impl LatentDistribution {
-    /// Draws one code `x = c + spread L e`, with `c` the `center` (the mean when `None`),
-    /// `L L^T` the covariance (Cholesky) and `e` standard normal from `rng`.
-    pub fn sample(&self, center: Option<&[f32]>, spread: f64, rng: &mut SeededRng) -> Vec<f32> {
+    /// A sampler with the covariance's Cholesky factor `L` (`L L^T` the covariance), computed
+    /// once for all the codes it draws.
+    pub fn sampler(&self) -> LatentSampler<'_> {
         let n = self.mean.len();
         let c = &self.covariance;
         let mut l = vec![0.0f64; n * n];
@@ -134,11 +134,30 @@ impl LatentDistribution {
                 }
             }
         }
+        LatentSampler {
+            distribution: self,
+            factor: l,
+        }
+    }
+}
+
+/// Draws codes from a [`LatentDistribution`] ([`LatentDistribution::sampler`]).
+pub struct LatentSampler<'a> {
+    distribution: &'a LatentDistribution,
+    factor: Vec<f64>,
+}
+
+impl LatentSampler<'_> {
+    /// Draws one code `x = c + spread L e`, with `c` the `center` (the mean when `None`) and
+    /// `e` standard normal from `rng`.
+    pub fn sample(&self, center: Option<&[f32]>, spread: f64, rng: &mut SeededRng) -> Vec<f32> {
+        let mean = &self.distribution.mean;
+        let (n, l) = (mean.len(), &self.factor);
         let e: Vec<f64> = (0..n).map(|_| f64::from(rng.normal())).collect();
         (0..n)
             .map(|i| {
                 let x: f64 = (0..=i).map(|k| l[i * n + k] * e[k]).sum();
-                let c = center.map_or(self.mean[i], |c| f64::from(c[i]));
+                let c = center.map_or(mean[i], |c| f64::from(c[i]));
                 (c + spread * x) as f32
             })
             .collect()
@@ -443,8 +462,9 @@ mod tests {
         let codes = [0.0, 1.0, 2.0, 0.5, 1.0, 3.0, -1.0, 0.0, 1.0, 0.5, 2.0, 0.0];
         let d = LatentDistribution::fit(&codes, 3);
         let center = [5.0f32, -5.0, 1.0];
+        let sampler = d.sampler();
         let draw =
-            |center: Option<&[f32]>, spread| d.sample(center, spread, &mut SeededRng::new(9));
+            |center: Option<&[f32]>, spread| sampler.sample(center, spread, &mut SeededRng::new(9));
         assert_eq!(
             draw(Some(&center), 0.0),
             center,

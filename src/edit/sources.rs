@@ -62,15 +62,15 @@ impl ShapeModel {
         let mut rng = SeededRng::new(seed);
         let d = self.dim_z();
         let training = self.latents.len() / d;
+        let sampler = self.distribution.sampler();
         let codes: Vec<f32> = (0..count)
             .flat_map(|_| {
                 if training == 0 {
-                    return self.distribution.sample(None, 1.0, &mut rng);
+                    return sampler.sample(None, 1.0, &mut rng);
                 }
                 let i = rng.int(0, training as u32 - 1) as usize;
                 let center = &self.latents[i * d..(i + 1) * d];
-                self.distribution
-                    .sample(Some(center), GENERATION_SPREAD, &mut rng)
+                sampler.sample(Some(center), GENERATION_SPREAD, &mut rng)
             })
             .collect();
         let names: Vec<String> = (0..count)

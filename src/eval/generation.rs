@@ -1,7 +1,7 @@
-//! `eval generation`: shapes the model generates against a reference
-//! set of meshes, with the measures of the paper's Table 3 (after Achlioptas et al. 2018 and
-//! PointFlow): JSD of the voxel occupancy distributions, and MMD, COV and 1-NNA with both the
-//! Chamfer and the earth mover's distance between surface point clouds.
+//! `eval generation`: shapes the model generates against a reference set of meshes, with the
+//! measures of the paper's Table 3 (after Achlioptas et al. 2018 and PointFlow): JSD of the
+//! voxel occupancy distributions, and MMD, COV and 1-NNA with both the Chamfer and the earth
+//! mover's distance between surface point clouds.
 
 use super::EvalError;
 use crate::edit::{Coloring, ShapeModel};
