@@ -838,6 +838,11 @@ fn generate_invert_and_edit_write_meshes_and_previews() {
         "without the `wgpu` feature",
     );
     #[cfg(not(feature = "wgpu"))]
+    fails(
+        &["generate", "--out", &d("bad-device"), "--device", "gpu"],
+        "without the `wgpu` feature",
+    );
+    #[cfg(not(feature = "wgpu"))]
     assert!(
         !dir.path().join("bad-device").exists(),
         "a refused device writes nothing"

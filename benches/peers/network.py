@@ -249,9 +249,14 @@ def main():
     ap.add_argument("--queries", type=int, default=65536)
     ap.add_argument("--chunk", type=int, default=8192)
     ap.add_argument("--steps", type=int, default=3)
+    ap.add_argument("--device", default="cpu", help="cpu, or cuda")
     a = ap.parse_args()
     cfg = json.load(open(a.config))
     c, loss_c = cfg["model"], cfg["loss"]
+    # Every tensor, the random ones of a step included, on the device; CUDA runs
+    # asynchronously, so the clocks stop only once it is done.
+    torch.set_default_device(a.device)
+    sync = torch.cuda.synchronize if a.device.startswith("cuda") else (lambda: None)
     torch.manual_seed(0)
     model = Spaghetti(c)
 
@@ -260,9 +265,11 @@ def main():
         kv = model.decoder.keys_values(model.mix(codes, g))
         x = torch.rand(1, a.queries, 3) * 2 - 1
         model.decoder(x[:, : a.chunk], kv)
+        sync()
         t = time.perf_counter()
         for s in range(0, a.queries, a.chunk):
             model.decoder(x[:, s : s + a.chunk], kv)
+        sync()
         inference = a.queries / (time.perf_counter() - t)
 
     b, no, ni = cfg["batch_shapes"], cfg["occupancy_points"], cfg["interior_points"]
@@ -272,9 +279,11 @@ def main():
     batch = (torch.rand(b, ni, 3) * 1.2 - 0.6, torch.rand(b, no, 3) * 2 - 1,
              (torch.rand(b, no) < 0.3).float())
     train_step(model, latents, opt_net, opt_lat, batch, loss_c)
+    sync()
     t = time.perf_counter()
     for _ in range(a.steps):
         train_step(model, latents, opt_net, opt_lat, batch, loss_c)
+    sync()
     step = (time.perf_counter() - t) / a.steps
     print(json.dumps({
         "torch": torch.__version__, "threads": torch.get_num_threads(),

@@ -1,6 +1,7 @@
 //! `spaghetti bench extract`: seconds per edit-to-mesh at 256^3 (coarse-to-fine against dense
 //! evaluation in the same run), for a trained model and for the paper preset's sizes.
 
+use super::device::DeviceArg;
 use anyhow::Result;
 use clap::Args;
 use spaghetti::bundled::DEFAULT_MODEL;
@@ -40,6 +41,9 @@ pub struct ExtractArgs {
     /// Points of the dense-evaluation sample that gives the plain dense rate.
     #[arg(long, default_value_t = 262_144)]
     dense_sample: usize,
+    /// Where meshes are decoded: `cpu`, or `gpu` (a build with `--features wgpu`).
+    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
+    device: DeviceArg,
 }
 
 /// Dense evaluation rate (queries/s) on `count` grid-ordered points of the cube.
@@ -63,7 +67,8 @@ pub fn run(a: ExtractArgs) -> Result<()> {
         vertex_steps: a.vertex_steps,
         ..RefineOptions::default()
     };
-    let model = ShapeModel::load(&a.model)?;
+    let device = a.device.device()?;
+    let model = ShapeModel::load(&a.model)?.with_device(device.clone());
     let set = model.training_shape(a.shape)?;
     let res = a.resolution;
     println!(
@@ -168,7 +173,7 @@ pub fn run(a: ExtractArgs) -> Result<()> {
     }
 
     let paper = TrainConfig::read_preset(&a.paper)?;
-    let big = ShapeModel::untrained(paper, 1);
+    let big = ShapeModel::untrained(paper, 1).with_device(device);
     let big_set = big.generate(1, 0).remove(0);
     let t = Instant::now();
     let big_shape = big.prepare(&big_set)?;

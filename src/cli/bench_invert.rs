@@ -1,6 +1,7 @@
 //! `spaghetti bench invert`: seconds per shape and IoU against the exact occupancy for the
 //! inversion of procedural chairs (each on its own, two at a time).
 
+use super::device::DeviceArg;
 use anyhow::Result;
 use clap::Args;
 use spaghetti::bundled::DEFAULT_MODEL;
@@ -29,6 +30,10 @@ pub struct InvertArgs {
     count: usize,
     #[command(flatten)]
     fit: super::fit::FitArgs,
+    /// Where meshes are inverted and decoded: `cpu`, or `gpu` (a build with `--features
+    /// wgpu`).
+    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
+    device: DeviceArg,
     /// Writes a contact sheet here: the chairs (top row) and their inversions (bottom row).
     #[arg(long)]
     sheet: Option<PathBuf>,
@@ -38,8 +43,8 @@ pub struct InvertArgs {
 }
 
 pub fn run(a: InvertArgs) -> Result<()> {
-    let device = a.fit.device.device()?;
-    let model = ShapeModel::load(&a.model)?.with_inversion_device(device);
+    let device = a.device.device()?;
+    let model = ShapeModel::load(&a.model)?.with_device(device);
     let config = a.fit.config();
     let samples = super::bench_chairs::prepared_chairs(
         a.data_seed,

@@ -1,9 +1,10 @@
 //! `spaghetti bench network`: the network against its PyTorch peer (`benches/peers/network.py`)
 //! on the same sizes and batch, in one run: decoder inference queries/s and seconds per
-//! training step (forward, backward, Adam), with ratios (greater than 1: we are faster).
+//! training step (forward, backward, Adam), with ratios (greater than 1: we are faster). With
+//! `--device gpu` both sides run on the GPU (burn's wgpu backend, PyTorch's CUDA).
 
+use super::device::DeviceArg;
 use anyhow::{Context, Result};
-use burn::tensor::Device;
 use clap::Args;
 use spaghetti::data::prepare::PrepareOptions;
 use spaghetti::edit::ShapeModel;
@@ -34,9 +35,17 @@ pub struct NetworkArgs {
     /// Timed training steps per side (after one warm-up step).
     #[arg(long, default_value_t = 3)]
     steps: usize,
+    /// Where both sides run: `cpu`, or `gpu` (ours through `--features wgpu`, PyTorch's CUDA).
+    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
+    device: DeviceArg,
 }
 
 pub fn run(a: NetworkArgs) -> Result<()> {
+    let device = a.device.device()?;
+    let peer_device = match a.device {
+        DeviceArg::Cpu => "cpu",
+        DeviceArg::Gpu => "cuda",
+    };
     let options = PrepareOptions {
         interior: a.interior_points,
         uniform: a.occupancy_points,
@@ -56,7 +65,7 @@ pub fn run(a: NetworkArgs) -> Result<()> {
         std::fs::write(&json, serde_json::to_vec(&config)?)?;
 
         // Ours: inference on one shape with keys/values computed once, then training steps.
-        let model = ShapeModel::untrained(config.clone(), 0);
+        let model = ShapeModel::untrained(config.clone(), 0).with_device(device.clone());
         let shape = model.prepare(&model.generate(1, 0).remove(0))?;
         let mut rng = SeededRng::new(1);
         let points = spaghetti::geometry::sampling::uniform_cube(a.queries, 1.0, &mut rng);
@@ -64,7 +73,7 @@ pub fn run(a: NetworkArgs) -> Result<()> {
         let t = Instant::now();
         model.occupancy(&shape, &points);
         let ours_inference = a.queries as f64 / t.elapsed().as_secs_f64();
-        let mut trainer = Trainer::new(config, data.len(), &Device::flex().autodiff());
+        let mut trainer = Trainer::new(config, data.len(), &device.clone().autodiff());
         trainer.train_step(&data);
         let t = Instant::now();
         for _ in 0..a.steps {
@@ -81,12 +90,14 @@ pub fn run(a: NetworkArgs) -> Result<()> {
                 a.queries.to_string(),
                 "--steps".into(),
                 a.steps.to_string(),
+                "--device".into(),
+                peer_device.into(),
             ],
         )?;
         let num = |k: &str| peer[k].as_f64().unwrap_or(f64::NAN);
         let (torch_inference, torch_step) = (num("inference_queries_per_s"), num("train_step_s"));
         println!(
-            "{}: {} parameters (PyTorch {} on {} threads: {})",
+            "{} on {peer_device}: {} parameters (PyTorch {} on {} threads: {})",
             preset.display(),
             burn::module::Module::num_params(model.network()),
             peer["torch"].as_str().unwrap_or("?"),

@@ -1,6 +1,7 @@
 //! `spaghetti eval inversion`, `eval generation` and `eval edits`: the paper's shape-quality
 //! measures (Tables 2, 3 and 5) for a model, printed as tables or JSON and written as reports.
 
+use super::device::DeviceArg;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use spaghetti::bundled::DEFAULT_MODEL;
@@ -45,6 +46,10 @@ pub struct InversionArgs {
     /// Meshes inverted together.
     #[arg(long, default_value_t = 8)]
     batch: usize,
+    /// Where meshes are inverted and decoded: `cpu`, or `gpu` (a build with `--features
+    /// wgpu`).
+    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
+    device: DeviceArg,
     #[command(flatten)]
     fit: super::fit::FitArgs,
     #[command(flatten)]
@@ -215,8 +220,8 @@ fn expand_meshes(args: &[String]) -> Result<Vec<PathBuf>> {
 
 pub fn inversion(a: InversionArgs) -> Result<()> {
     let meshes = expand_meshes(&a.meshes)?;
-    let device = a.fit.device.device()?;
-    let model = ShapeModel::load(&a.model)?.with_inversion_device(device);
+    let device = a.device.device()?;
+    let model = ShapeModel::load(&a.model)?.with_device(device);
     let options = InversionEvalOptions {
         comparison: ComparisonOptions {
             surface_points: a.surface_points,

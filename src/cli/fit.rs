@@ -1,7 +1,6 @@
 //! How meshes the model has not seen are fitted: the inversion flags shared by `invert`,
 //! `eval inversion` and `bench invert` (defaults as `InversionConfig`).
 
-use super::device::DeviceArg;
 use clap::Args;
 use spaghetti::model::InversionConfig;
 
@@ -47,10 +46,6 @@ pub struct FitArgs {
     /// Training codes considered as starting points (0: the distribution's mean).
     #[arg(long)]
     pub candidates: Option<usize>,
-    /// Where the inversion's steps run: `cpu`, or `gpu` (a build with `--features wgpu`).
-    /// Meshes are decoded on the CPU either way.
-    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
-    pub device: DeviceArg,
 }
 
 impl FitArgs {

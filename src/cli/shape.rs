@@ -1,6 +1,7 @@
 //! `spaghetti generate | invert | edit`: part sets from the model, written as a part-set file,
 //! a part-coloured mesh and a PNG preview each.
 
+use crate::cli::device::DeviceArg;
 use crate::cli::limits::{
     BudgetArgs, finite_f32, finite_f64, finite_non_negative_f32, preview_size,
 };
@@ -69,6 +70,10 @@ pub struct OutputArgs {
     /// Pixels of the PNG previews (16 to 4096).
     #[arg(long, default_value_t = 512, value_parser = preview_size)]
     pub preview: u32,
+    /// Where meshes are inverted and decoded: `cpu`, or `gpu` (a build with `--features
+    /// wgpu`).
+    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
+    pub device: DeviceArg,
     #[command(flatten)]
     pub budget: BudgetArgs,
     /// Print what was written as JSON (one object with a `shapes` list) instead of lines.
@@ -153,7 +158,8 @@ fn print_json(mut fields: serde_json::Value, shapes: Vec<serde_json::Value>) -> 
 
 fn load_model(o: &OutputArgs) -> Result<ShapeModel> {
     o.refine().check()?;
-    let model = ShapeModel::load(&o.model)?;
+    let device = o.device.device()?;
+    let model = ShapeModel::load(&o.model)?.with_device(device);
     std::fs::create_dir_all(&o.out).with_context(|| format!("creating {}", o.out.display()))?;
     Ok(model)
 }
@@ -215,8 +221,7 @@ pub struct InvertArgs {
 /// Fits part sets to unseen meshes.
 pub fn invert(a: InvertArgs) -> Result<()> {
     a.output.budget.check_shapes("invert", a.meshes.len())?;
-    let device = a.fit.device.device()?;
-    let model = load_model(&a.output)?.with_inversion_device(device);
+    let model = load_model(&a.output)?;
     let options = PrepareOptions {
         seed: a.fit.seed,
         up: a.orientation.up,

@@ -5,7 +5,8 @@
 use super::lanes::InversionLanes;
 use crate::checkpoint::{CheckpointError, LatentDistribution, ModelSource, load_model};
 use crate::model::train::TrainConfig;
-use crate::model::{Decoder, Spaghetti};
+use crate::model::{Decoder, Spaghetti, decoder_op};
+use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 use std::path::PathBuf;
 use std::sync::OnceLock;
@@ -17,6 +18,9 @@ pub struct ShapeModel {
     pub(super) config: TrainConfig,
     pub(super) network: Spaghetti,
     pub(super) decoder: Decoder,
+    /// The network on the device decoding runs on where the decoder's CPU kernels do not (a
+    /// GPU); `None` decodes with the kernels.
+    pub(super) tensor_network: Option<Spaghetti>,
     pub(super) latents: Vec<f32>,
     pub(super) shapes: Vec<String>,
     pub(super) distribution: LatentDistribution,
@@ -48,6 +52,7 @@ impl ShapeModel {
             source: source.clone(),
             config: ckpt.config,
             decoder: ckpt.model.decoder().compile(),
+            tensor_network: None,
             network: ckpt.model,
             latents,
             shapes: ckpt.shapes,
@@ -77,6 +82,7 @@ impl ShapeModel {
             source: ModelSource::Folder(PathBuf::new()),
             config,
             decoder: network.decoder().compile(),
+            tensor_network: None,
             network,
             latents: Vec::new(),
             shapes: Vec::new(),
@@ -97,11 +103,22 @@ impl ShapeModel {
         Self::load(&ModelSource::default())
     }
 
-    /// This model inverting meshes on `device` (a GPU, say) instead of the CPU; part sets,
-    /// generation and decoding stay on the CPU.
-    pub fn with_inversion_device(mut self, device: Device) -> Self {
+    /// This model inverting and decoding on `device` (a GPU, say) instead of the CPU: on a
+    /// device the decoder's CPU kernels do not run on, part sets are mixed and decoded there
+    /// through burn's tensors. Part sets and generation stay on the CPU.
+    pub fn with_device(mut self, device: Device) -> Self {
+        self.tensor_network =
+            (!decoder_op::supported(&device)).then(|| self.network.clone().to_device(&device));
         self.inversion_device = device;
         self.trainable = OnceLock::new();
+        self
+    }
+
+    /// This model decoding through burn's tensors on the CPU, as it does on a GPU: how the
+    /// tests check that path without one.
+    #[cfg(test)]
+    pub(super) fn with_tensor_decoding(mut self) -> Self {
+        self.tensor_network = Some(self.network.clone());
         self
     }
 

@@ -273,6 +273,11 @@ impl OccupancyDecoder {
         }
     }
 
+    /// The device the decoder's weights are on.
+    pub fn device(&self) -> Device {
+        self.encoding.weight.device()
+    }
+
     /// `PE(x) = [x, sin(f (W x + b))]`: `[B, N, 3]` to `[B, N, d_pe]`.
     pub fn encode(&self, points: Tensor<3>) -> Tensor<3> {
         let waves = (self.encoding.forward(points.clone()) * self.frequency).sin();

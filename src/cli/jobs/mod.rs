@@ -78,8 +78,7 @@ pub struct RunArgs {
     /// Most events (logs, progress reports, operations, artifacts) per job attempt.
     #[arg(long, default_value_t = Budget::default().max_events)]
     pub max_events: u64,
-    /// Where recipes' inversions run their steps: `cpu`, or `gpu` (a build with `--features
-    /// wgpu`). Meshes are decoded on the CPU either way.
+    /// Where jobs invert and decode: `cpu`, or `gpu` (a build with `--features wgpu`).
     #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
     pub device: DeviceArg,
 }
@@ -172,7 +171,7 @@ fn with_store<T>(args: &StoreArgs, work: impl AsyncFnOnce(Store) -> Result<T>) -
 
 fn runner(store: Store, r: &RunArgs) -> Result<Arc<Runner<Store>>> {
     let device = r.device.device()?;
-    let model = ShapeModel::load(&r.model)?.with_inversion_device(device);
+    let model = ShapeModel::load(&r.model)?.with_device(device);
     Ok(Arc::new(Runner::new(
         store,
         ModelWorker::start(model),
