@@ -688,7 +688,7 @@ fn generate_invert_and_edit_write_meshes_and_previews() {
 
     let info = ok(&["model"]);
     assert!(
-        info.contains("chairs-small") && info.contains("training shapes  256"),
+        info.contains("chairs-small") && info.contains("training shapes  1024"),
         "{info}"
     );
 
@@ -849,7 +849,7 @@ fn generate_invert_and_edit_write_meshes_and_previews() {
     );
 }
 
-/// Chairs 9000.. of data set 7, which the bundled model (trained on 0..256) has not seen.
+/// Chairs 9000.. of data set 7, which the bundled model (trained on 0..1024) has not seen.
 fn unseen_chairs(count: u32, out: &str) {
     let count = count.to_string();
     ok(&[
@@ -1030,7 +1030,9 @@ fn eval_inversion_reports_the_papers_measures_and_rereads_its_part_sets() {
     for s in shapes {
         let cd = s["chamfer_x1e3"].as_f64().unwrap();
         let floor = s["chamfer_floor_x1e3"].as_f64().unwrap();
-        assert!(cd > floor && cd < 20.0, "{s}");
+        // The floor is itself an estimate from two draws of 3,000 points: a close fit can
+        // land just under it, never far under.
+        assert!(cd > 0.5 * floor && cd < 20.0, "{s}");
         assert!(s["emd_x1e3"].as_f64().unwrap() > 0.0);
         let f = s["f_scores"].as_array().unwrap();
         assert!(

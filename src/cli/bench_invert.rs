@@ -22,7 +22,7 @@ pub struct InvertArgs {
     /// Seed of the procedural data set the chairs come from (the bundled model's is 7).
     #[arg(long, default_value_t = 7)]
     data_seed: u64,
-    /// Index of the first chair; the bundled model was trained on 0..256.
+    /// Index of the first chair; the bundled model was trained on 0..1024.
     #[arg(long, default_value_t = 9000)]
     first: u64,
     /// Chairs inverted (each on its own, side by side).

@@ -64,7 +64,7 @@ pub struct SynthArgs {
     /// Number of shapes.
     #[arg(long, default_value_t = 64)]
     count: u64,
-    /// Index of the first shape (shapes `first..first + count`: a model trained on 0..256
+    /// Index of the first shape (shapes `first..first + count`: a model trained on 0..1024
     /// has not seen 9000 onwards).
     #[arg(long, default_value_t = 0)]
     first: u64,

@@ -67,7 +67,7 @@ pub fn prepare(set: &PartSet) -> PreparedShape {
     model().prepare(set).unwrap()
 }
 
-/// The first `count` chairs far beyond the 256 training shapes of the bundled model's data
+/// The first `count` chairs far beyond the 1,024 training shapes of the bundled model's data
 /// set, written as meshes with their records and prepared as `unseen_{i}` (with the sample
 /// counts `spaghetti invert` and recipes use).
 pub fn unseen_chairs(
