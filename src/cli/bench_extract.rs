@@ -1,7 +1,7 @@
 //! `spaghetti bench extract`: seconds per edit-to-mesh at 256^3 (coarse-to-fine against dense
 //! evaluation in the same run), for a trained model and for the paper preset's sizes.
 
-use super::device::DeviceArg;
+use super::device::DeviceArgs;
 use anyhow::Result;
 use clap::Args;
 use spaghetti::bundled::DEFAULT_MODEL;
@@ -41,9 +41,8 @@ pub struct ExtractArgs {
     /// Points of the dense-evaluation sample that gives the plain dense rate.
     #[arg(long, default_value_t = 262_144)]
     dense_sample: usize,
-    /// Where meshes are decoded: `cpu`, or `gpu` (a build with `--features wgpu`).
-    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
-    device: DeviceArg,
+    #[command(flatten)]
+    device: DeviceArgs,
 }
 
 /// Dense evaluation rate (queries/s) on `count` grid-ordered points of the cube.

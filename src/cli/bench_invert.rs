@@ -1,7 +1,7 @@
 //! `spaghetti bench invert`: seconds per shape and IoU against the exact occupancy for the
 //! inversion of procedural chairs (each on its own, two at a time).
 
-use super::device::DeviceArg;
+use super::device::DeviceArgs;
 use anyhow::Result;
 use clap::Args;
 use spaghetti::bundled::DEFAULT_MODEL;
@@ -30,10 +30,8 @@ pub struct InvertArgs {
     count: usize,
     #[command(flatten)]
     fit: super::fit::FitArgs,
-    /// Where meshes are inverted and decoded: `cpu`, or `gpu` (a build with `--features
-    /// wgpu`).
-    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
-    device: DeviceArg,
+    #[command(flatten)]
+    device: DeviceArgs,
     /// Writes a contact sheet here: the chairs (top row) and their inversions (bottom row).
     #[arg(long)]
     sheet: Option<PathBuf>,

@@ -3,7 +3,7 @@
 //! training step (forward, backward, Adam), with ratios (greater than 1: we are faster). With
 //! `--device gpu` both sides run on the GPU (burn's wgpu backend, PyTorch's CUDA).
 
-use super::device::DeviceArg;
+use super::device::{DeviceArg, DeviceArgs};
 use anyhow::{Context, Result};
 use clap::Args;
 use spaghetti::data::prepare::PrepareOptions;
@@ -35,14 +35,13 @@ pub struct NetworkArgs {
     /// Timed training steps per side (after one warm-up step).
     #[arg(long, default_value_t = 3)]
     steps: usize,
-    /// Where both sides run: `cpu`, or `gpu` (ours through `--features wgpu`, PyTorch's CUDA).
-    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
-    device: DeviceArg,
+    #[command(flatten)]
+    device: DeviceArgs,
 }
 
 pub fn run(a: NetworkArgs) -> Result<()> {
     let device = a.device.device()?;
-    let peer_device = match a.device {
+    let peer_device = match a.device.kind {
         DeviceArg::Cpu => "cpu",
         DeviceArg::Gpu => "cuda",
     };

@@ -1,7 +1,25 @@
-//! `--device`: where burn runs a command's training or inversion steps.
+//! `--device`: where burn runs a command's network (training, inversion, decoding).
 
 use anyhow::Result;
 use burn::tensor::Device;
+
+/// The `--device` flag, flattened into every command that runs the network.
+#[derive(Clone, Copy, Debug, clap::Args)]
+pub struct DeviceArgs {
+    /// Where the network runs: `cpu` (burn's flex backend and the decoder's own kernels), or
+    /// `gpu` (burn's wgpu backend: a build with `--features wgpu` and a Vulkan, Metal or
+    /// DirectX GPU).
+    #[arg(id = "device", long = "device", value_name = "DEVICE", value_enum,
+          default_value_t = DeviceArg::Cpu)]
+    pub kind: DeviceArg,
+}
+
+impl DeviceArgs {
+    /// The burn device, or why this binary has none of that kind.
+    pub fn device(self) -> Result<Device> {
+        self.kind.device()
+    }
+}
 
 /// Devices for burn's tensors.
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]

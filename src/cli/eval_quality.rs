@@ -1,7 +1,7 @@
 //! `spaghetti eval inversion`, `eval generation` and `eval edits`: the paper's shape-quality
 //! measures (Tables 2, 3 and 5) for a model, printed as tables or JSON and written as reports.
 
-use super::device::DeviceArg;
+use super::device::DeviceArgs;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use spaghetti::bundled::DEFAULT_MODEL;
@@ -46,10 +46,8 @@ pub struct InversionArgs {
     /// Meshes inverted together.
     #[arg(long, default_value_t = 8)]
     batch: usize,
-    /// Where meshes are inverted and decoded: `cpu`, or `gpu` (a build with `--features
-    /// wgpu`).
-    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
-    device: DeviceArg,
+    #[command(flatten)]
+    device: DeviceArgs,
     #[command(flatten)]
     fit: super::fit::FitArgs,
     #[command(flatten)]

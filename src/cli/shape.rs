@@ -1,7 +1,7 @@
 //! `spaghetti generate | invert | edit`: part sets from the model, written as a part-set file,
 //! a part-coloured mesh and a PNG preview each.
 
-use crate::cli::device::DeviceArg;
+use crate::cli::device::DeviceArgs;
 use crate::cli::limits::{
     BudgetArgs, finite_f32, finite_f64, finite_non_negative_f32, preview_size,
 };
@@ -70,10 +70,8 @@ pub struct OutputArgs {
     /// Pixels of the PNG previews (16 to 4096).
     #[arg(long, default_value_t = 512, value_parser = preview_size)]
     pub preview: u32,
-    /// Where meshes are inverted and decoded: `cpu`, or `gpu` (a build with `--features
-    /// wgpu`).
-    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
-    pub device: DeviceArg,
+    #[command(flatten)]
+    pub device: DeviceArgs,
     #[command(flatten)]
     pub budget: BudgetArgs,
     /// Print what was written as JSON (one object with a `shapes` list) instead of lines.

@@ -1,6 +1,6 @@
 //! `spaghetti train`: the auto-decoder on a folder of sample files.
 
-use super::device::DeviceArg;
+use super::device::DeviceArgs;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -32,10 +32,8 @@ pub struct TrainArgs {
     /// stream), so the result equals an uninterrupted run of the same length.
     #[arg(long)]
     resume: bool,
-    /// Where to train: `cpu` (burn's flex backend) or `gpu` (burn's wgpu backend: needs a build
-    /// with `--features wgpu` and a Vulkan, Metal or DirectX GPU).
-    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
-    device: DeviceArg,
+    #[command(flatten)]
+    device: DeviceArgs,
 }
 
 /// The checkpoint with the most steps under `out` (`model/` or `checkpoints/step-N/`).

@@ -234,7 +234,9 @@ impl PartSet {
 
     /// Gives each part the ground-truth name most of the labelled interior points it explains
     /// carry (a point is explained by the part whose weighted Gaussian density is highest there);
-    /// parts that explain no labelled point keep no label. Does nothing for unlabelled samples.
+    /// parts that explain no labelled point keep no label. Mirror twins ([`Self::mirror_twins`])
+    /// pool their points and get one name, so selecting parts by name keeps a symmetric set
+    /// symmetric. Does nothing for unlabelled samples.
     pub fn assign_labels(&mut self, samples: &ShapeSamples) {
         let names = &samples.header.part_names;
         if names.is_empty() || self.is_empty() {
@@ -250,6 +252,14 @@ impl PartSet {
                 .max_by(|&a, &b| score(&self.parts[a]).total_cmp(&score(&self.parts[b])))
                 .expect("a non-empty part set");
             votes[best][usize::from(label)] += 1;
+        }
+        if let Some(twins) = self.mirror_twins() {
+            votes = (0..self.len())
+                .map(|i| {
+                    let twin = &votes[usize::from(twins[i])];
+                    votes[i].iter().zip(twin).map(|(a, b)| a + b).collect()
+                })
+                .collect();
         }
         for (part, v) in self.parts.iter_mut().zip(votes) {
             let (top, &count) = v
@@ -314,6 +324,78 @@ mod tests {
         set.parts[4].gaussian.mu[1] += 0.01;
         assert_eq!(set.mirror_twins(), None);
         assert_eq!(sample().mirror_twins(), None);
+    }
+
+    #[test]
+    fn mirror_twins_pool_their_points_for_one_label() {
+        let part = |x: f32| Part {
+            code: vec![0.0; 2],
+            gaussian: Gaussian {
+                mu: [x, 0.0, 0.0],
+                axes: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+                phi: 0.0,
+                lambda: [0.01; 3],
+            },
+            origin: PartOrigin {
+                shape: "table".into(),
+                index: 0,
+                label: None,
+            },
+            edited: false,
+        };
+        let mut set = PartSet {
+            model: "m".into(),
+            dim_h: 2,
+            parts: vec![part(-0.3), part(0.3), part(0.0)],
+        };
+        // The left leg's points say "legs"; the right one's lean to "top" at a seam; the
+        // middle part is its own twin and says "top".
+        let (legs, top) = (0u8, 1u8);
+        let points = [
+            ([-0.3, 0.0, 0.0], legs),
+            ([-0.31, 0.0, 0.0], legs),
+            ([-0.29, 0.0, 0.0], legs),
+            ([0.3, 0.0, 0.0], legs),
+            ([0.31, 0.0, 0.0], top),
+            ([0.29, 0.0, 0.0], top),
+            ([0.0, 0.0, 0.0], top),
+        ];
+        let samples = ShapeSamples {
+            header: crate::data::samples::SampleHeader {
+                version: 1,
+                source: "table.ply".into(),
+                normalization: crate::geometry::Normalization {
+                    center: [0.0; 3],
+                    scale: 1.0,
+                },
+                orientation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+                repairs: None,
+                interior: points.len(),
+                uniform: 0,
+                near: Vec::new(),
+                sigmas: Vec::new(),
+                part_names: vec!["legs".into(), "top".into()],
+                seed: 0,
+                faces: 0,
+                watertight: true,
+                inside_fraction: 0.0,
+                exact_agreement: None,
+                seconds: 0.0,
+            },
+            interior: points.iter().map(|p| p.0).collect(),
+            interior_parts: points.iter().map(|p| p.1).collect(),
+            points: Vec::new(),
+            labels: Vec::new(),
+        };
+        let label = |set: &PartSet, i: usize| set.parts[i].origin.label.clone();
+        set.assign_labels(&samples);
+        assert_eq!(label(&set, 0).as_deref(), Some("legs"));
+        assert_eq!(label(&set, 1).as_deref(), Some("legs"));
+        assert_eq!(label(&set, 2).as_deref(), Some("top"));
+        // Once the pair is broken, each part keeps its own majority.
+        set.parts[1].gaussian.mu[1] += 0.01;
+        set.assign_labels(&samples);
+        assert_eq!(label(&set, 1).as_deref(), Some("top"));
     }
 
     #[test]

@@ -22,7 +22,7 @@ pub use run::{
 pub use serve::{ServeCommand, serve};
 pub use worker::{WorkerCommand, worker};
 
-use crate::cli::device::DeviceArg;
+use crate::cli::device::DeviceArgs;
 use crate::cli::limits::BudgetArgs;
 use anyhow::{Context, Result};
 use clap::Args;
@@ -78,9 +78,8 @@ pub struct RunArgs {
     /// Most events (logs, progress reports, operations, artifacts) per job attempt.
     #[arg(long, default_value_t = Budget::default().max_events)]
     pub max_events: u64,
-    /// Where jobs invert and decode: `cpu`, or `gpu` (a build with `--features wgpu`).
-    #[arg(long, value_enum, default_value_t = DeviceArg::Cpu)]
-    pub device: DeviceArg,
+    #[command(flatten)]
+    pub device: DeviceArgs,
 }
 
 impl RunArgs {
