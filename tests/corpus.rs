@@ -37,6 +37,7 @@ macro_rules! corpus {
 
 corpus! {
     truncated_glb: "truncated.glb" => ["truncated", "declares 6964 bytes"];
+    glb_declaring_less_than_its_headers: "short_declared_length.glb" => ["declares 8 bytes", "fewer than the 20"];
     glb_wrong_magic: "bad_magic.glb" => ["not a GLB file", "glTX"];
     glb_absurd_accessor_count: "absurd_accessor_count.glb" => ["accessor 0", "1000000000 elements"];
     glb_bad_json: "bad_json_chunk.glb" => ["glTF", "line 1 column"];

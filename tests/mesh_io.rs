@@ -267,7 +267,7 @@ mod properties {
 
         #[test]
         fn glb_with_a_valid_header_and_any_chunks(
-            declared in 0u32..100_000,
+            declared in prop_oneof![0u32..32, 0u32..100_000],
             json in prop::collection::vec(any::<u8>(), 0..256),
         ) {
             let mut bytes = b"glTF".to_vec();

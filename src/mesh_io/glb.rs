@@ -36,6 +36,13 @@ pub(super) fn check_glb_header(bytes: &[u8]) -> Result<(), ParseFailure> {
             word(4)
         )));
     }
+    // A header and the JSON chunk's header are 20 bytes; the gltf crate subtracts 12 unchecked.
+    if word(8) < 20 {
+        return Err(ParseFailure::new(format!(
+            "GLB header declares {} bytes, fewer than the 20 of the header and a JSON chunk header",
+            word(8)
+        )));
+    }
     if word(8) > bytes.len() {
         return Err(ParseFailure::new(format!(
             "GLB header declares {} bytes but the file has {}: truncated",
