@@ -311,6 +311,34 @@ fn coarse_to_fine_meshes_equal_dense_marching_cubes() {
     assert!(after < 0.5 * before, "{after} against {before}");
 }
 
+/// The default extraction finds no surface in draw 1 of the table model's seed 59 (with no
+/// point of its coarse grid inside): draw 4 takes its place.
+#[test]
+fn generation_replaces_draws_that_decode_to_nothing() {
+    let tables = edit::ShapeModel::load(&"table".parse().unwrap()).unwrap();
+    let sets = tables.generate(4, 59);
+    let names: Vec<&str> = sets
+        .iter()
+        .map(|s| s.parts[0].origin.shape.as_str())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "generated-s59-0",
+            "generated-s59-2",
+            "generated-s59-3",
+            "generated-s59-4"
+        ]
+    );
+    for (set, name) in sets.iter().zip(&names) {
+        let shape = tables.prepare(set).unwrap();
+        let (mesh, _) = tables
+            .mesh(&shape, &RefineOptions::default(), Coloring::None)
+            .unwrap();
+        assert!(!mesh.faces.is_empty(), "{name} decodes to nothing");
+    }
+}
+
 #[test]
 fn generation_is_seeded_and_part_sets_round_trip_through_files() {
     let a = model().generate(2, 5);

@@ -2,12 +2,13 @@
 //! distribution, and inversions of meshes the model has not seen (each started from the
 //! training code that explains it best).
 
+use super::decode::Coloring;
 use super::error::{EditError, WorkerError};
 use super::part_set::{Part, PartOrigin, PartSet};
 use super::shape_model::{ShapeModel, to_vec};
 use crate::checkpoint::{CheckpointError, load_model};
 use crate::data::samples::ShapeSamples;
-use crate::geometry::{Gaussian, SeededRng, mixture_log_likelihood};
+use crate::geometry::{Gaussian, GridSpec, RefineOptions, SeededRng, mixture_log_likelihood};
 use crate::limits::CancelToken;
 use crate::model::{Inversion, InversionConfig, InversionProgress, Parts, invert};
 use burn::tensor::{Tensor, TensorData};
@@ -25,6 +26,10 @@ type Inverted = Result<(PartSet, Inversion), WorkerError>;
 /// (coverage, 1-NNA) than from the paper's one Gaussian, or from the training codes themselves
 /// (docs/experiments.md, "Generation around the training codes").
 pub const GENERATION_SPREAD: f64 = 0.5;
+
+/// Rounds of redraws for generated codes that decode to nothing (1 table in 171 drawn with
+/// seed 0 does).
+pub const GENERATION_REDRAWS: usize = 4;
 
 impl ShapeModel {
     /// The part set of training shape `index`.
@@ -54,29 +59,86 @@ impl ShapeModel {
     /// `count` new shapes, reproducible by `seed`: each a random training shape's code plus
     /// noise of the fitted latent distribution's covariance scaled by [`GENERATION_SPREAD`]
     /// (a kernel density over the training codes); a model without training codes samples its
-    /// distribution itself.
+    /// distribution itself. A draw that the default extraction finds no surface of
+    /// ([`ShapeModel::decodes_to_surface`]) is replaced by the next draw, up to
+    /// [`GENERATION_REDRAWS`] rounds; names keep the draw's index (`generated-s0-8` replaces
+    /// an empty `generated-s0-3` of 8).
     pub fn generate(&self, count: usize, seed: u64) -> Vec<PartSet> {
-        if count == 0 {
-            return Vec::new();
-        }
         let mut rng = SeededRng::new(seed);
+        let (mut kept, mut empty) = (Vec::with_capacity(count), Vec::new());
+        let mut drawn = 0;
+        for _ in 0..=GENERATION_REDRAWS {
+            let wanted = count - kept.len();
+            if wanted == 0 {
+                break;
+            }
+            for set in self.draw(wanted, seed, drawn, &mut rng) {
+                if self.decodes_to_surface(&set) {
+                    kept.push(set);
+                } else {
+                    empty.push(set);
+                }
+            }
+            drawn += wanted;
+        }
+        let missing = count - kept.len();
+        kept.extend(empty.into_iter().take(missing));
+        kept
+    }
+
+    /// Draws `count` codes from `rng` and decomposes them, named from draw index `first`.
+    fn draw(&self, count: usize, seed: u64, first: usize, rng: &mut SeededRng) -> Vec<PartSet> {
         let d = self.dim_z();
         let training = self.latents.len() / d;
         let sampler = self.distribution.sampler();
         let codes: Vec<f32> = (0..count)
             .flat_map(|_| {
                 if training == 0 {
-                    return sampler.sample(None, 1.0, &mut rng);
+                    return sampler.sample(None, 1.0, rng);
                 }
                 let i = rng.int(0, training as u32 - 1) as usize;
                 let center = &self.latents[i * d..(i + 1) * d];
-                sampler.sample(Some(center), GENERATION_SPREAD, &mut rng)
+                sampler.sample(Some(center), GENERATION_SPREAD, rng)
             })
             .collect();
-        let names: Vec<String> = (0..count)
+        let names: Vec<String> = (first..first + count)
             .map(|i| format!("generated-s{seed}-{i}"))
             .collect();
         self.from_shape_codes(&codes, &names)
+    }
+
+    /// Whether the default extraction finds surface. A point of its coarse grid inside (in
+    /// the half `x <= 0` for a set in mirror pairs, all that a mirrored extraction reads)
+    /// settles it, as a coarse cell with an inside and an outside corner is followed down to
+    /// the final grid; a shape with none, thinner than the grid's spacing everywhere (a legless
+    /// table top, or a table whose top and legs are thin), is extracted to tell.
+    fn decodes_to_surface(&self, set: &PartSet) -> bool {
+        // A set this model cannot prepare is left to fail, with its error, where it is decoded.
+        let Ok(shape) = self.prepare(set) else {
+            return true;
+        };
+        let options = RefineOptions::default();
+        let grid = GridSpec::cube(options.coarse + 1, options.half);
+        let columns = if shape.mirror_twins().is_some() {
+            options.coarse / 2 + 1
+        } else {
+            options.coarse + 1
+        };
+        let points: Vec<[f32; 3]> = (0..columns)
+            .flat_map(|i| {
+                (0..=options.coarse)
+                    .flat_map(move |j| (0..=options.coarse).map(move |k| grid.position(i, j, k)))
+            })
+            .collect();
+        if self
+            .occupancy(&shape, &points)
+            .iter()
+            .any(|&logit| logit > options.level)
+        {
+            return true;
+        }
+        self.mesh(&shape, &options, Coloring::None)
+            .map_or(true, |(mesh, _)| !mesh.faces.is_empty())
     }
 
     /// Inverts prepared samples of unseen shapes, named by `names`, each shape on its own
