@@ -30,8 +30,10 @@ pub struct InversionConfig {
     /// alike after stage 2: docs/experiments.md, "Editing").
     #[config(default = 50)]
     pub latent_steps: usize,
-    /// Most steps of stage 2 (part tokens on occupancy and GMM).
-    #[config(default = 500)]
+    /// Most steps of stage 2 (part tokens on occupancy and GMM). 350 fit unseen chairs,
+    /// tables and lamps as well as 500 did, in about 18% less time (docs/experiments.md,
+    /// "Shorter stage 2").
+    #[config(default = 350)]
     pub part_steps: usize,
     /// Most steps of stage 3 (surface codes on occupancy, Gaussians fixed).
     #[config(default = 500)]
