@@ -59,8 +59,8 @@ impl ShapeModel {
     /// `count` new shapes, reproducible by `seed`: each a random training shape's code plus
     /// noise of the fitted latent distribution's covariance scaled by [`GENERATION_SPREAD`]
     /// (a kernel density over the training codes); a model without training codes samples its
-    /// distribution itself. A draw that the default extraction finds no surface of
-    /// ([`ShapeModel::decodes_to_surface`]) is replaced by the next draw, up to
+    /// distribution itself. A draw that the default extraction finds no surface of (see
+    /// `decodes_to_surface`) is replaced by the next draw, up to
     /// [`GENERATION_REDRAWS`] rounds; names keep the draw's index (`generated-s0-8` replaces
     /// an empty `generated-s0-3` of 8).
     pub fn generate(&self, count: usize, seed: u64) -> Vec<PartSet> {
