@@ -8,7 +8,7 @@ use super::part_set::{Part, PartOrigin, PartSet};
 use super::shape_model::{ShapeModel, to_vec};
 use crate::checkpoint::{CheckpointError, load_model};
 use crate::data::samples::ShapeSamples;
-use crate::geometry::{Gaussian, GridSpec, RefineOptions, SeededRng, mixture_log_likelihood};
+use crate::geometry::{Gaussian, RefineOptions, SeededRng, mixture_log_likelihood};
 use crate::limits::CancelToken;
 use crate::model::{Inversion, InversionConfig, InversionProgress, Parts, invert};
 use burn::tensor::{Tensor, TensorData};
@@ -107,31 +107,19 @@ impl ShapeModel {
         self.from_shape_codes(&codes, &names)
     }
 
-    /// Whether the default extraction finds surface. A point of its coarse grid inside (in
-    /// the half `x <= 0` for a set in mirror pairs, all that a mirrored extraction reads)
-    /// settles it, as a coarse cell with an inside and an outside corner is followed down to
-    /// the final grid; a shape with none, thinner than the grid's spacing everywhere (a legless
-    /// table top, or a table whose top and legs are thin), is extracted to tell.
+    /// Whether the default extraction finds surface: a sample of its coarse grid inside
+    /// settles it ([`RefineOptions::coarse_samples`]); a shape with none, thinner than the
+    /// grid's spacing everywhere (a legless table top, or a table whose top and legs are
+    /// thin), is extracted to tell.
     fn decodes_to_surface(&self, set: &PartSet) -> bool {
         // A set this model cannot prepare is left to fail, with its error, where it is decoded.
         let Ok(shape) = self.prepare(set) else {
             return true;
         };
         let options = RefineOptions::default();
-        let grid = GridSpec::cube(options.coarse + 1, options.half);
-        let columns = if shape.mirror_twins().is_some() {
-            options.coarse / 2 + 1
-        } else {
-            options.coarse + 1
-        };
-        let points: Vec<[f32; 3]> = (0..columns)
-            .flat_map(|i| {
-                (0..=options.coarse)
-                    .flat_map(move |j| (0..=options.coarse).map(move |k| grid.position(i, j, k)))
-            })
-            .collect();
+        let samples = options.coarse_samples(shape.mirror_twins().is_some());
         if self
-            .occupancy(&shape, &points)
+            .occupancy(&shape, &samples)
             .iter()
             .any(|&logit| logit > options.level)
         {

@@ -185,6 +185,23 @@ impl RefineOptions {
     pub fn grid(&self) -> GridSpec {
         GridSpec::cube(self.resolution + 1, self.half)
     }
+
+    /// The coarse grid's samples, the first the extraction evaluates, at their positions in
+    /// the final grid; `mirrored`: only those with `x <= 0`, all that a mirrored extraction
+    /// reads. A sample inside among them means the extraction finds surface, since a coarse
+    /// cell with an inside and an outside corner is followed down to the final grid.
+    pub fn coarse_samples(&self, mirrored: bool) -> Vec<[f32; 3]> {
+        let grid = self.grid();
+        let (coarse, step) = (self.coarse, self.resolution / self.coarse.max(1));
+        let columns = if mirrored { coarse / 2 } else { coarse };
+        (0..=columns)
+            .flat_map(|i| {
+                (0..=coarse).flat_map(move |j| {
+                    (0..=coarse).map(move |k| grid.position(i * step, j * step, k * step))
+                })
+            })
+            .collect()
+    }
 }
 
 /// Samples per brick edge of [`SampleStore`].
@@ -807,6 +824,23 @@ mod tests {
             extract_coarse_to_fine(options, |pts| pts.iter().map(|&p| shape(p)).collect()).unwrap();
         let grid = options.grid();
         (refined, marching_cubes(&grid.sample(shape), &grid, 0.0))
+    }
+
+    #[test]
+    fn the_coarse_samples_are_evaluated_by_the_extraction() {
+        let options = RefineOptions::default();
+        let mut evaluated = std::collections::HashSet::new();
+        extract_coarse_to_fine(&options, |pts| {
+            evaluated.extend(pts.iter().map(|p| p.map(f32::to_bits)));
+            pts.iter().map(|&p| shape(p)).collect()
+        })
+        .unwrap();
+        let all = options.coarse_samples(false);
+        assert_eq!(all.len(), 33 * 33 * 33);
+        assert!(all.iter().all(|p| evaluated.contains(&p.map(f32::to_bits))));
+        let half = options.coarse_samples(true);
+        assert_eq!(half.len(), 17 * 33 * 33);
+        assert!(half.iter().all(|p| p[0] <= 0.0));
     }
 
     #[test]
