@@ -43,3 +43,5 @@ latent_lr: 0.01
 warmup: 100
 final_lr_fraction: 0.05
 seed: 1
+# bf16 products with f32 sums where the CPU has AVX-512 BF16 (f32 elsewhere): faster steps.
+precision: bf16

@@ -11,6 +11,7 @@ use spaghetti::eval::probes;
 use spaghetti::geometry::SeededRng;
 use spaghetti::limits::CancelToken;
 use spaghetti::model::InversionConfig;
+use spaghetti::model::Precision;
 use spaghetti::model::decoder::Chunking;
 use spaghetti::model::metrics::{PartGroundTruth, PartScores, mean_scores, part_scores};
 use spaghetti::model::train::{TrainConfig, Trainer};
@@ -173,7 +174,7 @@ fn the_tiny_preset_reconstructs_its_training_shapes() {
         let flat: Vec<f32> = d.points.iter().flatten().copied().collect();
         let pts = Tensor::<3>::from_data(TensorData::new(flat, [1, n, 3]), &device);
         let logits: Vec<f32> = model
-            .occupancy(pts, contextual, None, Chunking::Balanced)
+            .occupancy(pts, contextual, None, Chunking::Balanced, Precision::F32)
             .into_data()
             .try_into_vec::<f32>()
             .unwrap();

@@ -5,6 +5,7 @@
 use burn::tensor::{Device, Tensor, TensorData};
 use spaghetti::checkpoint::{load_checkpoint, save_checkpoint};
 use spaghetti::geometry::SeededRng;
+use spaghetti::model::Precision;
 use spaghetti::model::decoder::Chunking;
 use spaghetti::model::metrics::{PartGroundTruth, PartScores, mean_scores, part_scores};
 use spaghetti::model::train::{BatchSizes, StepLosses, TrainConfig, Trainer, sample_batch};
@@ -101,15 +102,27 @@ fn tiny_model_learns_and_follows_its_gaussians() {
     let n = d.points.len();
     let flat: Vec<f32> = d.points.iter().flatten().copied().collect();
     let pts = Tensor::<3>::from_data(TensorData::new(flat, [1, n, 3]), &device);
-    let before = to_vec(model.occupancy(pts.clone(), contextual.clone(), None, Chunking::Balanced));
+    let before = to_vec(model.occupancy(
+        pts.clone(),
+        contextual.clone(),
+        None,
+        Chunking::Balanced,
+        Precision::F32,
+    ));
     let after_same = to_vec(model.occupancy(
         pts.clone(),
         moved_contextual.clone(),
         None,
         Chunking::Balanced,
+        Precision::F32,
     ));
-    let after_moved =
-        to_vec(model.occupancy(sim.apply(pts), moved_contextual, None, Chunking::Balanced));
+    let after_moved = to_vec(model.occupancy(
+        sim.apply(pts),
+        moved_contextual,
+        None,
+        Chunking::Balanced,
+        Precision::F32,
+    ));
     let agree = |a: &[f32], b: &[f32]| {
         let (mut i, mut u) = (0usize, 0usize);
         for (x, y) in a.iter().zip(b) {
@@ -140,11 +153,13 @@ fn tiny_model_learns_and_follows_its_gaussians() {
         &device,
     );
     assert_eq!(
-        to_vec(
-            loaded
-                .model
-                .occupancy(pts, loaded_contextual, None, Chunking::Balanced)
-        ),
+        to_vec(loaded.model.occupancy(
+            pts,
+            loaded_contextual,
+            None,
+            Chunking::Balanced,
+            Precision::F32
+        )),
         before,
         "reloaded model decodes differently"
     );

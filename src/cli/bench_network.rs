@@ -1,6 +1,7 @@
 //! `spaghetti bench network`: the network against its PyTorch peer (`benches/peers/network.py`)
 //! on the same sizes and batch, in one run: decoder inference queries/s and seconds per
-//! training step (forward, backward, Adam), with ratios (greater than 1: we are faster). With
+//! training step (forward, backward, Adam), with ratios (greater than 1: we are faster); our
+//! training steps at f32 and at bf16 products, alternating, so both see the same machine. With
 //! `--device gpu` both sides run on the GPU (burn's wgpu backend, PyTorch's CUDA).
 
 use super::device::{DeviceArg, DeviceArgs};
@@ -9,6 +10,7 @@ use clap::Args;
 use spaghetti::data::prepare::PrepareOptions;
 use spaghetti::edit::ShapeModel;
 use spaghetti::geometry::SeededRng;
+use spaghetti::model::Precision;
 use spaghetti::model::train::{TrainConfig, Trainer};
 use spaghetti::peers;
 use std::path::PathBuf;
@@ -72,13 +74,29 @@ pub fn run(a: NetworkArgs) -> Result<()> {
         let t = Instant::now();
         model.occupancy(&shape, &points);
         let ours_inference = a.queries as f64 / t.elapsed().as_secs_f64();
-        let mut trainer = Trainer::new(config, data.len(), &device.clone().autodiff());
-        trainer.train_step(&data);
-        let t = Instant::now();
-        for _ in 0..a.steps {
+        let precisions = [Precision::F32, Precision::Bf16];
+        let mut trainers = precisions.map(|p| {
+            let config = TrainConfig {
+                precision: Some(p),
+                ..config.clone()
+            };
+            let mut trainer = Trainer::new(config, data.len(), &device.clone().autodiff());
             trainer.train_step(&data);
+            trainer
+        });
+        let mut seconds = [0.0f64; 2];
+        for _ in 0..a.steps {
+            for (trainer, total) in trainers.iter_mut().zip(&mut seconds) {
+                let t = Instant::now();
+                trainer.train_step(&data);
+                *total += t.elapsed().as_secs_f64();
+            }
         }
-        let ours_step = t.elapsed().as_secs_f64() / a.steps as f64;
+        let [ours_f32, ours_bf16] = seconds.map(|s| s / a.steps as f64);
+        let ours_step = match config.precision.unwrap_or_default().on_this_cpu() {
+            Precision::F32 => ours_f32,
+            Precision::Bf16 => ours_bf16,
+        };
 
         let peer = peers::run_peer_in(
             ".venv-torch",
@@ -113,6 +131,15 @@ pub fn run(a: NetworkArgs) -> Result<()> {
             a.batch_shapes,
             a.occupancy_points,
             a.interior_points
+        );
+        println!(
+            "  our training step  f32 {ours_f32:>9.3} s          bf16 {ours_bf16:>9.3} s          ratio {:.2}x{}",
+            ours_f32 / ours_bf16,
+            if Precision::Bf16.on_this_cpu() == Precision::Bf16 {
+                ""
+            } else {
+                "  (no AVX-512 BF16 here: both f32)"
+            }
         );
     }
     std::fs::remove_dir_all(&dir).ok();

@@ -2,7 +2,7 @@
 //! `eval inversion` and `bench invert` (defaults as `InversionConfig`).
 
 use clap::Args;
-use spaghetti::model::InversionConfig;
+use spaghetti::model::{InversionConfig, Precision};
 
 /// The inversion's seed, stage lengths and, for experiments, its other settings.
 #[derive(Args, Clone, Debug)]
@@ -46,6 +46,19 @@ pub struct FitArgs {
     /// Training codes considered as starting points (0: the distribution's mean).
     #[arg(long)]
     pub candidates: Option<usize>,
+    /// The decoder's products: bf16 (with f32 sums, where the CPU has AVX-512 BF16; f32
+    /// elsewhere) or f32.
+    #[arg(long, value_parser = parse_precision)]
+    pub precision: Option<Precision>,
+}
+
+/// `f32` or `bf16`.
+pub fn parse_precision(s: &str) -> Result<Precision, String> {
+    match s {
+        "f32" => Ok(Precision::F32),
+        "bf16" => Ok(Precision::Bf16),
+        _ => Err(format!("{s:?} is not a precision: f32 or bf16")),
+    }
 }
 
 impl FitArgs {
@@ -65,6 +78,7 @@ impl FitArgs {
         set(&mut c.part_lr, self.part_lr);
         set(&mut c.code_lr, self.code_lr);
         set(&mut c.occupancy_interior, self.occupancy_interior);
+        c.precision = self.precision.unwrap_or(c.precision);
         c
     }
 }

@@ -20,9 +20,9 @@
 //! concatenates the module's parameters in that order.
 
 use super::kernels::{
-    MatMut, MatRef, add_column_sums, add_rows, add_transposed_product, dispatch_simd, fast_sin,
-    fast_softmax_in_place, gemm, join_columns, lane_sum, layer_norm, normalize, product_transposed,
-    relu_gradient, relu_in_place, softmax_in_place,
+    MatMut, MatRef, Precision, Prepared, add_column_sums, add_rows, add_transposed_product,
+    dispatch_simd, fast_sin, fast_softmax_in_place, gemm, gemm_prepared, join_columns, lane_sum,
+    layer_norm, normalize, product_transposed, relu_gradient, relu_in_place, softmax_in_place,
 };
 use rayon::prelude::*;
 
@@ -210,6 +210,8 @@ pub struct DecoderInputs {
     pub parts: usize,
     /// How the rows are cut into tasks.
     pub chunking: Chunking,
+    /// How the large products are computed.
+    pub precision: Precision,
 }
 
 /// How each shape's rows are cut into tasks for the rayon pool.
@@ -256,6 +258,66 @@ pub struct FoldedShape {
     parts: usize,
     /// The weight of each group's source.
     group_weight: Vec<f32>,
+    /// Per layer `A` and `C` made ready for the pass's products.
+    prepared: Vec<[Prepared; 2]>,
+}
+
+/// The weights a pass multiplies by in every row chunk, made ready once for its precision:
+/// per block `W_1` and `W_2`, and each head layer's weight; their transposes for the
+/// backward pass.
+#[derive(Clone, Debug)]
+struct PreparedWeights {
+    ffn_in: Vec<Prepared>,
+    ffn_out: Vec<Prepared>,
+    head: Vec<Prepared>,
+}
+
+impl PreparedWeights {
+    fn new(layout: &DecoderLayout, off: &Offsets, p: &[f32], precision: Precision) -> Self {
+        Self::prepare(layout, off, p, precision, false)
+    }
+
+    fn transposed(layout: &DecoderLayout, off: &Offsets, p: &[f32], precision: Precision) -> Self {
+        Self::prepare(layout, off, p, precision, true)
+    }
+
+    fn prepare(
+        layout: &DecoderLayout,
+        off: &Offsets,
+        p: &[f32],
+        precision: Precision,
+        transposed: bool,
+    ) -> Self {
+        let (d, f) = (layout.d, layout.ffn);
+        let ready = |at: usize, rows: usize, cols: usize| {
+            let w = MatRef::new(&p[at..], rows, cols);
+            Prepared::new(if transposed { w.t() } else { w }, precision)
+        };
+        Self {
+            ffn_in: off.blocks.iter().map(|b| ready(b.ffn_in, d, f)).collect(),
+            ffn_out: off.blocks.iter().map(|b| ready(b.ffn_out, f, d)).collect(),
+            head: off
+                .head
+                .iter()
+                .map(|h| ready(h.weight, h.input, h.output))
+                .collect(),
+        }
+    }
+}
+
+/// `A^T` and `C^T` of every layer of `fold`, made ready for the backward pass's products.
+fn transposed_folds(fold: &FoldedShape, d: usize, precision: Precision) -> Vec<[Prepared; 2]> {
+    let gm = fold.group_weight.len() * fold.parts;
+    fold.scores
+        .iter()
+        .zip(&fold.mix)
+        .map(|(scores, mix)| {
+            [
+                Prepared::new(MatRef::new(scores, d, gm).t(), precision),
+                Prepared::new(MatRef::new(mix, gm, d).t(), precision),
+            ]
+        })
+        .collect()
 }
 
 impl FoldedShape {
@@ -421,10 +483,19 @@ fn add_norm_product(
     d: usize,
     u: &mut [f32],
     dy: MatRef<'_>,
+    precision: Precision,
 ) {
     let (xh, gamma, beta) = norm;
     affine(xh, &p[gamma..gamma + d], &p[beta..beta + d], u);
-    gemm(dst, MatRef::new(u, xh.len() / d, d).t(), dy, true, 1.0);
+    let prepared = Prepared::new(dy, precision);
+    gemm_prepared(
+        dst,
+        MatRef::new(u, xh.len() / d, d).t(),
+        dy,
+        &prepared,
+        true,
+        1.0,
+    );
 }
 
 /// [`layer_norm_backward`] of the norm whose gamma and beta sit at `at` in the flat
@@ -514,9 +585,17 @@ pub fn forward(
         .into_par_iter()
         .map(|s| {
             let codes = &inputs.contextual[s * m * dim_h..(s + 1) * m * dim_h];
-            fold(layout, &off, &inputs.params, &[(codes, 1.0)], save)
+            fold(
+                layout,
+                &off,
+                &inputs.params,
+                &[(codes, 1.0)],
+                save,
+                inputs.precision,
+            )
         })
         .collect();
+    let weights = PreparedWeights::new(layout, &off, &inputs.params, inputs.precision);
     let tasks = tasks(inputs);
     let pass = Pass {
         exponential: Exponential::Exact,
@@ -530,7 +609,8 @@ pub fn forward(
             let points = &inputs.points[3 * first..3 * (first + t.rows)];
             let bias = &inputs.bias[t.shape * m..(t.shape + 1) * m];
             let fold = &folds[t.shape];
-            forward_rows(layout, &off, &inputs.params, fold, points, Some(bias), pass)
+            let p = &inputs.params;
+            forward_rows(layout, &off, p, &weights, fold, points, Some(bias), pass)
         })
         .collect();
     let mut logits = Vec::with_capacity(inputs.shapes * inputs.points_per_shape);
@@ -556,6 +636,7 @@ fn fold(
     p: &[f32],
     sources: &[(&[f32], f32)],
     keep: bool,
+    precision: Precision,
 ) -> FoldedShape {
     let (d, dim_h, heads) = (layout.d, layout.dim_h, layout.heads);
     let m = sources.first().map_or(0, |(c, _)| c.len() / dim_h.max(1));
@@ -573,6 +654,7 @@ fn fold(
             .iter()
             .flat_map(|&(_, w)| std::iter::repeat_n(w, heads))
             .collect(),
+        prepared: Vec::new(),
     };
     for b in &off.blocks {
         let mut scores = vec![0.0f32; d * gm];
@@ -619,6 +701,10 @@ fn fold(
                 fold.values.push(values);
             }
         }
+        fold.prepared.push([
+            Prepared::new(MatRef::new(&scores, d, gm), precision),
+            Prepared::new(MatRef::new(&mix, gm, d), precision),
+        ]);
         fold.scores.push(scores);
         fold.mix.push(mix);
     }
@@ -652,10 +738,12 @@ fn encoding_arguments(
 dispatch_simd! {
     /// One pass over some rows ([`forward_rows_portable`], in its AVX-512 or AVX2 build where
     /// the CPU has it).
+    #[allow(clippy::too_many_arguments)]
     fn forward_rows / forward_rows_avx512, forward_rows_avx2 => forward_rows_portable(
         layout: &DecoderLayout,
         off: &Offsets,
         p: &[f32],
+        weights: &PreparedWeights,
         fold: &FoldedShape,
         points: &[f32],
         bias: Option<&[f32]>,
@@ -666,10 +754,12 @@ dispatch_simd! {
 /// The decoder for `points` (`[rows, 3]`): the encoding, every block, the head. `bias` (one
 /// per part, 0 kept, very negative masked) is added to every group's attention scores.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn forward_rows_portable(
     layout: &DecoderLayout,
     off: &Offsets,
     p: &[f32],
+    weights: &PreparedWeights,
     fold: &FoldedShape,
     points: &[f32],
     bias: Option<&[f32]>,
@@ -707,10 +797,11 @@ fn forward_rows_portable(
     for (l, b) in off.blocks.iter().enumerate() {
         let gamma_beta = (b.norm_attn_gamma, b.norm_attn_beta);
         norm(&x, p, gamma_beta, pass.save, &mut xh, &mut rstd, &mut u);
-        gemm(
+        gemm_prepared(
             MatMut::new(&mut attn, n, gm),
             MatRef::new(&u, n, d),
             MatRef::new(&fold.scores[l], d, gm),
+            &fold.prepared[l][0],
             false,
             1.0,
         );
@@ -727,10 +818,11 @@ fn forward_rows_portable(
             };
         }
         add_rows(&mut x, &p[b.out_bias..b.out_bias + d]);
-        gemm(
+        gemm_prepared(
             MatMut::new(&mut x, n, d),
             MatRef::new(&attn, n, gm),
             MatRef::new(&fold.mix[l], gm, d),
+            &fold.prepared[l][1],
             true,
             1.0,
         );
@@ -740,19 +832,21 @@ fn forward_rows_portable(
         for row in hidden.chunks_exact_mut(f) {
             row.copy_from_slice(&p[b.ffn_in_bias..b.ffn_in_bias + f]);
         }
-        gemm(
+        gemm_prepared(
             MatMut::new(&mut hidden, n, f),
             MatRef::new(&u, n, d),
             MatRef::new(&p[b.ffn_in..], d, f),
+            &weights.ffn_in[l],
             true,
             1.0,
         );
         relu_in_place(&mut hidden);
         add_rows(&mut x, &p[b.ffn_out_bias..b.ffn_out_bias + d]);
-        gemm(
+        gemm_prepared(
             MatMut::new(&mut x, n, d),
             MatRef::new(&hidden, n, f),
             MatRef::new(&p[b.ffn_out..], f, d),
+            &weights.ffn_out[l],
             true,
             1.0,
         );
@@ -783,10 +877,11 @@ fn forward_rows_portable(
         for row in next.chunks_exact_mut(h.output) {
             row.copy_from_slice(&p[h.bias..h.bias + h.output]);
         }
-        gemm(
+        gemm_prepared(
             MatMut::new(&mut next, n, h.output),
             MatRef::new(&current, n, h.input),
             MatRef::new(&p[h.weight..], h.input, h.output),
+            &weights.head[i],
             true,
             1.0,
         );
@@ -815,6 +910,7 @@ pub struct Decoder {
     layout: DecoderLayout,
     off: Offsets,
     params: Vec<f32>,
+    weights: PreparedWeights,
 }
 
 impl Decoder {
@@ -822,17 +918,26 @@ impl Decoder {
     pub fn new(layout: DecoderLayout, params: Vec<f32>) -> Self {
         let off = layout.offsets();
         assert_eq!(params.len(), off.total, "flat decoder parameters");
+        let weights = PreparedWeights::new(&layout, &off, &params, Precision::F32);
         Self {
             layout,
             off,
             params,
+            weights,
         }
     }
 
     /// Folds contextual part codes (`[m, dim_h]` row-major, one entry per blended shape with
     /// its weight; all with the same `m`) into every layer.
     pub fn fold(&self, sources: &[(&[f32], f32)]) -> FoldedShape {
-        fold(&self.layout, &self.off, &self.params, sources, false)
+        fold(
+            &self.layout,
+            &self.off,
+            &self.params,
+            sources,
+            false,
+            Precision::F32,
+        )
     }
 
     /// Occupancy logits for `points`, in blocks of [`BLOCK_ROWS`] rows so each block's
@@ -873,6 +978,7 @@ impl Decoder {
                 &self.layout,
                 &self.off,
                 &self.params,
+                &self.weights,
                 shape,
                 block,
                 None,
@@ -926,6 +1032,14 @@ pub fn backward(
     };
     let workers = rayon::current_num_threads().max(1);
     let per_worker = saved.tasks.len().div_ceil(workers).max(1);
+    let transposed = Transposed {
+        weights: PreparedWeights::transposed(layout, &off, &inputs.params, inputs.precision),
+        folds: saved
+            .folds
+            .par_iter()
+            .map(|fold| transposed_folds(fold, layout.d, inputs.precision))
+            .collect(),
+    };
     let work: Vec<(&Task, &ChunkSaved)> = saved.tasks.iter().zip(&saved.chunks).collect();
     // One accumulator per worker, summed in a fixed order: the result does not depend on
     // which thread ran what, so training stays reproducible.
@@ -935,7 +1049,15 @@ pub fn backward(
             let mut acc = zero();
             for (task, chunk) in group {
                 backward_chunk(
-                    layout, &off, inputs, saved, **task, chunk, dlogits, &mut acc,
+                    layout,
+                    &off,
+                    inputs,
+                    saved,
+                    &transposed,
+                    **task,
+                    chunk,
+                    dlogits,
+                    &mut acc,
                 );
             }
             acc
@@ -957,11 +1079,19 @@ dispatch_simd! {
         off: &Offsets,
         inputs: &DecoderInputs,
         saved: &SavedForward,
+        transposed: &Transposed,
         task: Task,
         chunk: &ChunkSaved,
         dlogits: &[f32],
         acc: &mut Accumulator,
     )
+}
+
+/// The backward pass's transposed right-hand operands, made ready once: the weights, and
+/// each shape's `A^T` and `C^T` per layer.
+struct Transposed {
+    weights: PreparedWeights,
+    folds: Vec<Vec<[Prepared; 2]>>,
 }
 
 #[inline(always)]
@@ -971,12 +1101,15 @@ fn backward_chunk_portable(
     off: &Offsets,
     inputs: &DecoderInputs,
     saved: &SavedForward,
+    transposed: &Transposed,
     task: Task,
     chunk: &ChunkSaved,
     dlogits: &[f32],
     acc: &mut Accumulator,
 ) {
     let (d, m, heads, f) = (layout.d, inputs.parts, layout.heads, layout.ffn);
+    let precision = inputs.precision;
+    let (weights, folds) = (&transposed.weights, &transposed.folds[task.shape]);
     let hm = heads * m;
     let n = task.rows;
     let p = &inputs.params;
@@ -990,11 +1123,13 @@ fn backward_chunk_portable(
     for (i, h) in off.head.iter().enumerate().rev() {
         let input = &chunk.head_inputs[i];
         if let Some(params) = acc.params.as_mut() {
-            add_transposed_product(&mut params[h.weight..], input, &grad, n, h.input, h.output);
+            let sizes = (n, h.input, h.output);
+            add_transposed_product(&mut params[h.weight..], input, &grad, sizes, precision);
             add_column_sums(&mut params[h.bias..h.bias + h.output], &grad, h.output);
         }
         let mut din = vec![0.0f32; n * h.input];
-        product_transposed(&mut din, &grad, &p[h.weight..], n, h.input, h.output);
+        let sizes = (n, h.input, h.output);
+        product_transposed(&mut din, &grad, &p[h.weight..], sizes, &weights.head[i]);
         let own = if layout.head_skip == Some(i) {
             h.input - 2 * d
         } else {
@@ -1045,17 +1180,29 @@ fn backward_chunk_portable(
         // Feed-forward: x3 = x2 + relu(LN(x2) W1 + b1) W2 + b2.
         if let Some(params) = acc.params.as_mut() {
             add_column_sums(&mut params[b.ffn_out_bias..b.ffn_out_bias + d], &dx, d);
-            add_transposed_product(&mut params[b.ffn_out..], &s.hidden, &dx, n, f, d);
+            add_transposed_product(
+                &mut params[b.ffn_out..],
+                &s.hidden,
+                &dx,
+                (n, f, d),
+                precision,
+            );
         }
-        product_transposed(&mut dh, &dx, &p[b.ffn_out..], n, f, d);
+        product_transposed(
+            &mut dh,
+            &dx,
+            &p[b.ffn_out..],
+            (n, f, d),
+            &weights.ffn_out[l],
+        );
         relu_gradient(&mut dh, &s.hidden);
         if let Some(params) = acc.params.as_mut() {
             add_column_sums(&mut params[b.ffn_in_bias..b.ffn_in_bias + f], &dh, f);
             let norm = (s.norm_ffn.as_slice(), b.norm_ffn_gamma, b.norm_ffn_beta);
             let dw = MatMut::new(&mut params[b.ffn_in..], d, f);
-            add_norm_product(dw, p, norm, d, &mut u, MatRef::new(&dh, n, f));
+            add_norm_product(dw, p, norm, d, &mut u, MatRef::new(&dh, n, f), precision);
         }
-        product_transposed(&mut du, &dh, &p[b.ffn_in..], n, d, f);
+        product_transposed(&mut du, &dh, &p[b.ffn_in..], (n, d, f), &weights.ffn_in[l]);
         let saved = (s.norm_ffn.as_slice(), s.rstd_ffn.as_slice());
         norm_backward(
             &du,
@@ -1072,8 +1219,8 @@ fn backward_chunk_portable(
         }
         let base = (task.shape * layout.layers + l) * 2 * d * hm;
         let (da, dc) = acc.folded[base..base + 2 * d * hm].split_at_mut(d * hm);
-        add_transposed_product(dc, &s.attention, &dx, n, hm, d);
-        product_transposed(&mut dp, &dx, &fold.mix[l], n, hm, d);
+        add_transposed_product(dc, &s.attention, &dx, (n, hm, d), precision);
+        product_transposed(&mut dp, &dx, &fold.mix[l], (n, hm, d), &folds[l][1]);
         for (g, pr) in dp.chunks_exact_mut(m).zip(s.attention.chunks_exact(m)) {
             let dot = g.iter().zip(pr).fold(0.0f32, |acc, (a, b)| acc + a * b);
             for (g, &pv) in g.iter_mut().zip(pr) {
@@ -1088,8 +1235,9 @@ fn backward_chunk_portable(
             d,
             &mut u,
             MatRef::new(&dp, n, hm),
+            precision,
         );
-        product_transposed(&mut du, &dp, &fold.scores[l], n, d, hm);
+        product_transposed(&mut du, &dp, &fold.scores[l], (n, d, hm), &folds[l][0]);
         let saved = (s.norm_attn.as_slice(), s.rstd_attn.as_slice());
         let at = (b.norm_attn_gamma, b.norm_attn_beta);
         norm_backward(&du, saved, p, at, &mut acc.params, &mut dx);
@@ -1111,7 +1259,7 @@ fn backward_chunk_portable(
             *dz = g * freq * fast_sin(freq * *dz + std::f32::consts::FRAC_PI_2);
         }
     }
-    add_transposed_product(&mut params[off.encoding..], pts, &dz, n, 3, w);
+    add_transposed_product(&mut params[off.encoding..], pts, &dz, (n, 3, w), precision);
     add_column_sums(
         &mut params[off.encoding_bias..off.encoding_bias + w],
         &dz,
@@ -1219,6 +1367,7 @@ mod tests {
         &Offsets,
         &DecoderInputs,
         &SavedForward,
+        &Transposed,
         Task,
         &ChunkSaved,
         &[f32],
@@ -1248,10 +1397,18 @@ mod tests {
             points_per_shape: points,
             parts,
             chunking: Chunking::Balanced,
+            precision: Precision::F32,
         };
         let off = layout.offsets();
         let (logits, saved) = forward(&layout, &inputs, true);
         let saved = saved.expect("saved forward");
+        let weights = PreparedWeights::new(&layout, &off, &inputs.params, Precision::F32);
+        let transposed = Transposed {
+            weights: PreparedWeights::transposed(&layout, &off, &inputs.params, Precision::F32),
+            folds: (saved.folds.iter())
+                .map(|fold| transposed_folds(fold, layout.d, Precision::F32))
+                .collect(),
+        };
         let dlogits = wave(logits.len(), 0.13, 1.0);
         let folded = inputs.shapes * layout.layers * 2 * layout.d * layout.heads * parts;
         let zero = || Accumulator {
@@ -1286,13 +1443,15 @@ mod tests {
             let bias = Some(&inputs.bias[task.shape * parts..(task.shape + 1) * parts]);
             let p = &inputs.params;
             for pass in passes {
-                let a = forward_rows(&layout, &off, p, fold, rows, bias, pass);
-                let b = forward_rows_portable(&layout, &off, p, fold, rows, bias, pass);
+                let w = &weights;
+                let a = forward_rows(&layout, &off, p, w, fold, rows, bias, pass);
+                let b = forward_rows_portable(&layout, &off, p, w, fold, rows, bias, pass);
                 assert_eq!((&a.logits, &a.attention), (&b.logits, &b.attention));
                 #[cfg(target_arch = "x86_64")]
                 if avx2 {
                     // SAFETY: the CPU runs AVX2, checked where `avx2` is set.
-                    let c = unsafe { forward_rows_avx2(&layout, &off, p, fold, rows, bias, pass) };
+                    let c =
+                        unsafe { forward_rows_avx2(&layout, &off, p, w, fold, rows, bias, pass) };
                     assert_eq!((&a.logits, &a.attention), (&c.logits, &c.attention));
                 }
             }
@@ -1300,14 +1459,20 @@ mod tests {
                 (backward_chunk as BackwardChunk, &mut dispatched),
                 (backward_chunk_portable, &mut portable),
             ] {
-                build(&layout, &off, &inputs, &saved, *task, chunk, &dlogits, acc);
+                let t = &transposed;
+                build(
+                    &layout, &off, &inputs, &saved, t, *task, chunk, &dlogits, acc,
+                );
             }
             #[cfg(target_arch = "x86_64")]
             if avx2 {
                 let acc = &mut avx2_built;
                 // SAFETY: the CPU runs AVX2, checked where `avx2` is set.
                 unsafe {
-                    backward_chunk_avx2(&layout, &off, &inputs, &saved, *task, chunk, &dlogits, acc)
+                    let t = &transposed;
+                    backward_chunk_avx2(
+                        &layout, &off, &inputs, &saved, t, *task, chunk, &dlogits, acc,
+                    )
                 };
             }
         }

@@ -6,6 +6,7 @@
 //! Other backends (the optional GPU one) keep the module's generic forward pass.
 
 use super::decoder::{self, Chunking, Decoder, DecoderInputs, DecoderLayout, SavedForward};
+use super::kernels::Precision;
 use super::layers::OccupancyDecoder;
 use burn::backend::autodiff::Autodiff;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -30,6 +31,8 @@ pub struct DecoderCall {
     pub parts: usize,
     /// How the rows are cut into tasks.
     pub chunking: Chunking,
+    /// How the large products are computed.
+    pub precision: Precision,
 }
 
 /// The fused decoder as a backend operation.
@@ -70,6 +73,7 @@ fn inputs(
         points_per_shape: call.points,
         parts: call.parts,
         chunking: call.chunking,
+        precision: call.precision,
     }
 }
 
@@ -248,6 +252,7 @@ impl OccupancyDecoder {
         contextual: Tensor<3>,
         bias: Option<Tensor<2>>,
         chunking: Chunking,
+        precision: Precision,
     ) -> Tensor<2> {
         let [shapes, n, _] = points.dims();
         let [_, parts, dim_h] = contextual.dims();
@@ -258,6 +263,7 @@ impl OccupancyDecoder {
             points: n,
             parts,
             chunking,
+            precision,
         };
         let params = self.flat_parameters();
         debug_assert_eq!(params.dims()[0], call.layout.parameters());
@@ -363,6 +369,7 @@ mod tests {
                         ctx.clone(),
                         Some(keep_bias(keep.clone())),
                         Chunking::Fixed,
+                        Precision::F32,
                     )
                 } else {
                     let kv = decoder.keys_values(ctx.clone());
@@ -397,7 +404,7 @@ mod tests {
         let run = |decoder: &OccupancyDecoder, chunking: Chunking| {
             let ctx = contextual.clone().detach().require_grad();
             let grads = decoder
-                .forward_fused(points.clone(), ctx.clone(), None, chunking)
+                .forward_fused(points.clone(), ctx.clone(), None, chunking, Precision::F32)
                 .sum()
                 .backward();
             let dctx = values(ctx.grad(&grads).expect("contextual gradient"));
@@ -410,6 +417,40 @@ mod tests {
         let (frozen, tracked) = run(&decoder.clone().no_grad(), Chunking::Balanced);
         assert!(trained && !tracked);
         assert!(worst_relative(&frozen, &full) < 1e-5);
+    }
+
+    /// bf16 products (where the CPU has them) give the f32 decoder's logits and gradients to
+    /// within bf16's rounding, and are really taken.
+    #[test]
+    fn bf16_products_follow_the_f32_decoder() {
+        let (c, decoder, contextual, points) = random_decoder(Some(1), 11, 3, 300);
+        let run = |precision: Precision| {
+            let ctx = contextual.clone().detach().require_grad();
+            let logits = decoder.forward_fused(
+                points.clone(),
+                ctx.clone(),
+                None,
+                Chunking::Fixed,
+                precision,
+            );
+            let grads = (logits.clone() * logits.clone()).sum().backward();
+            let dctx = values(ctx.grad(&grads).expect("contextual gradient"));
+            (values(logits), dctx, parameter_gradients(&decoder, &grads))
+        };
+        let (logits, ctx, params) = run(Precision::F32);
+        let (logits_bf16, ctx_bf16, params_bf16) = run(Precision::Bf16);
+        if Precision::Bf16.on_this_cpu() == Precision::F32 {
+            assert_eq!((&logits, &ctx), (&logits_bf16, &ctx_bf16));
+            return;
+        }
+        assert_ne!(logits, logits_bf16, "the bf16 products were taken");
+        assert!(worst_relative(&logits_bf16, &logits) < 1e-2, "logits");
+        assert!(worst_relative(&ctx_bf16, &ctx) < 3e-2, "codes");
+        assert_eq!(params.len(), decoder.layout(c.dim_h).segments().len());
+        for (i, (got, want)) in params_bf16.iter().zip(&params).enumerate() {
+            let error = worst_relative(got, want);
+            assert!(error < 3e-2, "parameter {i}: {error:e}");
+        }
     }
 
     /// Inference ([`OccupancyDecoder::compile`]) computes burn's generic decoder, attention

@@ -12,6 +12,7 @@
 
 use super::decoder::Chunking;
 use super::gaussians::GaussianSet;
+use super::kernels::Precision;
 use super::losses::bce_with_logits;
 use super::network::{Parts, Spaghetti};
 use super::train::{BatchSizes, sample_batch};
@@ -89,6 +90,10 @@ pub struct InversionConfig {
     /// Relative improvement that resets the patience counter.
     #[config(default = 1e-3)]
     pub min_improvement: f64,
+    /// How the decoder's large products are computed ([`Precision`]; bf16 products fit
+    /// unseen shapes as well as f32 ones in less time: docs/experiments.md, "bf16 products").
+    #[config(default = "Precision::Bf16")]
+    pub precision: Precision,
     /// Seed of the point subsets drawn each step.
     #[config(default = 0)]
     pub seed: u64,
@@ -277,6 +282,10 @@ pub fn invert(
         occupancy_interior: c.occupancy_interior,
     };
     assert_eq!(starts.len() % b.max(1), 0, "one start code per shape");
+    // The frozen network's occupancy logits, rows cut to keep every core busy.
+    let decode = |points: Tensor<3>, contextual: Tensor<3>| {
+        model.occupancy(points, contextual, None, Chunking::Balanced, c.precision)
+    };
     let codes = ShapeCodes {
         value: Param::from_tensor(Tensor::from_data(
             TensorData::new(starts.to_vec(), [b, starts.len() / b.max(1)]),
@@ -310,8 +319,7 @@ pub fn invert(
                 return loss;
             }
             let contextual = model.mix(parts.codes, &parts.gaussians, None);
-            let logits = model.occupancy(batch.points, contextual, None, Chunking::Balanced);
-            loss * gmm_weight + bce_with_logits(logits, batch.labels)
+            loss * gmm_weight + bce_with_logits(decode(batch.points, contextual), batch.labels)
         },
     );
 
@@ -333,10 +341,7 @@ pub fn invert(
                 .negative_log_likelihood_expanded(batch.interior)
                 * gmm_weight;
             let contextual = model.mix(parts.codes, &parts.gaussians, None);
-            bce_with_logits(
-                model.occupancy(batch.points, contextual, None, Chunking::Balanced),
-                batch.labels,
-            ) + gmm
+            bce_with_logits(decode(batch.points, contextual), batch.labels) + gmm
         },
     );
     let parts = model.parts_from_tokens(tokens.value.val().detach());
@@ -358,10 +363,7 @@ pub fn invert(
         |codes: &SurfaceCodes| {
             let batch = sample_batch(shapes, &all, occupancy_only, &mut rng, device);
             let contextual = model.mix(codes.value.val(), &gaussians, None);
-            bce_with_logits(
-                model.occupancy(batch.points, contextual, None, Chunking::Balanced),
-                batch.labels,
-            )
+            bce_with_logits(decode(batch.points, contextual), batch.labels)
         },
     );
     Inversion {

@@ -43,6 +43,75 @@ macro_rules! dispatch_simd {
 }
 pub(crate) use dispatch_simd;
 
+mod bf16;
+
+/// How the decoder's large products are computed in training and inversion.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    /// f32 products and sums.
+    #[default]
+    F32,
+    /// bf16 products with f32 sums ([`bf16`]) where the CPU has AVX-512 BF16, f32 elsewhere:
+    /// 1.25x to 1.8x faster training steps and 1.36x faster inversions on the development
+    /// machine (docs/experiments.md, "bf16 products").
+    Bf16,
+}
+
+impl Precision {
+    /// What this precision computes on this CPU.
+    pub fn on_this_cpu(self) -> Self {
+        match self {
+            Self::Bf16 if bf16::available() => Self::Bf16,
+            _ => Self::F32,
+        }
+    }
+}
+
+/// A right-hand operand made ready once for all the products it takes part in (a layer's
+/// weights across a pass's row chunks): nothing to do for f32, bf16 pairs for bf16.
+#[derive(Clone, Debug)]
+pub enum Prepared {
+    /// Read as it is.
+    F32,
+    /// Packed for bf16 products.
+    Bf16(bf16::Packed),
+}
+
+impl Prepared {
+    /// `b` made ready for products at `precision`; f32 where the CPU lacks bf16 products
+    /// and for operands under 16 rows or columns (a register tile is 64 columns wide).
+    pub fn new(b: MatRef<'_>, precision: Precision) -> Self {
+        if precision.on_this_cpu() == Precision::Bf16 && b.rows >= 16 && b.cols >= 16 {
+            Self::Bf16(bf16::Packed::new(b))
+        } else {
+            Self::F32
+        }
+    }
+}
+
+/// [`gemm`] with `b` as `prepared` made it ready (`b` itself is read for f32).
+pub fn gemm_prepared(
+    dst: MatMut<'_>,
+    a: MatRef<'_>,
+    b: MatRef<'_>,
+    prepared: &Prepared,
+    accumulate: bool,
+    scale: f32,
+) {
+    match prepared {
+        Prepared::F32 => gemm(dst, a, b, accumulate, scale),
+        Prepared::Bf16(packed) => {
+            assert_eq!(
+                packed.shape(),
+                (b.rows, b.cols),
+                "a prepared operand's shape"
+            );
+            bf16::gemm(dst, a, packed, accumulate, scale)
+        }
+    }
+}
+
 /// Epsilon of every layer norm (burn's default).
 pub const LAYER_NORM_EPSILON: f32 = 1e-5;
 
@@ -177,19 +246,22 @@ impl<'a> MatMut<'a> {
     }
 }
 
-/// `dst = scale a b`, or `dst += scale a b` with `accumulate`; single-threaded (callers
-/// parallelise over independent work).
-pub fn gemm(dst: MatMut<'_>, a: MatRef<'_>, b: MatRef<'_>, accumulate: bool, scale: f32) {
+/// Panics unless `dst = a b` fits, `b` being `[rows, cols]`.
+fn check_shapes(dst: &MatMut<'_>, a: &MatRef<'_>, (rows, cols): (usize, usize)) {
     assert!(
-        a.rows == dst.rows && b.cols == dst.cols && a.cols == b.rows,
-        "gemm shapes: [{}, {}] x [{}, {}] into [{}, {}]",
+        a.rows == dst.rows && cols == dst.cols && a.cols == rows,
+        "gemm shapes: [{}, {}] x [{rows}, {cols}] into [{}, {}]",
         a.rows,
         a.cols,
-        b.rows,
-        b.cols,
         dst.rows,
         dst.cols
     );
+}
+
+/// `dst = scale a b`, or `dst += scale a b` with `accumulate`; single-threaded (callers
+/// parallelise over independent work).
+pub fn gemm(dst: MatMut<'_>, a: MatRef<'_>, b: MatRef<'_>, accumulate: bool, scale: f32) {
+    check_shapes(&dst, &a, (b.rows, b.cols));
     if dst.rows == 0 || dst.cols == 0 {
         return;
     }
@@ -252,24 +324,39 @@ pub fn matmul(
 /// `dst += a^T b` for row-major `a` `[n, r]`, `b` `[n, c]`, `dst` `[r, c]`: a weight's
 /// gradient from a layer's inputs and output gradients.
 #[inline(always)]
-pub fn add_transposed_product(dst: &mut [f32], a: &[f32], b: &[f32], n: usize, r: usize, c: usize) {
-    gemm(
+pub fn add_transposed_product(
+    dst: &mut [f32],
+    a: &[f32],
+    b: &[f32],
+    (n, r, c): (usize, usize, usize),
+    precision: Precision,
+) {
+    let b = MatRef::new(b, n, c);
+    gemm_prepared(
         MatMut::new(dst, r, c),
         MatRef::new(a, n, r).t(),
-        MatRef::new(b, n, c),
+        b,
+        &Prepared::new(b, precision),
         true,
         1.0,
     );
 }
 
 /// `dst = a w^T` for row-major `a` `[n, c]`, `w` `[k, c]`, `dst` `[n, k]`: an input's gradient
-/// from a layer's output gradients and its weight.
+/// from a layer's output gradients and its weight, `prepared` from `w^T`.
 #[inline(always)]
-pub fn product_transposed(dst: &mut [f32], a: &[f32], w: &[f32], n: usize, k: usize, c: usize) {
-    gemm(
+pub fn product_transposed(
+    dst: &mut [f32],
+    a: &[f32],
+    w: &[f32],
+    (n, k, c): (usize, usize, usize),
+    prepared: &Prepared,
+) {
+    gemm_prepared(
         MatMut::new(dst, n, k),
         MatRef::new(a, n, c),
         MatRef::new(w, k, c).t(),
+        prepared,
         false,
         1.0,
     );

@@ -5,6 +5,7 @@
 use super::config::{DisentangleSubsets, LossConfig};
 use super::decoder::Chunking;
 use super::gaussians::{GaussianSet, Similarity};
+use super::kernels::Precision;
 use super::network::Spaghetti;
 use crate::geometry::{Gaussian, SeededRng};
 use burn::tensor::{Int, Tensor, TensorData};
@@ -144,12 +145,14 @@ fn order_along<'a>(dir: [f32; 3], points: impl Iterator<Item = (usize, &'a [f32]
     order.into_iter().map(|(_, j)| j).collect()
 }
 
-/// All loss terms for shape codes `z_a` `[B, dim_z]` on `batch`.
+/// All loss terms for shape codes `z_a` `[B, dim_z]` on `batch`, the decoder's products at
+/// `precision`.
 pub fn losses(
     model: &Spaghetti,
     z_a: Tensor<2>,
     batch: &Batch,
     c: &LossConfig,
+    precision: Precision,
     rng: &mut SeededRng,
 ) -> LossTerms {
     let device = z_a.device();
@@ -166,7 +169,7 @@ pub fn losses(
     let moved = parts.gaussians.transformed(&sim);
     let points = sim.apply(batch.points.clone());
     let contextual = model.mix(parts.codes.clone(), &moved, None);
-    let logits = model.occupancy(points.clone(), contextual, None, Chunking::Fixed);
+    let logits = model.occupancy(points.clone(), contextual, None, Chunking::Fixed, precision);
     let occupancy = bce_with_logits(logits, batch.labels.clone());
 
     let disentangle = if c.disentangle {
@@ -197,7 +200,7 @@ pub fn losses(
         let labels = labels * owner_kept;
         let contextual = model.mix(parts.codes.clone(), &moved, Some(keep.clone()));
         bce_with_logits(
-            model.occupancy(points, contextual, Some(keep), Chunking::Fixed),
+            model.occupancy(points, contextual, Some(keep), Chunking::Fixed, precision),
             labels,
         )
     } else {
@@ -216,7 +219,7 @@ pub fn losses(
         let contextual = model.mix(parts.codes, &map.gaussians(&moved, &moving), None);
         let query = points.clone() + carried * map.displacement(points);
         bce_with_logits(
-            model.occupancy(query, contextual, None, Chunking::Fixed),
+            model.occupancy(query, contextual, None, Chunking::Fixed, precision),
             labels,
         )
     } else {
@@ -592,7 +595,7 @@ mod tests {
         let full_decode = |points: Tensor<3>, labels: Tensor<2>| {
             let contextual = model.mix(parts.codes.clone(), &parts.gaussians, None);
             bce_with_logits(
-                model.occupancy(points, contextual, None, Chunking::Fixed),
+                model.occupancy(points, contextual, None, Chunking::Fixed, Precision::F32),
                 labels,
             )
             .into_scalar::<f32>()
@@ -605,9 +608,16 @@ mod tests {
                 .with_dis_interior(Some(share))
                 .with_augment_scale(0.0)
                 .with_augment_translate(0.0);
-            let got = losses(&model, z_a.clone(), &batch, &c, &mut SeededRng::new(1))
-                .disentangle
-                .into_scalar::<f32>();
+            let got = losses(
+                &model,
+                z_a.clone(),
+                &batch,
+                &c,
+                Precision::F32,
+                &mut SeededRng::new(1),
+            )
+            .disentangle
+            .into_scalar::<f32>();
             let inner = n - occupancy;
             let inside = Tensor::ones([b, inner], &device);
             let pieces = [

@@ -2,6 +2,7 @@
 //! latent-to-part correspondence (Cor.) and coverage (Cov.), from ground-truth part labels.
 
 use super::decoder::Chunking;
+use super::kernels::Precision;
 use super::network::Spaghetti;
 use crate::data::samples::ShapeSamples;
 use burn::tensor::{Device, Int, Tensor, TensorData};
@@ -144,7 +145,13 @@ pub fn part_scores(
         let keep = keep.map(|k| Tensor::<2>::from_data(TensorData::new(k, [1, m]), device));
         let contextual = model.mix(parts.codes.clone(), &parts.gaussians, keep.clone());
         let logits: Vec<f32> = model
-            .occupancy(query.clone(), contextual, keep, Chunking::Balanced)
+            .occupancy(
+                query.clone(),
+                contextual,
+                keep,
+                Chunking::Balanced,
+                Precision::F32,
+            )
             .into_data()
             .try_into_vec::<f32>()
             .expect("f32 logits");

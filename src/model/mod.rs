@@ -17,5 +17,6 @@ pub mod train;
 pub use config::{DecompositionKind, DisentangleSubsets, LossConfig, SpaghettiConfig};
 pub use decoder::{BLOCK_ROWS, Decoder, FoldedShape};
 pub use invert::{Inversion, InversionConfig, InversionProgress, invert};
+pub use kernels::Precision;
 pub use layers::{BlendOutput, BlendSource, KeysValues};
 pub use network::{Parts, Spaghetti, keep_bias, mask_bias};

@@ -3,6 +3,7 @@
 use super::config::SpaghettiConfig;
 use super::decoder::Chunking;
 use super::gaussians::GaussianSet;
+use super::kernels::Precision;
 use super::layers::{Decomposition, OccupancyDecoder, set_transformer};
 use burn::module::Module;
 use burn::nn::transformer::{TransformerEncoder, TransformerEncoderInput};
@@ -124,17 +125,19 @@ impl Spaghetti {
     /// `[B, m, dim_h]`; `keep` `[B, m]` masks parts out of the attention. On the CPU backend
     /// this is one fused operation with a hand-written backward pass (`decoder_op`), its rows
     /// cut into tasks as `chunking` says (training: [`Chunking::Fixed`]; inversion and
-    /// evaluation: [`Chunking::Balanced`]).
+    /// evaluation: [`Chunking::Balanced`]) and its products computed at `precision`.
     pub fn occupancy(
         &self,
         points: Tensor<3>,
         contextual: Tensor<3>,
         keep: Option<Tensor<2>>,
         chunking: Chunking,
+        precision: Precision,
     ) -> Tensor<2> {
         if super::decoder_op::supported(&points.device()) {
+            let bias = keep.map(keep_bias);
             self.occupancy
-                .forward_fused(points, contextual, keep.map(keep_bias), chunking)
+                .forward_fused(points, contextual, bias, chunking, precision)
         } else {
             let kv = self.occupancy.keys_values(contextual);
             self.occupancy.forward(points, &kv, keep.map(mask_bias))

@@ -2,6 +2,7 @@
 //! warm-up then cosine decay, random subsets of each shape's samples per step.
 
 use super::config::{DisentangleSubsets, LossConfig, SpaghettiConfig};
+use super::kernels::Precision;
 use super::losses::{Batch, losses};
 use super::network::Spaghetti;
 use crate::data::samples::ShapeSamples;
@@ -49,6 +50,10 @@ pub struct TrainConfig {
     /// Seed for initialisation, batches and augmentation.
     #[config(default = 0)]
     pub seed: u64,
+    /// How the decoder's large products are computed; `None` is f32, as every config written
+    /// before bf16 products trained (so they resume and reproduce as they were). The presets
+    /// choose bf16.
+    pub precision: Option<Precision>,
 }
 
 impl TrainConfig {
@@ -319,7 +324,8 @@ impl Trainer {
             &self.device,
         );
         let z = self.latents.select(&shapes, &self.device);
-        let terms = losses(&self.model, z, &batch, &c.loss, &mut self.rng);
+        let precision = c.precision.unwrap_or_default();
+        let terms = losses(&self.model, z, &batch, &c.loss, precision, &mut self.rng);
         let value = |t: &Tensor<1>| t.clone().into_scalar::<f32>();
         let report = StepLosses {
             occupancy: value(&terms.occupancy),

@@ -237,6 +237,7 @@ impl Api {
                 "latent_steps": config.latent_steps,
                 "part_steps": config.part_steps,
                 "code_steps": config.code_steps,
+                "precision": config.precision.on_this_cpu(),
             }),
             inputs,
             shapes.iter().map(|s| s.hash.clone()).collect(),
