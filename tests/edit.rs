@@ -45,7 +45,7 @@ fn a_shapes_inversion_does_not_depend_on_its_batch() {
         .with_part_steps(40)
         .with_code_steps(40)
         .with_min_steps(10)
-        .with_patience(5);
+        .with_patience(Some(5));
     let invert = |picked: &[usize]| {
         let batch: Vec<ShapeSamples> = picked.iter().map(|&i| samples[i].clone()).collect();
         let names: Vec<String> = picked.iter().map(|i| format!("unseen_{i}")).collect();

@@ -40,7 +40,8 @@ pub struct FitArgs {
     /// Share of the occupancy points drawn from interior samples.
     #[arg(long)]
     pub occupancy_interior: Option<f64>,
-    /// Steps a stage may go without improving before it stops.
+    /// Steps a stage may go without improving before it stops (by default every stage runs
+    /// to the end of its schedule).
     #[arg(long)]
     pub patience: Option<usize>,
     /// Training codes considered as starting points (0: the distribution's mean).
@@ -68,10 +69,10 @@ impl FitArgs {
             .with_seed(self.seed)
             .with_stage_steps([self.latent_steps, self.part_steps, self.code_steps]);
         c.gmm_weight = self.gmm_weight.or(c.gmm_weight);
+        c.patience = self.patience.or(c.patience);
         let set = |slot: &mut usize, v: Option<usize>| *slot = v.unwrap_or(*slot);
         set(&mut c.occupancy_points, self.occupancy_points);
         set(&mut c.interior_points, self.interior_points);
-        set(&mut c.patience, self.patience);
         set(&mut c.candidates, self.candidates);
         let set = |slot: &mut f64, v: Option<f64>| *slot = v.unwrap_or(*slot);
         set(&mut c.latent_lr, self.latent_lr);

@@ -216,10 +216,10 @@ impl ShapeModel {
     /// Inverts the prepared samples of one unseen shape, named `name`. The result depends
     /// only on the samples, the model, `config` and the seed: the shape draws its points from
     /// its own stream (`config.seed` mixed with the samples' seed, which derives from the
-    /// mesh's name) and stops on its own plateau. It starts from the training code that
-    /// explains it best ([`InversionConfig::candidates`]) or from the mean of the fitted
-    /// latent distribution; the GMM loss weighs what it weighed in training unless `config`
-    /// says otherwise. Parts get ground-truth labels where the samples have them
+    /// mesh's name) and, with a patience, stops on its own plateau. It starts from the
+    /// training code that explains it best ([`InversionConfig::candidates`]) or from the mean
+    /// of the fitted latent distribution; the GMM loss weighs what it weighed in training
+    /// unless `config` says otherwise. Parts get ground-truth labels where the samples have them
     /// ([`PartSet::assign_labels`]). `progress` hears every step; when it breaks, the shape
     /// ends early.
     pub fn invert_one(

@@ -36,8 +36,11 @@ pub struct InversionConfig {
     /// "Shorter stage 2").
     #[config(default = 350)]
     pub part_steps: usize,
-    /// Most steps of stage 3 (surface codes on occupancy, Gaussians fixed).
-    #[config(default = 500)]
+    /// Most steps of stage 3 (surface codes on occupancy, Gaussians fixed). Run to the end
+    /// at `code_lr` 2e-2, 800 fit unseen shapes of all four categories better than the 300 or
+    /// so that stopping on the plateau took (docs/experiments.md, "Stage 3 to the end of its
+    /// schedule").
+    #[config(default = 800)]
     pub code_steps: usize,
     /// Peak learning rate of stage 1.
     #[config(default = 3e-3)]
@@ -46,7 +49,7 @@ pub struct InversionConfig {
     #[config(default = 1e-2)]
     pub part_lr: f64,
     /// Peak learning rate of stage 3.
-    #[config(default = 1e-2)]
+    #[config(default = 2e-2)]
     pub code_lr: f64,
     /// Linear warm-up steps of each stage.
     #[config(default = 10)]
@@ -80,11 +83,14 @@ pub struct InversionConfig {
     /// Weight of the shape-code regulariser in stage 1.
     #[config(default = 1e-4)]
     pub latent_weight: f64,
-    /// A stage stops after this many steps without a relative improvement of
-    /// `min_improvement` in its smoothed loss.
-    #[config(default = 100)]
-    pub patience: usize,
-    /// Steps every stage takes before it may stop early.
+    /// With `Some(n)`, a stage stops after `n` steps without a relative improvement of
+    /// `min_improvement` in its smoothed loss; `None` runs every stage to the end of its
+    /// schedule. Off by default: stopping stage 3 on the plateau (patience 100 stopped it after
+    /// about 300 of 500 steps) cost fit at every length measured (docs/experiments.md,
+    /// "Stage 3 to the end of its schedule").
+    #[config(default = "None")]
+    pub patience: Option<usize>,
+    /// Steps every stage takes before it may stop early (with a `patience`).
     #[config(default = 100)]
     pub min_steps: usize,
     /// Relative improvement that resets the patience counter.
@@ -182,7 +188,7 @@ struct Plateau {
     best: f64,
     smoothed: Option<f64>,
     since_best: usize,
-    patience: usize,
+    patience: Option<usize>,
     min_improvement: f64,
 }
 
@@ -197,8 +203,9 @@ impl Plateau {
         }
     }
 
-    /// Records a loss; true once the stage should stop. Improvement is measured against the
-    /// best loss's magnitude, since a stage's loss may be negative (the GMM term).
+    /// Records a loss; true once the stage should stop (never without a patience). Improvement
+    /// is measured against the best loss's magnitude, since a stage's loss may be negative (the
+    /// GMM term).
     fn update(&mut self, loss: f64) -> bool {
         let s = self.smoothed.map_or(loss, |s| 0.95 * s + 0.05 * loss);
         self.smoothed = Some(s);
@@ -208,7 +215,7 @@ impl Plateau {
         } else {
             self.since_best += 1;
         }
-        self.since_best >= self.patience
+        self.patience.is_some_and(|p| self.since_best >= p)
     }
 }
 
@@ -381,7 +388,7 @@ mod tests {
     use super::*;
 
     fn plateau() -> Plateau {
-        Plateau::new(&InversionConfig::new().with_patience(5))
+        Plateau::new(&InversionConfig::new().with_patience(Some(5)))
     }
 
     #[test]
@@ -393,6 +400,12 @@ mod tests {
         let mut flat = plateau();
         let stopped = (0..50).position(|_| flat.update(-2.0));
         assert_eq!(stopped, Some(5), "a constant loss stops after the patience");
+    }
+
+    #[test]
+    fn without_a_patience_no_loss_stops_a_stage() {
+        let mut p = Plateau::new(&InversionConfig::new());
+        assert!((0..500).all(|_| !p.update(1.0)), "a flat loss ran on");
     }
 
     #[test]
