@@ -1102,14 +1102,17 @@ fn workers_on_postgres_survive_kills_and_a_paused_worker_is_fenced_out() {
     for kill in 0..20 {
         std::thread::sleep(Duration::from_millis(300 + next(700)));
         if kill == 5 {
-            // Pause worker 0 at a moment it holds a job, past its 2-second lease.
+            // Pause worker 0 at a moment it holds a job, past its 2-second lease. A row it
+            // has locked (stopped inside its finish or a fenced write) cannot be taken over
+            // until it resumes and commits, so such a moment does not count: the lock mode
+            // is the reaper's, which skips the same rows.
             for _ in 0..200 {
                 signal(&workers[0], libc::SIGSTOP);
                 let held: Option<(i64, i64)> = rt
                     .block_on(
                         sqlx::query_as(
                             "SELECT id, fence FROM jobs WHERE state = 'running' \
-                             AND lease_owner LIKE $1",
+                             AND lease_owner LIKE $1 FOR NO KEY UPDATE SKIP LOCKED",
                         )
                         .bind(format!("%-{}", workers[0].id()))
                         .fetch_optional(&db),
