@@ -13,6 +13,7 @@ use spaghetti::jobs::{
     Clock, Finish, JobFilter, JobRequest, JobState, JobStore, NewJob, PgStore, Runner,
     RunnerConfig, SqliteStore, StoreError, prepare_job,
 };
+use spaghetti::model::InversionConfig;
 use spaghetti::recipe::{Limits, Recipe, RecipeErrorKind};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
@@ -325,6 +326,19 @@ async fn lineage_follows_saved_shapes_back_to_input_files() {
     let params = json!({ "mesh": "chairs/chair_00001.ply", "resolution": 64, "latent_steps": 8, "part_steps": 8, "code_steps": 8, "seed": 4 });
     let first = run(&runner, request(&runner, r, params)).await;
     assert_eq!(first.state, JobState::Succeeded);
+    // The inversion records all its settings: the steps asked for and the defaults beside them.
+    let events = runner.store().events(first.id, 0).await.unwrap();
+    let invert = events
+        .iter()
+        .find(|e| e.kind == "operation" && e.data["name"] == "invert")
+        .unwrap();
+    let inversion = &invert.data["args"]["inversion"];
+    assert_eq!(inversion["code_steps"], 8, "{inversion}");
+    assert_eq!(inversion["seed"], 4, "{inversion}");
+    let defaults = InversionConfig::new();
+    assert_eq!(inversion["code_lr"], defaults.code_lr, "{inversion}");
+    assert_eq!(inversion["patience"], Value::Null, "{inversion}");
+    assert!(inversion["precision"].is_string(), "{inversion}");
     let text = "let s = load_shape(\"chair_00001\");\nlet legs = s.parts_labelled(\"legs\");\n\
                 if legs.is_empty() { throw \"no legs\"; }\n\
                 export_mesh(s.translate(legs, [0.0, -0.1, 0.0]), \"moved\", #{ resolution: 64 });";

@@ -234,10 +234,9 @@ impl Api {
             json!({
                 "paths": paths,
                 "seed": seed,
-                "latent_steps": config.latent_steps,
-                "part_steps": config.part_steps,
-                "code_steps": config.code_steps,
-                "precision": config.precision.on_this_cpu(),
+                // Every setting, so that a change of default shows in the record; the
+                // precision as this CPU computed it.
+                "inversion": config.clone().with_precision(config.precision.on_this_cpu()),
             }),
             inputs,
             shapes.iter().map(|s| s.hash.clone()).collect(),
