@@ -1205,9 +1205,24 @@ fn eval_edits_measures_the_battery_and_part_consistency() {
         .iter()
         .map(|s| s["edit"].as_str().unwrap())
         .collect();
-    for edit in ["swap legs", "stretch legs", "interpolate 0.5", "generate"] {
+    for edit in [
+        "unedited",
+        "swap legs",
+        "stretch legs",
+        "interpolate 0.5",
+        "generate",
+    ] {
         assert!(edits.contains(&edit), "{edit} missing from {edits:?}");
     }
+    // One unedited row per training shape, each naming its shape.
+    let unedited: Vec<&serde_json::Value> = report["shapes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|s| s["edit"] == "unedited")
+        .collect();
+    assert_eq!(unedited.len(), 4, "{unedited:?}");
+    assert_eq!(unedited[0]["inputs"][0], "chair_00000", "{:?}", unedited[0]);
     for s in report["shapes"].as_array().unwrap() {
         assert!(s["pieces"].as_u64().unwrap() >= 1, "{s}");
         assert!(s["symmetry_x1e3"].as_f64().unwrap() >= 0.0, "{s}");

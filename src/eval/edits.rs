@@ -1,6 +1,7 @@
 //! `eval edits`: a fixed, seeded battery of edits on a model's training shapes (a part swapped
 //! between pairs, a part stretched, the back moved, halfway attention interpolation, generated
-//! shapes), each decoded to a mesh and measured: pieces, closedness, mirror-symmetry error,
+//! shapes), each decoded to a mesh and measured beside the unedited training shapes' own
+//! decodes: pieces, closedness, mirror-symmetry error,
 //! and for the swaps the paper's mixing measures (Table 5): the Jensen-Shannon divergence of
 //! the area shares of the ground-truth parts against the input parts', and the area error.
 //! Which parts are swapped and stretched follows the category ([`EditPlan`]). Also the
@@ -412,6 +413,9 @@ pub fn part_consistency(sets: &[PartSet]) -> PartConsistency {
     }
 }
 
+/// The row of the training shapes decoded as they are, beside the edits made from them.
+const UNEDITED: &str = "unedited";
+
 /// Runs the battery on the model's first `options.shapes` training shapes, labelled from
 /// their sample files in `data` (as `data prepare` wrote them for training).
 pub fn evaluate_edits(
@@ -462,10 +466,16 @@ pub fn evaluate_edits(
         };
     let name = |s: &PartSet| s.parts[0].origin.shape.clone();
     let mut shapes = Vec::new();
-    let originals: Vec<TriMesh> = sets
+    let decoded: Vec<(TriMesh, bool)> = sets
         .iter()
-        .map(|s| Ok(decode(&model.prepare(s)?)?.0))
+        .map(|s| decode(&model.prepare(s)?))
         .collect::<Result<_, EvalError>>()?;
+    // The training shapes as decoded, unedited: what each edit starts from (an edit of a base
+    // that is already in pieces keeps them).
+    for (set, mesh) in sets.iter().zip(&decoded) {
+        shapes.push(measure(UNEDITED, vec![name(set)], mesh));
+    }
+    let originals: Vec<TriMesh> = decoded.into_iter().map(|(mesh, _)| mesh).collect();
     let sheet_pairs = options.sheet_pairs.min(count / 2);
     let mut sheet = vec![None; sheet_pairs * EditSheet::COLUMNS];
     let mut show = |pair: usize, column: usize, caption: &str, mesh: &TriMesh| {
@@ -552,6 +562,7 @@ pub fn evaluate_edits(
         shapes.push(measure("generate", vec![name(&set)], &mesh));
     }
     let summary = [
+        UNEDITED.into(),
         plan.swap_edit(),
         plan.stretch_edit(),
         "move back".into(),
