@@ -14,7 +14,8 @@
 //! ([`Chunking`], each chunk single-threaded; parameter gradients are summed per worker and
 //! then in a fixed order); inference decodes blocks of [`BLOCK_ROWS`] that its callers spread
 //! over threads. What differs between the uses is explicit: [`Exponential`] (exact for
-//! training and inversion, faster for inference), [`Output`] and whether to save activations.
+//! training, faster for a frozen network's inversion and for inference), [`Output`] and
+//! whether to save activations.
 //!
 //! All weights travel as one flat vector in the order of [`DecoderLayout`]; the burn side
 //! concatenates the module's parameters in that order.
@@ -25,6 +26,8 @@ use super::kernels::{
     layer_norm, normalize, product_transposed, relu_gradient, relu_in_place, softmax_in_place,
 };
 use rayon::prelude::*;
+use std::borrow::Cow;
+use std::sync::Arc;
 
 /// Rows decoded together through all layers: inference's blocks and training's chunks (at
 /// most, with [`Chunking::Balanced`]). Measured: 256 keeps a block's activations in the L2
@@ -201,7 +204,7 @@ pub struct DecoderInputs {
     /// Attention bias per part `[shapes, parts]`: 0 kept, very negative masked.
     pub bias: Vec<f32>,
     /// Flat parameters in [`DecoderLayout`] order.
-    pub params: Vec<f32>,
+    pub params: Parameters,
     /// Shapes in the batch.
     pub shapes: usize,
     /// Query points per shape.
@@ -305,6 +308,88 @@ impl PreparedWeights {
     }
 }
 
+/// The flat parameters a pass reads.
+#[derive(Clone, Debug)]
+pub enum Parameters {
+    /// Trained by the pass (training): its weights are made ready for the products at every
+    /// call.
+    Live(Vec<f32>),
+    /// A frozen network's (inversion): its weights were made ready once, for both passes.
+    Frozen(Arc<FrozenWeights>),
+}
+
+impl Parameters {
+    /// Training's exponential is exact, so that a committed model reproduces bit for bit; a
+    /// frozen network's passes have nothing to reproduce and take the faster one.
+    fn exponential(&self) -> Exponential {
+        match self {
+            Self::Live(_) => Exponential::Exact,
+            Self::Frozen(_) => Exponential::Fast,
+        }
+    }
+
+    /// The flat parameters in [`DecoderLayout`] order.
+    pub fn values(&self) -> &[f32] {
+        match self {
+            Self::Live(params) => params,
+            Self::Frozen(frozen) => &frozen.params,
+        }
+    }
+
+    /// The weights a pass at `precision` multiplies by, transposed for the backward pass.
+    fn weights(
+        &self,
+        layout: &DecoderLayout,
+        off: &Offsets,
+        precision: Precision,
+        transposed: bool,
+    ) -> Cow<'_, PreparedWeights> {
+        match self {
+            Self::Live(p) => Cow::Owned(PreparedWeights::prepare(
+                layout, off, p, precision, transposed,
+            )),
+            Self::Frozen(frozen) => {
+                assert_eq!(frozen.precision, precision, "frozen weights' precision");
+                Cow::Borrowed(if transposed {
+                    &frozen.backward
+                } else {
+                    &frozen.forward
+                })
+            }
+        }
+    }
+}
+
+/// A frozen network's flat parameters with the weights of both passes made ready for one
+/// precision: an inversion runs a thousand steps on the same weights, and packing them at
+/// every step was 4% of its time.
+#[derive(Debug)]
+pub struct FrozenWeights {
+    params: Vec<f32>,
+    precision: Precision,
+    forward: PreparedWeights,
+    backward: PreparedWeights,
+}
+
+impl FrozenWeights {
+    /// The precision the weights were made ready for.
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    /// `params` (in `layout`'s order) made ready for passes at `precision`.
+    pub fn new(layout: &DecoderLayout, params: Vec<f32>, precision: Precision) -> Self {
+        let off = layout.offsets();
+        assert_eq!(params.len(), off.total, "flat decoder parameters");
+        Self {
+            forward: PreparedWeights::new(layout, &off, &params, precision),
+            backward: PreparedWeights::transposed(layout, &off, &params, precision),
+            params,
+            precision,
+        }
+    }
+}
+
 /// `A^T` and `C^T` of every layer of `fold`, made ready for the backward pass's products.
 fn transposed_folds(fold: &FoldedShape, d: usize, precision: Precision) -> Vec<[Prepared; 2]> {
     let gm = fold.group_weight.len() * fold.parts;
@@ -330,9 +415,10 @@ impl FoldedShape {
 /// How a pass computes the softmax's exponential.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Exponential {
-    /// `f32::exp`: training and inversion, so a committed model reproduces bit for bit.
+    /// `f32::exp`: training, so a committed model reproduces bit for bit.
     Exact,
-    /// [`fast_exp`](super::kernels::fast_exp) (relative error below 1e-6): inference.
+    /// [`fast_exp`](super::kernels::fast_exp) (relative error below 1e-6): inversion and
+    /// inference.
     Fast,
 }
 
@@ -579,26 +665,20 @@ pub fn forward(
     save: bool,
 ) -> (Vec<f32>, Option<SavedForward>) {
     let off = layout.offsets();
-    assert_eq!(inputs.params.len(), off.total, "flat decoder parameters");
+    let p = inputs.params.values();
+    assert_eq!(p.len(), off.total, "flat decoder parameters");
     let (m, dim_h) = (inputs.parts, layout.dim_h);
     let folds: Vec<FoldedShape> = (0..inputs.shapes)
         .into_par_iter()
         .map(|s| {
             let codes = &inputs.contextual[s * m * dim_h..(s + 1) * m * dim_h];
-            fold(
-                layout,
-                &off,
-                &inputs.params,
-                &[(codes, 1.0)],
-                save,
-                inputs.precision,
-            )
+            fold(layout, &off, p, &[(codes, 1.0)], save, inputs.precision)
         })
         .collect();
-    let weights = PreparedWeights::new(layout, &off, &inputs.params, inputs.precision);
+    let weights = inputs.params.weights(layout, &off, inputs.precision, false);
     let tasks = tasks(inputs);
     let pass = Pass {
-        exponential: Exponential::Exact,
+        exponential: inputs.params.exponential(),
         output: Output::Logit,
         save,
     };
@@ -609,7 +689,6 @@ pub fn forward(
             let points = &inputs.points[3 * first..3 * (first + t.rows)];
             let bias = &inputs.bias[t.shape * m..(t.shape + 1) * m];
             let fold = &folds[t.shape];
-            let p = &inputs.params;
             forward_rows(layout, &off, p, &weights, fold, points, Some(bias), pass)
         })
         .collect();
@@ -1033,7 +1112,7 @@ pub fn backward(
     let workers = rayon::current_num_threads().max(1);
     let per_worker = saved.tasks.len().div_ceil(workers).max(1);
     let transposed = Transposed {
-        weights: PreparedWeights::transposed(layout, &off, &inputs.params, inputs.precision),
+        weights: inputs.params.weights(layout, &off, inputs.precision, true),
         folds: saved
             .folds
             .par_iter()
@@ -1089,8 +1168,8 @@ dispatch_simd! {
 
 /// The backward pass's transposed right-hand operands, made ready once: the weights, and
 /// each shape's `A^T` and `C^T` per layer.
-struct Transposed {
-    weights: PreparedWeights,
+struct Transposed<'a> {
+    weights: Cow<'a, PreparedWeights>,
     folds: Vec<Vec<[Prepared; 2]>>,
 }
 
@@ -1112,7 +1191,7 @@ fn backward_chunk_portable(
     let (weights, folds) = (&transposed.weights, &transposed.folds[task.shape]);
     let hm = heads * m;
     let n = task.rows;
-    let p = &inputs.params;
+    let p = inputs.params.values();
     let fold = &saved.folds[task.shape];
     let first = task.shape * inputs.points_per_shape + task.start;
     let pts = &inputs.points[3 * first..3 * (first + n)];
@@ -1279,7 +1358,7 @@ fn unfold(
     let (d, m, heads, dim_h) = (layout.d, inputs.parts, layout.heads, layout.dim_h);
     let (hm, dh) = (heads * m, d / heads);
     let scale = 1.0 / (dh as f32).sqrt();
-    let p = &inputs.params;
+    let p = inputs.params.values();
     let mut contextual = vec![0.0f32; inputs.shapes * m * dim_h];
     for (s, fold) in saved.folds.iter().enumerate() {
         let ctx = MatRef::new(
@@ -1392,7 +1471,7 @@ mod tests {
             points: wave(shapes * points * 3, 0.37, 0.9),
             contextual: wave(shapes * parts * layout.dim_h, 0.61, 1.0),
             bias: vec![0.0; shapes * parts],
-            params: wave(layout.offsets().total, 0.77, 0.3),
+            params: Parameters::Live(wave(layout.offsets().total, 0.77, 0.3)),
             shapes,
             points_per_shape: points,
             parts,
@@ -1402,9 +1481,15 @@ mod tests {
         let off = layout.offsets();
         let (logits, saved) = forward(&layout, &inputs, true);
         let saved = saved.expect("saved forward");
-        let weights = PreparedWeights::new(&layout, &off, &inputs.params, Precision::F32);
+        let p = inputs.params.values();
+        let weights = PreparedWeights::new(&layout, &off, p, Precision::F32);
         let transposed = Transposed {
-            weights: PreparedWeights::transposed(&layout, &off, &inputs.params, Precision::F32),
+            weights: Cow::Owned(PreparedWeights::transposed(
+                &layout,
+                &off,
+                p,
+                Precision::F32,
+            )),
             folds: (saved.folds.iter())
                 .map(|fold| transposed_folds(fold, layout.d, Precision::F32))
                 .collect(),
@@ -1441,7 +1526,7 @@ mod tests {
             let first = task.shape * points + task.start;
             let rows = &inputs.points[3 * first..3 * (first + task.rows)];
             let bias = Some(&inputs.bias[task.shape * parts..(task.shape + 1) * parts]);
-            let p = &inputs.params;
+            let p = inputs.params.values();
             for pass in passes {
                 let w = &weights;
                 let a = forward_rows(&layout, &off, p, w, fold, rows, bias, pass);

@@ -5,7 +5,9 @@
 //!
 //! Other backends (the optional GPU one) keep the module's generic forward pass.
 
-use super::decoder::{self, Chunking, Decoder, DecoderInputs, DecoderLayout, SavedForward};
+use super::decoder::{
+    self, Chunking, Decoder, DecoderInputs, DecoderLayout, FrozenWeights, Parameters, SavedForward,
+};
 use super::kernels::Precision;
 use super::layers::OccupancyDecoder;
 use burn::backend::autodiff::Autodiff;
@@ -19,7 +21,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use std::sync::Arc;
 
 /// Sizes of one call: the decoder's layout and the batch's dimensions.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug)]
 pub struct DecoderCall {
     /// The decoder's sizes (fix the flat parameter order).
     pub layout: DecoderLayout,
@@ -33,6 +35,9 @@ pub struct DecoderCall {
     pub chunking: Chunking,
     /// How the large products are computed.
     pub precision: Precision,
+    /// A frozen decoder's parameters, made ready once; `None`: the `params` operand holds
+    /// them.
+    pub frozen: Option<Arc<FrozenWeights>>,
 }
 
 /// The fused decoder as a backend operation.
@@ -40,7 +45,8 @@ pub struct DecoderCall {
 pub trait FusedDecoderBackend: Backend {
     /// Occupancy logits `[shapes, points]` for `points` `[shapes, points, 3]`, contextual codes
     /// `[shapes, parts, dim_h]`, a per-part attention bias `[shapes, parts]` and the flat
-    /// parameters. Differentiable in the codes and the parameters.
+    /// parameters (empty where `call.frozen` holds them). Differentiable in the codes and the
+    /// parameters.
     fn fused_occupancy(
         points: FloatTensor<Self>,
         contextual: FloatTensor<Self>,
@@ -68,7 +74,10 @@ fn inputs(
         points: floats(points),
         contextual: floats(contextual),
         bias: floats(bias),
-        params: floats(params),
+        params: match &call.frozen {
+            Some(frozen) => Parameters::Frozen(Arc::clone(frozen)),
+            None => Parameters::Live(floats(params)),
+        },
         shapes: call.shapes,
         points_per_shape: call.points,
         parts: call.parts,
@@ -233,6 +242,19 @@ impl OccupancyDecoder {
 
     /// The same weights for inference, as plain buffers.
     pub fn compile(&self) -> Decoder {
+        let (layout, params) = self.flat_values();
+        Decoder::new(layout, params)
+    }
+
+    /// This decoder frozen (inversion), its weights made ready for `precision` once.
+    pub fn frozen(&self, precision: Precision) -> FrozenDecoder {
+        let (layout, params) = self.flat_values();
+        let weights = Arc::new(FrozenWeights::new(&layout, params, precision));
+        FrozenDecoder { layout, weights }
+    }
+
+    /// The layout and the flat parameters as plain values.
+    fn flat_values(&self) -> (DecoderLayout, Vec<f32>) {
         let params = self
             .flat_parameters()
             .into_data()
@@ -240,7 +262,7 @@ impl OccupancyDecoder {
             .try_into_vec::<f32>()
             .expect("f32 weights");
         let dim_h = self.blocks[0].key.weight.val().dims()[0];
-        Decoder::new(self.layout(dim_h), params)
+        (self.layout(dim_h), params)
     }
 
     /// Occupancy logits `[B, N]` for points `[B, N, 3]` and contextual codes `[B, m, dim_h]`
@@ -254,25 +276,87 @@ impl OccupancyDecoder {
         chunking: Chunking,
         precision: Precision,
     ) -> Tensor<2> {
-        let [shapes, n, _] = points.dims();
-        let [_, parts, dim_h] = contextual.dims();
-        let bias = bias.unwrap_or_else(|| Tensor::zeros([shapes, parts], &points.device()));
-        let call = DecoderCall {
-            layout: self.layout(dim_h),
-            shapes,
-            points: n,
-            parts,
+        let dim_h = contextual.dims()[2];
+        let call = DecoderCall::new(
+            self.layout(dim_h),
+            &points,
+            &contextual,
             chunking,
             precision,
-        };
+        );
         let params = self.flat_parameters();
         debug_assert_eq!(params.dims()[0], call.layout.parameters());
+        call.run(points, contextual, bias, params)
+    }
+}
+
+/// A frozen occupancy decoder for the fused operation: its parameters flattened and its
+/// weights made ready for its precision once, instead of at each of an inversion's steps.
+#[derive(Clone, Debug)]
+pub struct FrozenDecoder {
+    layout: DecoderLayout,
+    weights: Arc<FrozenWeights>,
+}
+
+impl FrozenDecoder {
+    /// [`OccupancyDecoder::forward_fused`] of the frozen decoder with every part kept, at the
+    /// precision it was frozen for: differentiable in the codes alone.
+    pub fn forward(
+        &self,
+        points: Tensor<3>,
+        contextual: Tensor<3>,
+        chunking: Chunking,
+    ) -> Tensor<2> {
+        let precision = self.weights.precision();
+        let mut call = DecoderCall::new(
+            self.layout.clone(),
+            &points,
+            &contextual,
+            chunking,
+            precision,
+        );
+        call.frozen = Some(Arc::clone(&self.weights));
+        let params = Tensor::zeros([0], &points.device());
+        call.run(points, contextual, None, params)
+    }
+}
+
+impl DecoderCall {
+    fn new(
+        layout: DecoderLayout,
+        points: &Tensor<3>,
+        contextual: &Tensor<3>,
+        chunking: Chunking,
+        precision: Precision,
+    ) -> Self {
+        let [shapes, n, _] = points.dims();
+        Self {
+            layout,
+            shapes,
+            points: n,
+            parts: contextual.dims()[1],
+            chunking,
+            precision,
+            frozen: None,
+        }
+    }
+
+    /// The fused operation for this call; `bias` `None` keeps every part.
+    fn run(
+        self,
+        points: Tensor<3>,
+        contextual: Tensor<3>,
+        bias: Option<Tensor<2>>,
+        params: Tensor<1>,
+    ) -> Tensor<2> {
+        let bias =
+            bias.unwrap_or_else(|| Tensor::zeros([self.shapes, self.parts], &points.device()));
         Tensor::from_dispatch(<Dispatch as FusedDecoderBackend>::fused_occupancy(
             points.into_dispatch(),
             contextual.into_dispatch(),
             bias.into_dispatch(),
             params.into_dispatch(),
-            call,
+            self,
         ))
     }
 }
@@ -330,6 +414,11 @@ mod tests {
             .fold(0.0, f32::max)
     }
 
+    fn assert_close(got: &[f32], want: &[f32], tolerance: f32, what: &str) {
+        let error = worst_relative(got, want);
+        assert!(error < tolerance, "{what}: {error:e}");
+    }
+
     /// The tiny preset's decoder (head skip `skip`) on the autodiff CPU device seeded with
     /// `seed`, random contextual codes `[b, m, dim_h]` and points `[b, n, 3]`.
     fn random_decoder(
@@ -381,14 +470,13 @@ mod tests {
             };
             let (logits_ref, ctx_ref, params_ref) = run(false);
             let (logits, ctx, params) = run(true);
-            assert!(
-                worst_relative(&logits, &logits_ref) < 1e-4,
-                "logits, skip {skip:?}"
+            assert_close(
+                &logits,
+                &logits_ref,
+                1e-4,
+                &format!("logits, skip {skip:?}"),
             );
-            assert!(
-                worst_relative(&ctx, &ctx_ref) < 1e-3,
-                "codes, skip {skip:?}"
-            );
+            assert_close(&ctx, &ctx_ref, 1e-3, &format!("codes, skip {skip:?}"));
             let lengths: Vec<usize> = params.iter().map(Vec::len).collect();
             assert_eq!(lengths, decoder.layout(c.dim_h).segments());
             for (i, (got, want)) in params.iter().zip(&params_ref).enumerate() {
@@ -417,6 +505,39 @@ mod tests {
         let (frozen, tracked) = run(&decoder.clone().no_grad(), Chunking::Balanced);
         assert!(trained && !tracked);
         assert!(worst_relative(&frozen, &full) < 1e-5);
+    }
+
+    /// A decoder frozen once computes what the fused operation computes from the module's
+    /// parameters at every call, at both precisions (up to its faster exponential).
+    #[test]
+    fn weights_made_ready_once_give_the_same_logits_and_code_gradients() {
+        let (_, decoder, contextual, points) = random_decoder(Some(1), 13, 2, 300);
+        let decoder = decoder.no_grad();
+        for precision in [Precision::F32, Precision::Bf16] {
+            let frozen = decoder.frozen(precision);
+            let run = |once: bool| {
+                let ctx = contextual.clone().detach().require_grad();
+                let (p, c) = (points.clone(), ctx.clone());
+                let logits = if once {
+                    frozen.forward(p, c, Chunking::Balanced)
+                } else {
+                    decoder.forward_fused(p, c, None, Chunking::Balanced, precision)
+                };
+                let grads = (logits.clone() * logits.clone()).sum().backward();
+                let dctx = values(ctx.grad(&grads).expect("contextual gradient"));
+                (values(logits), dctx)
+            };
+            let (logits, dctx) = run(true);
+            let (logits_live, dctx_live) = run(false);
+            assert!(dctx.iter().any(|g| *g != 0.0), "codes get gradients");
+            assert_close(
+                &logits,
+                &logits_live,
+                1e-5,
+                &format!("logits, {precision:?}"),
+            );
+            assert_close(&dctx, &dctx_live, 1e-5, &format!("codes, {precision:?}"));
+        }
     }
 
     /// bf16 products (where the CPU has them) give the f32 decoder's logits and gradients to

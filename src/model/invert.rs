@@ -290,8 +290,9 @@ pub fn invert(
     };
     assert_eq!(starts.len() % b.max(1), 0, "one start code per shape");
     // The frozen network's occupancy logits, rows cut to keep every core busy.
+    let frozen = model.frozen_occupancy(c.precision, device);
     let decode = |points: Tensor<3>, contextual: Tensor<3>| {
-        model.occupancy(points, contextual, None, Chunking::Balanced, c.precision)
+        frozen.occupancy(points, contextual, Chunking::Balanced)
     };
     let codes = ShapeCodes {
         value: Param::from_tensor(Tensor::from_data(

@@ -2,6 +2,7 @@
 
 use super::config::SpaghettiConfig;
 use super::decoder::Chunking;
+use super::decoder_op::FrozenDecoder;
 use super::gaussians::GaussianSet;
 use super::kernels::Precision;
 use super::layers::{Decomposition, OccupancyDecoder, set_transformer};
@@ -147,5 +148,39 @@ impl Spaghetti {
     /// The occupancy decoder (for attention read-outs).
     pub fn decoder(&self) -> &OccupancyDecoder {
         &self.occupancy
+    }
+
+    /// f_c of this network frozen at `precision` for many steps on `device` (inversion): on
+    /// the CPU backend its weights are made ready once instead of at every step.
+    pub fn frozen_occupancy(&self, precision: Precision, device: &Device) -> FrozenOccupancy<'_> {
+        FrozenOccupancy {
+            model: self,
+            precision,
+            fused: super::decoder_op::supported(device).then(|| self.occupancy.frozen(precision)),
+        }
+    }
+}
+
+/// [`Spaghetti::occupancy`] of a frozen network, differentiable in the codes alone.
+pub struct FrozenOccupancy<'a> {
+    model: &'a Spaghetti,
+    precision: Precision,
+    /// The fused decoder's weights, on the CPU backend.
+    fused: Option<FrozenDecoder>,
+}
+
+impl FrozenOccupancy<'_> {
+    /// Occupancy logits `[B, N]` at points `[B, N, 3]` for contextual codes `[B, m, dim_h]`,
+    /// rows cut into tasks as `chunking` says.
+    pub fn occupancy(
+        &self,
+        points: Tensor<3>,
+        contextual: Tensor<3>,
+        chunking: Chunking,
+    ) -> Tensor<2> {
+        match &self.fused {
+            Some(decoder) => decoder.forward(points, contextual, chunking),
+            None => (self.model).occupancy(points, contextual, None, chunking, self.precision),
+        }
     }
 }
