@@ -28,6 +28,7 @@ loss:
   move_shift: 0.1
   move_fraction: 0.25
   move_stretch: 0.5
+  mix_fraction: 0.25
   augment_scale: 0.1
   augment_translate: 0.15
   augment_rotate: 0.0

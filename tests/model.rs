@@ -41,6 +41,7 @@ fn tiny_model_learns_and_follows_its_gaussians() {
         ("gmm", |s| s.gmm),
         ("disentangle", |s| s.disentangle),
         ("part_move", |s| s.part_move),
+        ("mix", |s| s.mix),
         ("total", |s| s.total),
     ] {
         let (a, b) = (mean(first, f), mean(last, f));

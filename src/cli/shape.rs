@@ -483,6 +483,7 @@ pub fn model_info(a: ModelArgs) -> Result<()> {
             "disentangle": c.loss.disentangle,
             "part_move_shift": c.loss.part_move_shift(),
             "part_move_stretch": c.loss.part_move_stretch(),
+            "part_mix_fraction": c.loss.mix_fraction,
         });
         println!("{}", serde_json::to_string_pretty(&info)?);
         return Ok(());
@@ -503,14 +504,17 @@ pub fn model_info(a: ModelArgs) -> Result<()> {
         model.training_shapes().first().map_or("", String::as_str)
     );
     println!(
-        "  switches         mixing {}, disentangle {}, part moves {}",
+        "  switches         mixing {}, disentangle {}, part moves {}, part mixing {}",
         c.model.mixing,
         c.loss.disentangle,
         match (c.loss.part_move_shift(), c.loss.part_move_stretch()) {
             (None, _) => "off".to_string(),
             (Some(t), None) => format!("+/- {t}"),
             (Some(t), Some(s)) => format!("+/- {t}, stretched up to x{}", 1.0 + s),
-        }
+        },
+        c.loss
+            .mix_fraction
+            .map_or("off".to_string(), |f| format!("on {f} of the points")),
     );
     Ok(())
 }

@@ -89,7 +89,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
         .collect();
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let steps = config.steps;
-    let mut csv = String::from("step,total,occupancy,gmm,disentangle,latent,part_move\n");
+    let mut csv = String::from("step,total,occupancy,gmm,disentangle,latent,part_move,mix\n");
     let mut trainer = if a.resume {
         let dir = newest_checkpoint(&a.out)?;
         let mut ckpt = load_checkpoint(&dir, &device)?;
@@ -118,6 +118,10 @@ pub fn run(a: TrainArgs) -> Result<()> {
                     .is_some_and(|s| s < resumed_at)
                 {
                     csv.push_str(line);
+                    // Lines from before the mixing pass had no column for it: it was off.
+                    if line.split(',').count() == 7 {
+                        csv.push_str(",0");
+                    }
                     csv.push('\n');
                 }
             }
@@ -145,14 +149,14 @@ pub fn run(a: TrainArgs) -> Result<()> {
         let l = trainer.train_step(&data);
         let _ = writeln!(
             csv,
-            "{step},{},{},{},{},{},{}",
-            l.total, l.occupancy, l.gmm, l.disentangle, l.latent, l.part_move
+            "{step},{},{},{},{},{},{},{}",
+            l.total, l.occupancy, l.gmm, l.disentangle, l.latent, l.part_move, l.mix
         );
         history.push(l);
         if step % 10 == 0 {
             bar.set_message(format!(
-                "occ {:.4} gmm {:.4} dis {:.4} move {:.4}",
-                l.occupancy, l.gmm, l.disentangle, l.part_move
+                "occ {:.4} gmm {:.4} dis {:.4} move {:.4} mix {:.4}",
+                l.occupancy, l.gmm, l.disentangle, l.part_move, l.mix
             ));
         }
         // indicatif hides the bar when stderr is not a terminal, so progress is logged too.
@@ -165,6 +169,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
                     gmm = l.gmm,
                     disentangle = l.disentangle,
                     part_move = l.part_move,
+                    mix = l.mix,
                     "loss"
                 )
             });
@@ -201,12 +206,13 @@ pub fn run(a: TrainArgs) -> Result<()> {
     let mean =
         |f: fn(&StepLosses) -> f32| tail.iter().map(f).sum::<f32>() / tail.len().max(1) as f32;
     println!(
-        "trained {steps} steps on {} shapes: occupancy {:.4}, gmm {:.4}, disentangle {:.4}, part move {:.4} (mean of the last {} steps)",
+        "trained {steps} steps on {} shapes: occupancy {:.4}, gmm {:.4}, disentangle {:.4}, part move {:.4}, mix {:.4} (mean of the last {} steps)",
         data.len(),
         mean(|l| l.occupancy),
         mean(|l| l.gmm),
         mean(|l| l.disentangle),
         mean(|l| l.part_move),
+        mean(|l| l.mix),
         tail.len()
     );
     println!(

@@ -128,6 +128,18 @@ pub struct LossConfig {
     /// stem), which shifts alone do not. `None` or 0: shifts only (optional, like the shift).
     #[config(default = "None")]
     pub move_stretch: Option<f64>,
+    /// Part-mixing pass: each shape's parts on one side of a random direction decoded with
+    /// the next shape's parts on the other side (as many parts in all as one shape has), as a
+    /// swap between two shapes makes them. A point takes the value of the shape whose kept
+    /// part explains it best: its own shape's label when that shape's part is kept, outside
+    /// when the part it belongs to was swapped out, and no loss when the other shape's kept
+    /// part explains it better. It teaches the decoder that parts keep their surface beside
+    /// another shape's parts. The fraction of each shape's occupancy points it decodes (each
+    /// shape's and its partner's, so twice as many queries); `None`: off (optional so that
+    /// configs written before the pass still load). A symmetric model's mirror pairs stay
+    /// together.
+    #[config(default = "None")]
+    pub mix_fraction: Option<f64>,
     /// Random similarity augmentation: scale range `1 +/- scale`.
     #[config(default = 0.2)]
     pub augment_scale: f64,

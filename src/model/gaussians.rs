@@ -76,11 +76,32 @@ impl GaussianSet {
         let device = self.mu.device();
         let flip3 = Tensor::<1>::from_floats([-1.0, 1.0, 1.0], &device).reshape([1, 1, 3]);
         let flip_axes = flip3.clone().reshape([1, 1, 1, 3]);
+        let mirrored = Self {
+            mu: self.mu.clone() * flip3,
+            axes: self.axes.clone() * flip_axes,
+            lambda: self.lambda.clone(),
+            phi: self.phi.clone(),
+        };
+        self.joined(&mirrored)
+    }
+
+    /// Each shape's Gaussians followed by `other`'s for the same shape: `[B, m + m']`.
+    pub fn joined(&self, other: &Self) -> Self {
         Self {
-            mu: Tensor::cat(vec![self.mu.clone(), self.mu * flip3], 1),
-            axes: Tensor::cat(vec![self.axes.clone(), self.axes * flip_axes], 1),
-            lambda: Tensor::cat(vec![self.lambda.clone(), self.lambda], 1),
-            phi: Tensor::cat(vec![self.phi.clone(), self.phi], 1),
+            mu: Tensor::cat(vec![self.mu.clone(), other.mu.clone()], 1),
+            axes: Tensor::cat(vec![self.axes.clone(), other.axes.clone()], 1),
+            lambda: Tensor::cat(vec![self.lambda.clone(), other.lambda.clone()], 1),
+            phi: Tensor::cat(vec![self.phi.clone(), other.phi.clone()], 1),
+        }
+    }
+
+    /// The Gaussians of shapes `indices`, in that order.
+    pub fn select_shapes(&self, indices: Tensor<1, Int>) -> Self {
+        Self {
+            mu: self.mu.clone().select(0, indices.clone()),
+            axes: self.axes.clone().select(0, indices.clone()),
+            lambda: self.lambda.clone().select(0, indices.clone()),
+            phi: self.phi.clone().select(0, indices),
         }
     }
 

@@ -6,7 +6,7 @@ use super::config::{DisentangleSubsets, LossConfig};
 use super::decoder::Chunking;
 use super::gaussians::{GaussianSet, Similarity};
 use super::kernels::Precision;
-use super::network::Spaghetti;
+use super::network::{Spaghetti, keep_bias};
 use crate::geometry::{Gaussian, SeededRng};
 use burn::tensor::{Int, Tensor, TensorData};
 use std::ops::Range;
@@ -33,6 +33,8 @@ pub struct LossTerms {
     pub disentangle: Tensor<1>,
     /// Part-move BCE (zero when off).
     pub part_move: Tensor<1>,
+    /// Part-mixing BCE (zero when off).
+    pub mix: Tensor<1>,
     /// Weighted latent regulariser.
     pub latent: Tensor<1>,
     /// Sum of the terms.
@@ -42,9 +44,25 @@ pub struct LossTerms {
 /// Mean binary cross-entropy with logits, in the stable form
 /// `max(x, 0) - x y + log(1 + exp(-|x|))`.
 pub fn bce_with_logits(logits: Tensor<2>, labels: Tensor<2>) -> Tensor<1> {
+    bce_terms(logits, labels).mean()
+}
+
+/// [`bce_with_logits`] with a weight per point: `sum(w bce) / sum(w)` (0 when every weight
+/// is 0).
+pub fn weighted_bce_with_logits(
+    logits: Tensor<2>,
+    labels: Tensor<2>,
+    weights: Tensor<2>,
+) -> Tensor<1> {
+    let total = weights.clone().sum().clamp_min(1e-6);
+    (bce_terms(logits, labels) * weights).sum() / total
+}
+
+/// The BCE of each logit.
+fn bce_terms(logits: Tensor<2>, labels: Tensor<2>) -> Tensor<2> {
     let pos = logits.clone().clamp_min(0.0);
     let soft = logits.clone().abs().neg().exp().log1p();
-    (pos - logits * labels + soft).mean()
+    pos - logits * labels + soft
 }
 
 /// Random similarity augmentations for `b` shapes.
@@ -81,49 +99,102 @@ pub fn disentangle_keep(
     rng: &mut SeededRng,
 ) -> Vec<f32> {
     let mut keep = vec![0.0f32; b * m];
-    let lo = c.dis_min_parts.clamp(1, m);
-    let hi = c.dis_max_parts.saturating_sub(1).clamp(lo, m);
     for s in 0..b {
-        let centre = |j: usize| &mu[3 * (s * m + j)..3 * (s * m + j) + 3];
+        let centres = &mu[3 * s * m..3 * (s + 1) * m];
         let kept = &mut keep[s * m..(s + 1) * m];
-        match c.dis_subsets.unwrap_or(DisentangleSubsets::Contiguous) {
-            DisentangleSubsets::Contiguous => {
-                let dir = random_direction(rng);
-                let order = order_along(dir, (0..m).map(|j| (j, centre(j))));
-                let count = rng.int(lo as u32, hi as u32) as usize;
-                for &j in order.iter().take(count) {
-                    kept[j] = 1.0;
-                }
+        let subsets = c.dis_subsets.unwrap_or(DisentangleSubsets::Contiguous);
+        if subsets == DisentangleSubsets::Random {
+            let (lo, hi) = part_range(c, m);
+            let count = rng.int(lo as u32, hi as u32) as usize;
+            let mut parts: Vec<usize> = (0..m).collect();
+            for i in 0..count {
+                let k = rng.int(i as u32, m as u32 - 1) as usize;
+                parts.swap(i, k);
+                kept[parts[i]] = 1.0;
             }
-            DisentangleSubsets::MirrorPairs => {
-                // Part j's twin is j + m/2 (see `GaussianSet::with_mirror`).
-                let half = m / 2;
-                let dir = random_direction(rng);
-                let folded: Vec<[f32; 3]> = (0..half)
-                    .map(|j| {
-                        let p = centre(j);
-                        [p[0].abs(), p[1], p[2]]
-                    })
-                    .collect();
-                let order = order_along(dir, folded.iter().enumerate().map(|(j, p)| (j, &p[..])));
-                let pairs = rng.int(lo.div_ceil(2) as u32, (hi / 2).max(lo.div_ceil(2)) as u32);
-                for &j in order.iter().take(pairs as usize) {
-                    kept[j] = 1.0;
-                    kept[j + half] = 1.0;
-                }
-            }
-            DisentangleSubsets::Random => {
-                let count = rng.int(lo as u32, hi as u32) as usize;
-                let mut parts: Vec<usize> = (0..m).collect();
-                for i in 0..count {
-                    let k = rng.int(i as u32, m as u32 - 1) as usize;
-                    parts.swap(i, k);
-                    kept[parts[i]] = 1.0;
-                }
-            }
+            continue;
+        }
+        let pairs = subsets == DisentangleSubsets::MirrorPairs;
+        let groups = groups_along(random_direction(rng), centres, pairs);
+        for &j in groups.iter().take(group_count(c, m, pairs, rng)).flatten() {
+            kept[j] = 1.0;
         }
     }
     keep
+}
+
+/// Which parts the part-mixing pass takes: for each shape, its first groups along a random
+/// direction (as many as [`disentangle_keep`] keeps), and from the next shape in the batch
+/// (the last shape's is the first) its last groups along the same direction, as many parts
+/// as the first shape left out. Groups are parts, or mirror pairs with
+/// `pairs` (a symmetric model's, so that a mix takes both legs of a pair, as a user's swap
+/// does). `mu` is `[B, m, 3]` row-major. Returns `[B, m]` masks (1 taken, 0 not) for each
+/// shape's own parts and for its partner's.
+pub fn mix_keep(
+    mu: &[f32],
+    b: usize,
+    m: usize,
+    pairs: bool,
+    c: &LossConfig,
+    rng: &mut SeededRng,
+) -> (Vec<f32>, Vec<f32>) {
+    let (mut own, mut partner) = (vec![0.0f32; b * m], vec![0.0f32; b * m]);
+    for s in 0..b {
+        let centres = |t: usize| &mu[3 * t * m..3 * (t + 1) * m];
+        let dir = random_direction(rng);
+        let first = groups_along(dir, centres(s), pairs);
+        let last = groups_along(dir, centres((s + 1) % b), pairs);
+        let count = group_count(c, m, pairs, rng);
+        for &j in first.iter().take(count).flatten() {
+            own[s * m + j] = 1.0;
+        }
+        for &j in last.iter().skip(count).flatten() {
+            partner[s * m + j] = 1.0;
+        }
+    }
+    (own, partner)
+}
+
+/// One shape's parts (centres `[m, 3]` row-major) in groups ordered by their centres along
+/// `dir`: single parts, or with `pairs` each part with its mirror twin (`j` and `j + m/2`,
+/// see `GaussianSet::with_mirror`), ordered by the folded centre `(|x|, y, z)`.
+fn groups_along(dir: [f32; 3], centres: &[f32], pairs: bool) -> Vec<Vec<usize>> {
+    let m = centres.len() / 3;
+    let centre = |j: usize| &centres[3 * j..3 * j + 3];
+    if !pairs {
+        return order_along(dir, (0..m).map(|j| (j, centre(j))))
+            .into_iter()
+            .map(|j| vec![j])
+            .collect();
+    }
+    let half = m / 2;
+    let folded: Vec<[f32; 3]> = (0..half)
+        .map(|j| {
+            let p = centre(j);
+            [p[0].abs(), p[1], p[2]]
+        })
+        .collect();
+    order_along(dir, folded.iter().enumerate().map(|(j, p)| (j, &p[..])))
+        .into_iter()
+        .map(|j| vec![j, j + half])
+        .collect()
+}
+
+/// The fewest and most parts (both included) a pass keeps of `m`.
+fn part_range(c: &LossConfig, m: usize) -> (usize, usize) {
+    let lo = c.dis_min_parts.clamp(1, m);
+    (lo, c.dis_max_parts.saturating_sub(1).clamp(lo, m))
+}
+
+/// How many groups of [`groups_along`] a pass keeps: parts uniform in `[min, max)`, or for
+/// pairs the pairs that cover that range.
+fn group_count(c: &LossConfig, m: usize, pairs: bool, rng: &mut SeededRng) -> usize {
+    let (lo, hi) = part_range(c, m);
+    if pairs {
+        rng.int(lo.div_ceil(2) as u32, (hi / 2).max(lo.div_ceil(2)) as u32) as usize
+    } else {
+        rng.int(lo as u32, hi as u32) as usize
+    }
 }
 
 fn random_direction(rng: &mut SeededRng) -> [f32; 3] {
@@ -216,7 +287,7 @@ pub fn losses(
         let n = share(all, c.part_move_fraction());
         let (points, labels) = points_in(&points, &batch.labels, all - n..all);
         let carried = per_point(&moving, &moved, &points).unsqueeze_dim::<3>(2);
-        let contextual = model.mix(parts.codes, &map.gaussians(&moved, &moving), None);
+        let contextual = model.mix(parts.codes.clone(), &map.gaussians(&moved, &moving), None);
         let query = points.clone() + carried * map.displacement(points);
         bce_with_logits(
             model.occupancy(query, contextual, None, Chunking::Fixed, precision),
@@ -225,16 +296,128 @@ pub fn losses(
     } else {
         Tensor::zeros([1], &device)
     };
-    let total =
-        occupancy.clone() + gmm.clone() + disentangle.clone() + part_move.clone() + latent.clone();
+    let mix = if let Some(fraction) = c.mix_fraction {
+        // After the disentanglement pass's points, so they differ from them.
+        let all = points.dims()[1];
+        let n = share(all, fraction);
+        let after = if c.disentangle {
+            share(all, c.dis_fraction)
+        } else {
+            0
+        };
+        let start = after.min(all - n);
+        let (points, labels) = points_in(&points, &batch.labels, start..start + n);
+        part_mix(
+            model,
+            &parts.codes,
+            &moved,
+            points,
+            labels,
+            c,
+            precision,
+            rng,
+        )
+    } else {
+        Tensor::zeros([1], &device)
+    };
+    let total = occupancy.clone()
+        + gmm.clone()
+        + disentangle.clone()
+        + part_move.clone()
+        + mix.clone()
+        + latent.clone();
     LossTerms {
         occupancy,
         gmm,
         disentangle,
         part_move,
+        mix,
         latent,
         total,
     }
+}
+
+/// The part-mixing pass (see [`LossConfig::mix_fraction`]) on each shape's `points`
+/// `[B, n, 3]` and `labels` `[B, n]`: shape `s` decoded from its parts chosen by [`mix_keep`]
+/// and those of its partner `(s + 1) % B`, on its own points and its partner's.
+#[allow(clippy::too_many_arguments)]
+fn part_mix(
+    model: &Spaghetti,
+    codes: &Tensor<3>,
+    gaussians: &GaussianSet,
+    points: Tensor<3>,
+    labels: Tensor<2>,
+    c: &LossConfig,
+    precision: Precision,
+    rng: &mut SeededRng,
+) -> Tensor<1> {
+    let [b, m] = gaussians.dims();
+    let device = points.device();
+    let next: Vec<i64> = (0..b).map(|s| ((s + 1) % b) as i64).collect();
+    let next = Tensor::<1, Int>::from_data(TensorData::new(next, [b]), &device);
+    let (own, partner) = mix_keep(&host(&gaussians.mu), b, m, model.symmetric(), c, rng);
+    let mask = |k: Vec<f32>| Tensor::<2>::from_data(TensorData::new(k, [b, m]), &device);
+    let (own, partner) = (mask(own), mask(partner));
+    let partner_gaussians = gaussians.select_shapes(next.clone());
+    let points = Tensor::cat(vec![points.clone(), points.select(0, next.clone())], 1);
+    let labels = Tensor::cat(vec![labels.clone(), labels.select(0, next.clone())], 1);
+    let (labels, weights) = mix_targets(
+        gaussians,
+        &partner_gaussians,
+        &own,
+        &partner,
+        &points,
+        labels,
+    );
+    let keep = Tensor::cat(vec![own, partner], 1);
+    let codes = Tensor::cat(vec![codes.clone(), codes.clone().select(0, next)], 1);
+    let contextual = model.mix(
+        codes,
+        &gaussians.joined(&partner_gaussians),
+        Some(keep.clone()),
+    );
+    let logits = model.occupancy(points, contextual, Some(keep), Chunking::Fixed, precision);
+    weighted_bce_with_logits(logits, labels, weights)
+}
+
+/// Labels and weights `[B, 2n]` for the part-mixing pass's `points` `[B, 2n, 3]`, each shape's
+/// own `n` then its partner's `n`, labelled `labels` in their own shapes. A point counts
+/// (weight 1) when the best explaining taken part, among the shape's taken parts (`own`
+/// `[B, m]` of `own_set`) and its partner's (`partner` of `partner_set`), is of the shape
+/// the point came from; it is then inside when inside that shape and its most likely Gaussian
+/// there is taken.
+fn mix_targets(
+    own_set: &GaussianSet,
+    partner_set: &GaussianSet,
+    own: &Tensor<2>,
+    partner: &Tensor<2>,
+    points: &Tensor<3>,
+    labels: Tensor<2>,
+) -> (Tensor<2>, Tensor<2>) {
+    let [b, m] = own_set.dims();
+    let n = points.dims()[1] / 2;
+    let device = points.device();
+    let taken = Tensor::cat(
+        vec![
+            per_point(own, own_set, points).narrow(1, 0, n),
+            per_point(partner, partner_set, points).narrow(1, n, n),
+        ],
+        1,
+    );
+    let density = |set: &GaussianSet, keep: &Tensor<2>| {
+        set.detach().log_weighted_density(points.clone().detach())
+            + keep_bias(keep.clone()).reshape([b, m, 1])
+    };
+    let best: Tensor<3, Int> = Tensor::cat(
+        vec![density(own_set, own), density(partner_set, partner)],
+        1,
+    )
+    .argmax(1);
+    let by_own = best.lower_elem(m as i64).float().reshape([b, 2 * n]);
+    let from_own: Vec<f32> = (0..2 * n).map(|i| f32::from(u8::from(i < n))).collect();
+    let from_own = Tensor::<2>::from_data(TensorData::new(from_own, [1, 2 * n]), &device);
+    let weights = by_own.clone() * from_own.clone() + (by_own.neg() + 1.0) * (from_own.neg() + 1.0);
+    (labels * taken, weights)
 }
 
 /// The part-move pass's map of each shape's moving parts, `x -> a + S (x - a) + t`: a shift
@@ -653,5 +836,105 @@ mod tests {
             let changes = kept.windows(2).filter(|w| w[0] != w[1]).count();
             assert_eq!(changes, 1, "not one run of kept parts: {kept:?}");
         }
+    }
+
+    #[test]
+    fn mixing_takes_one_side_of_each_shape_and_a_full_set_of_parts() {
+        // Centres on a line, so any direction splits each shape into a prefix and a suffix.
+        let (b, m) = (8, 16);
+        let mu: Vec<f32> = (0..b)
+            .flat_map(|s| (0..m).flat_map(move |j| [j as f32 * 0.1 + s as f32 * 0.01, 0.0, 0.0]))
+            .collect();
+        let c = LossConfig::new();
+        for pairs in [false, true] {
+            let mut rng = SeededRng::new(9);
+            let (own, partner) = mix_keep(&mu, b, m, pairs, &c, &mut rng);
+            for s in 0..b {
+                let own = &own[s * m..(s + 1) * m];
+                let partner = &partner[s * m..(s + 1) * m];
+                let taken = |k: &[f32]| k.iter().filter(|&&x| x == 1.0).count();
+                assert_eq!(
+                    taken(own) + taken(partner),
+                    m,
+                    "pairs {pairs}: {own:?} {partner:?}"
+                );
+                assert!(taken(own) >= c.dis_min_parts, "{own:?}");
+                if pairs {
+                    for k in [own, partner] {
+                        assert!((0..m / 2).all(|j| k[j] == k[j + m / 2]), "{k:?}");
+                    }
+                } else {
+                    // The partner's parts are the other end of the same line: no index is
+                    // taken from both when the centres are in the same order.
+                    assert!(
+                        (0..m).all(|j| own[j] + partner[j] == 1.0),
+                        "{own:?} {partner:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_mixed_point_counts_for_the_shape_whose_taken_part_explains_it() {
+        // Shape A has parts at x = -0.5 (taken) and 0.5 (swapped out); its partner B has
+        // parts at x = -0.4 (not taken) and 0.6 (taken).
+        let device = Device::flex();
+        let set = |xs: [f32; 2]| {
+            let flat: Vec<f32> = xs
+                .iter()
+                .flat_map(|&x| {
+                    let mut g = vec![x, 0.0, 0.0];
+                    g.extend([
+                        1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.02, 0.02, 0.02,
+                    ]);
+                    g
+                })
+                .collect();
+            GaussianSet::from_canonical(Tensor::from_data(
+                TensorData::new(flat, [1, 2, 16]),
+                &device,
+            ))
+        };
+        let (a, b) = (set([-0.5, 0.5]), set([-0.4, 0.6]));
+        let mask =
+            |k: [f32; 2]| Tensor::<2>::from_data(TensorData::new(k.to_vec(), [1, 2]), &device);
+        // A's points: in its taken part; in its swapped-out part, nearest B's taken part;
+        // between, nearest its own swapped-out part but best explained (of the taken parts)
+        // by its own. Then B's: in its taken part; in its dropped part, nearest A's taken part.
+        let xs = [-0.5f32, 0.62, 0.02, 0.6, -0.45];
+        let points = Tensor::<3>::from_data(
+            TensorData::new(
+                xs.iter().flat_map(|&x| [x, 0.0, 0.0]).collect::<Vec<_>>(),
+                [1, 5, 3],
+            ),
+            &device,
+        );
+        let labels = Tensor::<2>::from_data(TensorData::new(vec![1.0f32; 5], [1, 5]), &device);
+        // Two own points and two partner points are needed for the halves; pad A's side.
+        let points = Tensor::cat(
+            vec![points.clone().narrow(1, 0, 3), points.narrow(1, 2, 3)],
+            1,
+        );
+        let labels = Tensor::cat(
+            vec![labels.clone().narrow(1, 0, 3), labels.narrow(1, 2, 3)],
+            1,
+        );
+        let (labels, weights) = mix_targets(
+            &a,
+            &b,
+            &mask([1.0, 0.0]),
+            &mask([0.0, 1.0]),
+            &points,
+            labels,
+        );
+        let v = |t: Tensor<2>| t.into_data().try_into_vec::<f32>().unwrap();
+        // A: inside its taken part (counts, inside); in its swapped-out part where B's taken
+        // part explains it better (no loss); at 0.02, A's swapped-out part is its owner and A's
+        // taken part explains it better than B's (counts, outside).
+        // B (0.02, 0.6, -0.45): at 0.02 A's taken part is the better explanation (no loss); in
+        // its taken part (counts, inside); in its dropped part, nearest A's taken (no loss).
+        assert_eq!(v(weights), [1.0, 0.0, 1.0, 0.0, 1.0, 0.0]);
+        assert_eq!(v(labels), [1.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
     }
 }

@@ -145,6 +145,11 @@ impl Spaghetti {
         }
     }
 
+    /// Whether the parts come in mirror pairs (part `j`'s twin is `j + m/2`).
+    pub fn symmetric(&self) -> bool {
+        self.symmetric
+    }
+
     /// The occupancy decoder (for attention read-outs).
     pub fn decoder(&self) -> &OccupancyDecoder {
         &self.occupancy

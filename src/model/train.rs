@@ -77,6 +77,7 @@ impl TrainConfig {
         for (name, f) in [
             ("dis_fraction", self.loss.dis_fraction),
             ("move_fraction", self.loss.part_move_fraction()),
+            ("mix_fraction", self.loss.mix_fraction.unwrap_or(1.0)),
         ] {
             let fraction = f > 0.0 && f <= 1.0;
             if !fraction {
@@ -149,6 +150,8 @@ pub struct StepLosses {
     pub disentangle: f32,
     /// Part-move BCE.
     pub part_move: f32,
+    /// Part-mixing BCE.
+    pub mix: f32,
     /// Weighted latent regulariser.
     pub latent: f32,
     /// Total.
@@ -332,6 +335,7 @@ impl Trainer {
             gmm: value(&terms.gmm),
             disentangle: value(&terms.disentangle),
             part_move: value(&terms.part_move),
+            mix: value(&terms.mix),
             latent: value(&terms.latent),
             total: value(&terms.total),
         };
