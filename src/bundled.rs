@@ -120,6 +120,7 @@ pub static PRESETS: &[BundledFile] = embed!(
     "configs/medium.yaml",
     "configs/paper.yaml",
     "configs/small-half-augmentation.yaml",
+    "configs/small-mix.yaml",
     "configs/small-no-dis.yaml",
     "configs/small-no-enc.yaml",
     "configs/small-stretch.yaml",
