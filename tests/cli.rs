@@ -765,7 +765,7 @@ fn generate_invert_and_edit_write_meshes_and_previews() {
             "--out",
             &d("bad"),
         ],
-        "the base has no part labelled 'legs'",
+        "the base has no part labelled 'legs' (its parts carry no labels",
     );
     assert!(!dir.path().join("bad/base.glb").exists());
 

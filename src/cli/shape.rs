@@ -391,7 +391,13 @@ pub fn edit(a: EditArgs) -> Result<()> {
         let labelled = |s: &PartSet, who: &str| {
             let chosen = select_labelled(s, label);
             if chosen.is_empty() {
-                bail!("--swap-label {label}: the {who} has no part labelled '{label}'");
+                let why = if s.parts.iter().all(|p| p.origin.label.is_none()) {
+                    " (its parts carry no labels, as training shapes' do not: invert a \
+                     labelled mesh, or choose the parts with --swap-below)"
+                } else {
+                    ""
+                };
+                bail!("--swap-label {label}: the {who} has no part labelled '{label}'{why}");
             }
             Ok(chosen)
         };
