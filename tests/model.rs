@@ -247,7 +247,11 @@ fn every_preset_loads_and_bad_configs_are_refused() {
         err.contains("dis-share.yaml") && err.contains("dis_interior -0.25"),
         "{err}"
     );
-    for (setting, value) in [("move_fraction", "-0.5"), ("dis_fraction", "1.5")] {
+    for (setting, value) in [
+        ("move_fraction", "-0.5"),
+        ("dis_fraction", "1.5"),
+        ("mix_fraction", "0"),
+    ] {
         let path = tmp.path().join(format!("{setting}.yaml"));
         let text = std::fs::read_to_string(dir.join("tiny.yaml"))
             .unwrap()

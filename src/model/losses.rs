@@ -396,27 +396,29 @@ fn mix_targets(
 ) -> (Tensor<2>, Tensor<2>) {
     let [b, m] = own_set.dims();
     let n = points.dims()[1] / 2;
-    let device = points.device();
+    let density = |set: &GaussianSet| set.detach().log_weighted_density(points.clone().detach());
+    let (own_density, partner_density) = (density(own_set), density(partner_set));
     let taken = Tensor::cat(
         vec![
-            per_point(own, own_set, points).narrow(1, 0, n),
-            per_point(partner, partner_set, points).narrow(1, n, n),
+            at_owner(own, own_density.clone().narrow(2, 0, n)),
+            at_owner(partner, partner_density.clone().narrow(2, n, n)),
         ],
         1,
     );
-    let density = |set: &GaussianSet, keep: &Tensor<2>| {
-        set.detach().log_weighted_density(points.clone().detach())
-            + keep_bias(keep.clone()).reshape([b, m, 1])
-    };
+    let bias = |keep: &Tensor<2>| keep_bias(keep.clone()).reshape([b, m, 1]);
     let best: Tensor<3, Int> = Tensor::cat(
-        vec![density(own_set, own), density(partner_set, partner)],
+        vec![own_density + bias(own), partner_density + bias(partner)],
         1,
     )
     .argmax(1);
     let by_own = best.lower_elem(m as i64).float().reshape([b, 2 * n]);
-    let from_own: Vec<f32> = (0..2 * n).map(|i| f32::from(u8::from(i < n))).collect();
-    let from_own = Tensor::<2>::from_data(TensorData::new(from_own, [1, 2 * n]), &device);
-    let weights = by_own.clone() * from_own.clone() + (by_own.neg() + 1.0) * (from_own.neg() + 1.0);
+    let weights = Tensor::cat(
+        vec![
+            by_own.clone().narrow(1, 0, n),
+            by_own.narrow(1, n, n).neg() + 1.0,
+        ],
+        1,
+    );
     (labels * taken, weights)
 }
 
@@ -538,12 +540,20 @@ fn part_subsets(gaussians: &GaussianSet, c: &LossConfig, rng: &mut SeededRng) ->
 /// For each of `points` `[B, n, 3]`, the value of `per_part` `[B, m]` at its most likely
 /// Gaussian: `[B, n]`, with no gradient through the attribution.
 fn per_point(per_part: &Tensor<2>, gaussians: &GaussianSet, points: &Tensor<3>) -> Tensor<2> {
+    at_owner(
+        per_part,
+        gaussians
+            .detach()
+            .log_weighted_density(points.clone().detach()),
+    )
+}
+
+/// The value of `per_part` `[B, m]` at each point's largest entry of `density` `[B, m, n]`:
+/// `[B, n]`.
+fn at_owner(per_part: &Tensor<2>, density: Tensor<3>) -> Tensor<2> {
     let [b, m] = per_part.dims();
-    let n = points.dims()[1];
-    let owner: Tensor<3, Int> = gaussians
-        .detach()
-        .log_weighted_density(points.clone().detach())
-        .argmax(1);
+    let n = density.dims()[2];
+    let owner: Tensor<3, Int> = density.argmax(1);
     per_part
         .clone()
         .reshape([b, m, 1])

@@ -75,10 +75,11 @@ impl TrainConfig {
             }
         }
         for (name, f) in [
-            ("dis_fraction", self.loss.dis_fraction),
-            ("move_fraction", self.loss.part_move_fraction()),
-            ("mix_fraction", self.loss.mix_fraction.unwrap_or(1.0)),
+            ("dis_fraction", Some(self.loss.dis_fraction)),
+            ("move_fraction", Some(self.loss.part_move_fraction())),
+            ("mix_fraction", self.loss.mix_fraction),
         ] {
+            let Some(f) = f else { continue };
             let fraction = f > 0.0 && f <= 1.0;
             if !fraction {
                 return Err(format!("{name} {f} is not in (0, 1]"));
