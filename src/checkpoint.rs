@@ -8,6 +8,8 @@
 //! - `latents.bpk`: the latent table, one row per training shape;
 //! - `shapes.json`: the training shapes' sample files, in latent-table order;
 //! - `latent_distribution.json`: mean and full covariance of the trained `z_a`, for generation;
+//! - `part_labels.json` (optional): each training shape's part labels ([`PartLabels`]), from
+//!   its labelled samples, so that parts of `train:N` can be chosen by name;
 //! - `training/`: what `--resume` needs beyond weights: both Adam states (`model_optimizer.bpk`,
 //!   `latent_optimizer.bpk`) and the random stream (`rng.json`).
 //!
@@ -177,6 +179,53 @@ pub struct CheckpointManifest {
     pub shapes: usize,
 }
 
+/// The ground-truth part name of each training shape's parts (`part_labels.json`), written
+/// after the weights by whoever holds the training samples (see `ShapeModel::label_training_shapes`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PartLabels {
+    /// The identifier of the weights the labels were computed with ([`ModelSource::id`]).
+    pub model: String,
+    /// Part names.
+    pub names: Vec<String>,
+    /// Per training shape (latent order), per part: an index into `names`, or `None` for a
+    /// part that explains no labelled point.
+    pub shapes: Vec<Vec<Option<u8>>>,
+}
+
+/// The file [`PartLabels`] live in.
+pub const PART_LABELS_FILE: &str = "part_labels.json";
+
+/// Writes `labels` into the checkpoint folder `dir` (replacing older ones), after checking that
+/// they are for its weights and shapes.
+pub fn write_part_labels(dir: &Path, labels: &PartLabels) -> Result<(), CheckpointError> {
+    let source = ModelSource::from(dir);
+    let id = source.id()?;
+    if labels.model != id {
+        return Err(fail(
+            dir,
+            format!(
+                "the part labels are for model {}, the folder holds {id}",
+                labels.model
+            ),
+        ));
+    }
+    let shapes: Vec<String> = serde_json::from_slice(&source.read("shapes.json")?)
+        .map_err(|e| fail(&dir.join("shapes.json"), e))?;
+    if labels.shapes.len() != shapes.len() {
+        return Err(fail(
+            dir,
+            format!(
+                "{} shapes have part labels, the model has {}",
+                labels.shapes.len(),
+                shapes.len()
+            ),
+        ));
+    }
+    let path = dir.join(PART_LABELS_FILE);
+    let bytes = serde_json::to_vec(labels).expect("part labels serialise");
+    crate::mesh_io::write_atomically(&path, &bytes).map_err(|e| fail(&path, e))
+}
+
 /// A model loaded from a checkpoint folder.
 pub struct Checkpoint {
     /// The model's identifier ([`ModelSource::id`]), from the weights as read.
@@ -195,6 +244,8 @@ pub struct Checkpoint {
     pub manifest: CheckpointManifest,
     /// Optimiser and random state, when the folder was written by training.
     pub training: Option<TrainingState>,
+    /// The training shapes' part labels, when the folder has them.
+    pub part_labels: Option<PartLabels>,
 }
 
 impl Checkpoint {
@@ -346,13 +397,20 @@ impl ModelSource {
     }
 
     fn read(&self, file: &str) -> Result<Vec<u8>, CheckpointError> {
+        self.read_optional(file)?
+            .ok_or_else(|| fail(&self.path_of(file), "not in the checkpoint"))
+    }
+
+    /// The bytes of `file`, or `None` when the checkpoint has no such file.
+    fn read_optional(&self, file: &str) -> Result<Option<Vec<u8>>, CheckpointError> {
         let path = self.path_of(file);
         match self {
-            Self::Folder(_) => std::fs::read(&path).map_err(|e| fail(&path, e)),
-            Self::Bundled(m) => m
-                .file(file)
-                .map(<[u8]>::to_vec)
-                .ok_or_else(|| fail(&path, "not in the bundled model")),
+            Self::Folder(_) => match std::fs::read(&path) {
+                Ok(bytes) => Ok(Some(bytes)),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+                Err(e) => Err(fail(&path, e)),
+            },
+            Self::Bundled(m) => Ok(m.file(file).map(<[u8]>::to_vec)),
         }
     }
 
@@ -422,6 +480,7 @@ pub fn load_model(source: &ModelSource, device: &Device) -> Result<Checkpoint, C
         ModelSource::Folder(dir) => load_training_state(&dir.join("training"), manifest.step)?,
         ModelSource::Bundled(_) => None,
     };
+    let part_labels = read_part_labels(source, &id, shapes.len(), config.model.parts)?;
     Ok(Checkpoint {
         id,
         config,
@@ -431,7 +490,56 @@ pub fn load_model(source: &ModelSource, device: &Device) -> Result<Checkpoint, C
         distribution,
         manifest,
         training,
+        part_labels,
     })
+}
+
+/// The checkpoint's [`PartLabels`], if it has them, checked against its weights `id`, its
+/// `shapes` and `parts` per shape.
+fn read_part_labels(
+    source: &ModelSource,
+    id: &str,
+    shapes: usize,
+    parts: usize,
+) -> Result<Option<PartLabels>, CheckpointError> {
+    let Some(bytes) = source.read_optional(PART_LABELS_FILE)? else {
+        return Ok(None);
+    };
+    let path = source.path_of(PART_LABELS_FILE);
+    let labels: PartLabels = serde_json::from_slice(&bytes).map_err(|e| fail(&path, e))?;
+    let problem = if labels.model != id {
+        Some(format!(
+            "written for model {}, but model.bpk is {id} (label the shapes again)",
+            labels.model
+        ))
+    } else if labels.shapes.len() != shapes {
+        Some(format!(
+            "{} shapes labelled, the model has {shapes}",
+            labels.shapes.len()
+        ))
+    } else if let Some(i) = labels.shapes.iter().position(|s| s.len() != parts) {
+        Some(format!(
+            "shape {i} has {} part labels, not {parts}",
+            labels.shapes[i].len()
+        ))
+    } else if let Some(i) = labels
+        .shapes
+        .iter()
+        .flatten()
+        .flatten()
+        .find(|&&i| usize::from(i) >= labels.names.len())
+    {
+        Some(format!(
+            "label {i} names no part (there are {})",
+            labels.names.len()
+        ))
+    } else {
+        None
+    };
+    match problem {
+        Some(p) => Err(fail(&path, p)),
+        None => Ok(Some(labels)),
+    }
 }
 
 fn load_training_state(dir: &Path, step: usize) -> Result<Option<TrainingState>, CheckpointError> {

@@ -262,18 +262,20 @@ fn a_closed_stdout_is_not_a_panic() {
 fn bundled_models_are_named_by_category() {
     let table = ok(&["model", "--model", "table"]);
     assert!(
-        table.contains("tables-small") && table.contains("1024 (table_00000.spgs"),
+        table.contains("tables-small")
+            && table.contains("1024 (table_00000.spgs ...), parts labelled"),
         "{table}"
     );
     assert!(ok(&["model", "--model", "chair"]).contains("chairs-small"));
     let lamp = ok(&["model", "--model", "lamp"]);
     assert!(
-        lamp.contains("lamps-small") && lamp.contains("1024 (lamp_00000.spgs"),
+        lamp.contains("lamps-small") && lamp.contains("1024 (lamp_00000.spgs ...), parts labelled"),
         "{lamp}"
     );
     let airplane = ok(&["model", "--model", "airplane"]);
     assert!(
-        airplane.contains("airplanes-small") && airplane.contains("1024 (airplane_00000.spgs"),
+        airplane.contains("airplanes-small")
+            && airplane.contains("1024 (airplane_00000.spgs ...), parts labelled"),
         "{airplane}"
     );
     let dir = tempfile::tempdir().unwrap();
@@ -575,6 +577,63 @@ fn train_checkpoints_resumes_and_evaluates() {
     let manifest: serde_json::Value =
         serde_json::from_slice(&std::fs::read(run.join("model/checkpoint.json")).unwrap()).unwrap();
     assert_eq!(manifest["step"], 30);
+    // Training labels every training shape's parts from its samples.
+    let labels_path = run.join("model/part_labels.json");
+    let read_labels = || -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(&labels_path).unwrap()).unwrap()
+    };
+    let labels = read_labels();
+    assert_eq!(
+        labels["names"],
+        serde_json::json!(["seat", "back", "legs", "arms"])
+    );
+    assert_eq!(labels["shapes"].as_array().unwrap().len(), 3, "{labels}");
+    let labelled = labels["shapes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|s| s.as_array().unwrap())
+        .filter(|l| l.is_u64())
+        .count();
+    assert!(labelled > 0, "{labels}");
+    let model_dir = format!("{r}/model");
+    assert!(ok(&["model", "--model", &model_dir]).contains("parts labelled"));
+    // `model --label-from` labels a checkpoint folder the same way.
+    std::fs::remove_file(&labels_path).unwrap();
+    assert!(ok(&["model", "--model", &model_dir]).contains("parts unlabelled"));
+    ok(&["model", "--model", &model_dir, "--label-from", p]);
+    assert_eq!(read_labels(), labels);
+    // Samples that are not the model's training shapes are refused, and so are labels made for
+    // other weights.
+    let one = dir.path().join("one");
+    std::fs::create_dir(&one).unwrap();
+    std::fs::copy(
+        samples.join("chair_00000.spgs"),
+        one.join("chair_00000.spgs"),
+    )
+    .unwrap();
+    fails(
+        &[
+            "model",
+            "--model",
+            &model_dir,
+            "--label-from",
+            one.to_str().unwrap(),
+        ],
+        "the sample files are not the training shapes",
+    );
+    fails(
+        &["model", "--model", "chair", "--label-from", p],
+        "is bundled in the binary",
+    );
+    let mut stale = labels.clone();
+    stale["model"] = serde_json::json!("0".repeat(64));
+    std::fs::write(&labels_path, stale.to_string()).unwrap();
+    fails(
+        &["model", "--model", &model_dir],
+        "part_labels.json: written for model 0000",
+    );
+    std::fs::write(&labels_path, labels.to_string()).unwrap();
     let table = ok(&[
         "eval",
         "parts",
@@ -753,11 +812,44 @@ fn generate_invert_and_edit_write_meshes_and_previews() {
     let stdout = ok(&args);
     assert!(stdout.contains("swapped"), "{stdout}");
     assert_exported(&dir.path().join("by-label"), "edited");
-    // Training shapes have no labels: said, not silently swapped for nothing.
+    // The bundled model's training shapes carry labels too, so their legs swap by name, the
+    // mirror pairs whole.
+    let train_label_dir = d("train-by-label");
+    let mut args = vec![
+        "edit",
+        "train:0",
+        "--donor",
+        "train:1",
+        "--swap-label",
+        "legs",
+        "--out",
+        &train_label_dir,
+        "--json",
+    ];
+    args.extend(small);
+    let stdout = ok(&args);
+    let edited =
+        spaghetti::edit::PartSet::read(&dir.path().join("train-by-label/edited.spgp")).unwrap();
+    let legs = spaghetti::edit::select_labelled(&edited, "legs");
+    assert!(legs.len() >= 2 && legs.len().is_multiple_of(2), "{stdout}");
+    assert!(
+        legs.iter()
+            .all(|&i| edited.parts[i].origin.shape == "chair_00001"),
+        "{stdout}"
+    );
+    // The names are where they belong: every leg is centred below every part of the seat.
+    let height = |i: &usize| edited.parts[*i].gaussian.mu[1];
+    let seat = spaghetti::edit::select_labelled(&edited, "seat");
+    let lowest_seat = seat.iter().map(height).fold(f32::INFINITY, f32::min);
+    assert!(
+        !seat.is_empty() && legs.iter().all(|i| height(i) < lowest_seat),
+        "{stdout}"
+    );
+    // A generated shape has no labels: said, not silently swapped for nothing.
     fails(
         &[
             "edit",
-            "train:0",
+            &d("gen/generated-s3-0.spgp"),
             "--donor",
             &inverted,
             "--swap-label",

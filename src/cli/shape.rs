@@ -10,7 +10,7 @@ use clap::Args;
 use glam::Vec3;
 use indicatif::{ProgressBar, ProgressStyle};
 use spaghetti::bundled::DEFAULT_MODEL;
-use spaghetti::checkpoint::ModelSource;
+use spaghetti::checkpoint::{ModelSource, PART_LABELS_FILE};
 use spaghetti::data::prepare::{PrepareOptions, prepare_one};
 use spaghetti::edit::{
     self, Affine, Coloring, PartSet, PreparedShape, ShapeModel, select_labelled, select_where,
@@ -392,8 +392,9 @@ pub fn edit(a: EditArgs) -> Result<()> {
             let chosen = select_labelled(s, label);
             if chosen.is_empty() {
                 let why = if s.parts.iter().all(|p| p.origin.label.is_none()) {
-                    " (its parts carry no labels, as training shapes' do not: invert a \
-                     labelled mesh, or choose the parts with --swap-below)"
+                    " (its parts carry no labels: only inverted labelled meshes and the \
+                     training shapes of labelled models have them; choose the parts with \
+                     --swap-below)"
                 } else {
                     ""
                 };
@@ -469,10 +470,33 @@ pub struct ModelArgs {
     /// Print the description as JSON.
     #[arg(long)]
     json: bool,
+    /// Label the training shapes' parts from the folder of sample files the model was trained
+    /// on, and store the labels in the checkpoint folder (`train` does this itself), so that
+    /// `--swap-label` and `parts_labelled` work on `train:N`.
+    #[arg(long, value_name = "DATA")]
+    label_from: Option<PathBuf>,
 }
 
-/// Loads a model for editing and prints what it is.
+/// Loads a model for editing and prints what it is (after labelling its training shapes'
+/// parts, with `--label-from`).
 pub fn model_info(a: ModelArgs) -> Result<()> {
+    if let Some(data) = &a.label_from {
+        let ModelSource::Folder(dir) = &a.model else {
+            bail!(
+                "--label-from: {} is bundled in the binary; label its checkpoint folder",
+                a.model
+            );
+        };
+        let (names, samples) = crate::cli::train::training_samples(data)?;
+        if !crate::cli::train::store_part_labels(dir, &names, &samples)? {
+            bail!("{}: the sample files carry no part names", data.display());
+        }
+        eprintln!(
+            "labelled the parts of {} training shapes in {}",
+            names.len(),
+            dir.join(PART_LABELS_FILE).display()
+        );
+    }
     let model = ShapeModel::load(&a.model)?;
     let c = model.config();
     if a.json {
@@ -485,6 +509,7 @@ pub fn model_info(a: ModelArgs) -> Result<()> {
             "dim_h": c.model.dim_h,
             "dim_z": c.model.dim_z,
             "training_shapes": model.training_shapes().len(),
+            "training_shapes_labelled": model.training_shapes_labelled(),
             "mixing": c.model.mixing,
             "disentangle": c.loss.disentangle,
             "part_move_shift": c.loss.part_move_shift(),
@@ -505,9 +530,14 @@ pub fn model_info(a: ModelArgs) -> Result<()> {
         c.model.parts, c.model.symmetric, c.model.dim_h, c.model.dim_z
     );
     println!(
-        "  training shapes  {} ({} ...)",
+        "  training shapes  {} ({} ...), parts {}",
         model.training_shapes().len(),
-        model.training_shapes().first().map_or("", String::as_str)
+        model.training_shapes().first().map_or("", String::as_str),
+        if model.training_shapes_labelled() {
+            "labelled"
+        } else {
+            "unlabelled"
+        }
     );
     println!(
         "  switches         mixing {}, disentangle {}, part moves {}, part mixing {}",

@@ -4,8 +4,11 @@ use super::device::DeviceArgs;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use spaghetti::checkpoint::{CheckpointManifest, load_checkpoint, save_checkpoint};
+use spaghetti::checkpoint::{
+    CheckpointManifest, ModelSource, load_checkpoint, save_checkpoint, write_part_labels,
+};
 use spaghetti::data::samples::ShapeSamples;
+use spaghetti::edit::ShapeModel;
 use spaghetti::model::train::{StepLosses, TrainConfig, Trainer};
 use spaghetti::render::line_chart;
 use std::fmt::Write as _;
@@ -36,6 +39,57 @@ pub struct TrainArgs {
     device: DeviceArgs,
 }
 
+/// The `.spgs` sample files of the folder `dir`, sorted by name: their names and contents.
+pub fn training_samples(dir: &Path) -> Result<(Vec<String>, Vec<ShapeSamples>)> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "spgs"))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        bail!(
+            "{}: no .spgs sample files (run `spaghetti data prepare` first)",
+            dir.display()
+        );
+    }
+    let data = files
+        .iter()
+        .map(|f| ShapeSamples::read(f))
+        .collect::<Result<Vec<_>, _>>()?;
+    let names = files
+        .iter()
+        .map(|f| {
+            f.file_name()
+                .unwrap_or_default()
+                .to_string_lossy()
+                .into_owned()
+        })
+        .collect();
+    Ok((names, data))
+}
+
+/// Stores each training shape's part labels, from its sample files `names` read as `data`, in
+/// the checkpoint folder `dir`, so that `train:N` parts can be chosen by name. False (nothing
+/// stored) when the samples are unlabelled.
+pub fn store_part_labels(dir: &Path, names: &[String], data: &[ShapeSamples]) -> Result<bool> {
+    let model = ShapeModel::load(&ModelSource::from(dir))?;
+    if names != model.training_shapes() {
+        bail!(
+            "the sample files are not the training shapes of {}",
+            dir.join("shapes.json").display()
+        );
+    }
+    if let Some(labels) = model
+        .label_training_shapes(data)
+        .with_context(|| format!("labelling the parts of {}", dir.display()))?
+    {
+        write_part_labels(dir, &labels)?;
+        return Ok(true);
+    }
+    Ok(false)
+}
+
 /// The checkpoint with the most steps under `out` (`model/` or `checkpoints/step-N/`).
 fn newest_checkpoint(out: &Path) -> Result<PathBuf> {
     let mut candidates = vec![out.join("model")];
@@ -62,31 +116,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
     if let Some(steps) = a.steps {
         config.steps = steps;
     }
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&a.data)
-        .with_context(|| format!("reading {}", a.data.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "spgs"))
-        .collect();
-    files.sort();
-    if files.is_empty() {
-        bail!(
-            "{}: no .spgs sample files (run `spaghetti data prepare` first)",
-            a.data.display()
-        );
-    }
-    let data = files
-        .iter()
-        .map(|f| ShapeSamples::read(f))
-        .collect::<Result<Vec<_>, _>>()?;
-    let names: Vec<String> = files
-        .iter()
-        .map(|f| {
-            f.file_name()
-                .unwrap_or_default()
-                .to_string_lossy()
-                .into_owned()
-        })
-        .collect();
+    let (names, data) = training_samples(&a.data)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let steps = config.steps;
     let mut csv = String::from("step,total,occupancy,gmm,disentangle,latent,part_move,mix\n");
@@ -181,11 +211,13 @@ pub fn run(a: TrainArgs) -> Result<()> {
                 .join("checkpoints")
                 .join(format!("step-{:06}", step + 1));
             save_checkpoint(&dir, &trainer, &names)?;
+            store_part_labels(&dir, &names, &data)?;
         }
     }
     bar.finish_and_clear();
     let final_dir = a.out.join("model");
     save_checkpoint(&final_dir, &trainer, &names)?;
+    store_part_labels(&final_dir, &names, &data)?;
     std::fs::write(a.out.join("loss.csv"), &csv)
         .with_context(|| format!("writing {}", a.out.join("loss.csv").display()))?;
     // Plot the whole run from the CSV, so a resumed run shows its earlier steps too.

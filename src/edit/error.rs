@@ -38,6 +38,9 @@ pub enum EditError {
     /// A map without an inverse where one is needed.
     #[error("the map is singular (determinant {0})")]
     Singular(f32),
+    /// Training samples that do not fit the model's training shapes.
+    #[error("training samples: {0}")]
+    Samples(String),
     /// Invalid extraction options.
     #[error(transparent)]
     Refine(#[from] crate::geometry::extraction::RefineOptionsError),

@@ -3,7 +3,7 @@
 //! generation, inversion); decoding is in `decode.rs`.
 
 use super::lanes::InversionLanes;
-use crate::checkpoint::{CheckpointError, LatentDistribution, ModelSource, load_model};
+use crate::checkpoint::{CheckpointError, LatentDistribution, ModelSource, PartLabels, load_model};
 use crate::model::train::TrainConfig;
 use crate::model::{Decoder, Spaghetti, decoder_op};
 use burn::module::Module;
@@ -23,6 +23,8 @@ pub struct ShapeModel {
     pub(super) tensor_network: Option<Spaghetti>,
     pub(super) latents: Vec<f32>,
     pub(super) shapes: Vec<String>,
+    /// The training shapes' part labels, when the checkpoint has them.
+    pub(super) part_labels: Option<PartLabels>,
     pub(super) distribution: LatentDistribution,
     pub(super) device: Device,
     /// Where inversion runs its steps (autodiff on top), and the network loaded there on the
@@ -56,6 +58,7 @@ impl ShapeModel {
             network: ckpt.model,
             latents,
             shapes: ckpt.shapes,
+            part_labels: ckpt.part_labels,
             distribution: ckpt.distribution,
             device: device.clone(),
             inversion_device: device,
@@ -86,6 +89,7 @@ impl ShapeModel {
             network,
             latents: Vec::new(),
             shapes: Vec::new(),
+            part_labels: None,
             distribution: LatentDistribution {
                 mean: vec![0.0; d],
                 covariance,
@@ -146,6 +150,11 @@ impl ShapeModel {
     /// The training shapes' sample files, in latent order.
     pub fn training_shapes(&self) -> &[String] {
         &self.shapes
+    }
+
+    /// Whether the training shapes' parts carry labels (`train:N` parts selectable by name).
+    pub fn training_shapes_labelled(&self) -> bool {
+        self.part_labels.is_some()
     }
 
     /// The network.

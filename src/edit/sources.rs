@@ -6,7 +6,7 @@ use super::decode::Coloring;
 use super::error::{EditError, WorkerError};
 use super::part_set::{Part, PartOrigin, PartSet};
 use super::shape_model::{ShapeModel, to_vec};
-use crate::checkpoint::{CheckpointError, load_model};
+use crate::checkpoint::{CheckpointError, PartLabels, load_model};
 use crate::data::samples::ShapeSamples;
 use crate::geometry::{Gaussian, RefineOptions, SeededRng, mixture_log_likelihood};
 use crate::limits::CancelToken;
@@ -32,7 +32,8 @@ pub const GENERATION_SPREAD: f64 = 0.5;
 pub const GENERATION_REDRAWS: usize = 4;
 
 impl ShapeModel {
-    /// The part set of training shape `index`.
+    /// The part set of training shape `index`, its parts labelled where the checkpoint has
+    /// the training shapes' part labels.
     pub fn training_shape(&self, index: usize) -> Result<PartSet, EditError> {
         let d = self.dim_z();
         if index >= self.shapes.len() {
@@ -42,9 +43,64 @@ impl ShapeModel {
             });
         }
         let name = self.shapes[index].trim_end_matches(".spgs").to_string();
-        Ok(self
+        let mut set = self
             .from_shape_codes(&self.latents[index * d..(index + 1) * d], &[name])
-            .remove(0))
+            .remove(0);
+        if let Some(labels) = &self.part_labels {
+            for (part, label) in set.parts.iter_mut().zip(&labels.shapes[index]) {
+                part.origin.label = label.map(|i| labels.names[usize::from(i)].clone());
+            }
+        }
+        Ok(set)
+    }
+
+    /// Labels every training shape's parts from its `samples` (latent order, as
+    /// [`Self::training_shapes`] names them) with [`PartSet::assign_labels`], for the checkpoint
+    /// to keep (`crate::checkpoint::write_part_labels`). `None` when the samples carry no part
+    /// names.
+    pub fn label_training_shapes(
+        &self,
+        samples: &[ShapeSamples],
+    ) -> Result<Option<PartLabels>, EditError> {
+        if samples.len() != self.shapes.len() {
+            return Err(EditError::Samples(format!(
+                "{} sample files for {} training shapes",
+                samples.len(),
+                self.shapes.len()
+            )));
+        }
+        let Some(names) = samples.first().map(|s| s.header.part_names.clone()) else {
+            return Ok(None);
+        };
+        if names.is_empty() {
+            return Ok(None);
+        }
+        if let Some(s) = samples.iter().find(|s| s.header.part_names != names) {
+            return Err(EditError::Samples(format!(
+                "{} names its parts {:?}, the first shape {names:?}",
+                s.header.source, s.header.part_names
+            )));
+        }
+        let mut sets = self.from_shape_codes(&self.latents, &self.shapes);
+        let shapes = sets
+            .par_iter_mut()
+            .zip(samples)
+            .map(|(set, samples)| {
+                set.assign_labels(samples);
+                set.parts
+                    .iter()
+                    .map(|p| {
+                        let name = p.origin.label.as_ref()?;
+                        names.iter().position(|n| n == name).map(|i| i as u8)
+                    })
+                    .collect()
+            })
+            .collect();
+        Ok(Some(PartLabels {
+            model: self.id.clone(),
+            names,
+            shapes,
+        }))
     }
 
     /// Part sets for shape codes `z_a` (row-major, one row of `dim_z` per name).

@@ -107,7 +107,7 @@ pub(super) fn register(engine: &mut Engine, ctx: &RecipeContext) {
             if set.parts.iter().all(|p| p.origin.label.is_none()) {
                 return Err(fail(format!(
                     "parts_labelled: '{}' has no ground-truth labels (only shapes inverted from \
-                 labelled procedural meshes have them)",
+                 labelled meshes and the training shapes of labelled models have them)",
                     s.name
                 )));
             }
