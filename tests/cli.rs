@@ -680,6 +680,137 @@ fn train_checkpoints_resumes_and_evaluates() {
 }
 
 #[test]
+fn training_on_crossovers_takes_them_from_their_own_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |s: &str| dir.path().join(s).to_str().unwrap().to_string();
+    let synth = |extra: &[&str], out: &str| {
+        let mut args = vec![
+            "data",
+            "synth",
+            "--category",
+            "chair",
+            "--count",
+            "3",
+            "--styles",
+            "classic",
+            "--sheet",
+            "0",
+            "--out",
+            out,
+        ];
+        args.extend(extra);
+        ok(&args)
+    };
+    synth(&[], &d("s"));
+    let wrote = synth(&["--crossovers"], &d("x"));
+    assert!(wrote.contains("wrote 3 chair crossovers"), "{wrote}");
+    let names: Vec<String> = std::fs::read_dir(d("x"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".ply"))
+        .collect();
+    assert!(
+        names.iter().all(|n| {
+            let (base, donor) = n.trim_end_matches(".ply").split_once('+').unwrap();
+            base != donor && donor.starts_with("chair_0000")
+        }),
+        "{names:?}"
+    );
+    fails(
+        &[
+            "data",
+            "synth",
+            "--category",
+            "table",
+            "--count",
+            "2",
+            "--crossovers",
+            "--out",
+            &d("t"),
+        ],
+        "no style of the set has crossovers (only classic chair shapes do)",
+    );
+    let small = ["--interior", "500", "--uniform", "1000", "--near", "1000"];
+    for (from, to) in [("s", "p"), ("x", "px")] {
+        let (from, to) = (d(from), d(to));
+        let mut args = vec!["data", "prepare", "--in", &from, "--out", &to];
+        args.extend(small);
+        ok(&args);
+    }
+    let tiny = std::fs::read_to_string("configs/tiny.yaml").unwrap();
+    assert!(tiny.contains("\n  mix_fraction: 0.25\n"));
+    let crossing = tiny.replace(
+        "\n  mix_fraction: 0.25\n",
+        "\n  mix_fraction: 0.25\n  mix_crossovers: true\n",
+    );
+    let config = d("crossing.yaml");
+    std::fs::write(&config, crossing).unwrap();
+    let (p, px, run) = (d("p"), d("px"), d("run"));
+    let train = |config: &str, crossovers: Option<&str>| {
+        let mut args = vec![
+            "train",
+            "--config",
+            config,
+            "--data",
+            &p,
+            "--out",
+            &run,
+            "--steps",
+            "6",
+            "--checkpoint-every",
+            "0",
+        ];
+        if let Some(x) = crossovers {
+            args.extend(["--crossovers", x]);
+        }
+        args.into_iter().map(String::from).collect::<Vec<_>>()
+    };
+    fn args(v: &[String]) -> Vec<&str> {
+        v.iter().map(String::as_str).collect()
+    }
+    fails(
+        &args(&train(&config, None)),
+        "its part-mixing pass learns from crossovers: name their samples with --crossovers",
+    );
+    fails(
+        &args(&train("configs/tiny.yaml", Some(&px))),
+        "does not train on crossovers (loss.mix_crossovers)",
+    );
+    // Every training shape needs its crossover.
+    let partial = d("partial");
+    std::fs::create_dir(&partial).unwrap();
+    let first = std::fs::read_dir(&px)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|x| x == "spgs"))
+        .unwrap();
+    std::fs::copy(&first, Path::new(&partial).join(first.file_name().unwrap())).unwrap();
+    fails(
+        &args(&train(&config, Some(&partial))),
+        "no crossover of chair_0000",
+    );
+    let stdout = ok(&args(&train(&config, Some(&px))));
+    assert!(stdout.contains("trained 6 steps on 3 shapes"), "{stdout}");
+    // A fresh model names none of its parts legs yet, so the pass has nothing to swap (the
+    // loss unit tests score it where it has); it runs, and the model says what it trained on.
+    let csv = std::fs::read_to_string(dir.path().join("run/loss.csv")).unwrap();
+    let mix: Vec<f64> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.rsplit(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert!(
+        mix.len() == 6 && mix.iter().all(|&m| m >= 0.0 && m.is_finite()),
+        "{csv}"
+    );
+    let info = ok(&["model", "--model", &d("run/model")]);
+    assert!(
+        info.contains("part mixing on 0.25 of the points, against crossovers"),
+        "{info}"
+    );
+}
+
+#[test]
 fn eval_moves_counts_and_lists_the_bundled_models_part_moves() {
     let bundled = concat!(env!("CARGO_MANIFEST_DIR"), "/models/chairs-small");
     let table = ok(&[

@@ -277,6 +277,12 @@ fn every_preset_loads_and_bad_configs_are_refused() {
             "move_stretch: -0.5",
             "move_stretch -0.5",
         ),
+        (
+            "crossovers-alone",
+            "mix_fraction: 0.25",
+            "mix_crossovers: true",
+            "mix_crossovers needs the part-mixing pass",
+        ),
     ] {
         let path = tmp.path().join(format!("{name}.yaml"));
         std::fs::write(&path, tiny.replace(from, to)).unwrap();

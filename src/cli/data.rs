@@ -84,6 +84,11 @@ pub struct SynthArgs {
     /// has never seen.
     #[arg(long, value_delimiter = ',')]
     exclude_styles: Vec<String>,
+    /// Write each shape on the legs of another shape of the set instead (`BASE+DONOR.ply`,
+    /// the donor's kind of legs built to the base's seat): the ground truth of leg swaps that
+    /// attach. Classic chairs only; shapes of other styles are left out.
+    #[arg(long)]
+    crossovers: bool,
 }
 
 #[derive(Args)]
@@ -190,17 +195,25 @@ fn synth(a: &SynthArgs) -> Result<()> {
         exclude: a.exclude_styles.clone(),
     };
     let manifest = write_dataset(
-        a.category, a.first, a.count, a.seed, &filter, &a.out, a.sheet,
+        a.category,
+        a.first,
+        a.count,
+        a.seed,
+        &filter,
+        &a.out,
+        a.sheet,
+        a.crossovers,
     )?;
     let distinct: std::collections::BTreeSet<&String> = manifest.styles.iter().collect();
     println!(
-        "wrote {} {} shapes ({} distinct styles) to {}",
+        "wrote {} {} {} ({} distinct styles) to {}",
         manifest.count,
         a.category.name(),
+        if a.crossovers { "crossovers" } else { "shapes" },
         distinct.len(),
         a.out.display()
     );
-    if a.sheet > 0 && a.count > 0 {
+    if a.sheet > 0 && manifest.count > 0 {
         println!(
             "contact sheet: {}",
             a.out.join("contact_sheet.png").display()

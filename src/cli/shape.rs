@@ -515,6 +515,7 @@ pub fn model_info(a: ModelArgs) -> Result<()> {
             "part_move_shift": c.loss.part_move_shift(),
             "part_move_stretch": c.loss.part_move_stretch(),
             "part_mix_fraction": c.loss.mix_fraction,
+            "part_mix_crossovers": c.loss.mixes_crossovers(),
         });
         println!("{}", serde_json::to_string_pretty(&info)?);
         return Ok(());
@@ -548,9 +549,14 @@ pub fn model_info(a: ModelArgs) -> Result<()> {
             (Some(t), None) => format!("+/- {t}"),
             (Some(t), Some(s)) => format!("+/- {t}, stretched up to x{}", 1.0 + s),
         },
-        c.loss
-            .mix_fraction
-            .map_or("off".to_string(), |f| format!("on {f} of the points")),
+        c.loss.mix_fraction.map_or("off".to_string(), |f| format!(
+            "on {f} of the points{}",
+            if c.loss.mixes_crossovers() {
+                ", against crossovers"
+            } else {
+                ""
+            }
+        )),
     );
     Ok(())
 }

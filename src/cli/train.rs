@@ -9,7 +9,7 @@ use spaghetti::checkpoint::{
 };
 use spaghetti::data::samples::ShapeSamples;
 use spaghetti::edit::ShapeModel;
-use spaghetti::model::train::{StepLosses, TrainConfig, Trainer};
+use spaghetti::model::train::{Crossovers, StepLosses, TrainConfig, Trainer};
 use spaghetti::render::line_chart;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -35,6 +35,11 @@ pub struct TrainArgs {
     /// stream), so the result equals an uninterrupted run of the same length.
     #[arg(long)]
     resume: bool,
+    /// Folder of crossover samples (`data synth --crossovers`, then `data prepare`), one per
+    /// training shape, for a preset whose part-mixing pass learns from them
+    /// (`loss.mix_crossovers`).
+    #[arg(long)]
+    crossovers: Option<PathBuf>,
     #[command(flatten)]
     device: DeviceArgs,
 }
@@ -67,6 +72,60 @@ pub fn training_samples(dir: &Path) -> Result<(Vec<String>, Vec<ShapeSamples>)> 
         })
         .collect();
     Ok((names, data))
+}
+
+/// The crossovers in `dir` (`BASE+DONOR.spgs`) of the training shapes `names`, whose samples
+/// are `data`: one per shape, each mapped into its base's sample frame (both were generated in
+/// the base's frame, then normalised on their own by `data prepare`).
+fn read_crossovers(dir: &Path, names: &[String], data: &[ShapeSamples]) -> Result<Crossovers> {
+    let (files, samples) = training_samples(dir)?;
+    let index: std::collections::HashMap<&str, usize> = names
+        .iter()
+        .enumerate()
+        .map(|(i, n)| (n.trim_end_matches(".spgs"), i))
+        .collect();
+    let (mut donors, mut crossed) = (vec![None; names.len()], vec![None; names.len()]);
+    for (file, mut x) in files.iter().zip(samples) {
+        let path = dir.join(file);
+        let stem = file.trim_end_matches(".spgs");
+        let Some((base, donor)) = stem.split_once('+') else {
+            bail!("{}: not a crossover (BASE+DONOR.spgs)", path.display());
+        };
+        let (Some(&b), Some(&d)) = (index.get(base), index.get(donor)) else {
+            bail!(
+                "{}: {base} and {donor} are not both training shapes",
+                path.display()
+            );
+        };
+        let identity = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        if x.header.orientation != identity || data[b].header.orientation != identity {
+            bail!(
+                "{}: crossovers and their bases must be prepared upright (y up, +z front)",
+                path.display()
+            );
+        }
+        let (from, to) = (x.header.normalization, data[b].header.normalization);
+        for p in x.points.iter_mut().chain(x.interior.iter_mut()) {
+            *p = to.apply(from.invert(*p));
+        }
+        donors[b] = Some(d);
+        crossed[b] = Some(x);
+    }
+    if let Some(i) = crossed.iter().position(Option::is_none) {
+        bail!("{}: no crossover of {}", dir.display(), names[i]);
+    }
+    let legs = data[0].header.part_names.iter().position(|n| n == "legs");
+    let Some(label) = legs else {
+        bail!(
+            "{}: the training shapes have no part named legs to cross",
+            dir.display()
+        );
+    };
+    Ok(Crossovers {
+        donors: donors.into_iter().flatten().collect(),
+        samples: crossed.into_iter().flatten().collect(),
+        label: label as u8,
+    })
 }
 
 /// Stores each training shape's part labels, from its sample files `names` read as `data`, in
@@ -120,7 +179,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let steps = config.steps;
     let mut csv = String::from("step,total,occupancy,gmm,disentangle,latent,part_move,mix\n");
-    let mut trainer = if a.resume {
+    let trainer = if a.resume {
         let dir = newest_checkpoint(&a.out)?;
         let mut ckpt = load_checkpoint(&dir, &device)?;
         if ckpt.config.model != config.model || ckpt.config.loss != config.loss {
@@ -161,6 +220,19 @@ pub fn run(a: TrainArgs) -> Result<()> {
             .with_context(|| format!("{}: has no training state to resume", dir.display()))?
     } else {
         Trainer::new(config, data.len(), &device)
+    };
+    let mut trainer = match (&a.crossovers, trainer.config().loss.mixes_crossovers()) {
+        (Some(dir), true) => trainer.with_crossovers(read_crossovers(dir, &names, &data)?),
+        (None, false) => trainer,
+        (Some(dir), false) => bail!(
+            "--crossovers {}: {} does not train on crossovers (loss.mix_crossovers)",
+            dir.display(),
+            a.config.display()
+        ),
+        (None, true) => bail!(
+            "{}: its part-mixing pass learns from crossovers: name their samples with --crossovers",
+            a.config.display()
+        ),
     };
     tracing::info!(
         shapes = data.len(),

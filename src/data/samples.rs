@@ -70,6 +70,32 @@ impl SampleHeader {
     }
 }
 
+/// The label most of the labelled points each of `parts` parts explains carry, from
+/// `(owner part, label)` pairs (labels at or past `names` are skipped); with `twins` (each
+/// part's mirror twin) a part and its twin pool their points, so a symmetric set gets one
+/// label per pair. Ties go to the later label. `None` for a part that explains no labelled
+/// point.
+pub fn majority_labels(
+    owned: impl IntoIterator<Item = (usize, u8)>,
+    parts: usize,
+    names: usize,
+    twins: Option<&[usize]>,
+) -> Vec<Option<u8>> {
+    let mut votes = vec![vec![0usize; names]; parts];
+    for (part, label) in owned {
+        if usize::from(label) < names {
+            votes[part][usize::from(label)] += 1;
+        }
+    }
+    (0..parts)
+        .map(|j| {
+            let count = |l: usize| votes[j][l] + twins.map_or(0, |t| votes[t[j]][l]);
+            let top = (0..names).max_by_key(|&l| count(l))?;
+            (count(top) > 0).then_some(top as u8)
+        })
+        .collect()
+}
+
 /// All samples of one shape.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ShapeSamples {

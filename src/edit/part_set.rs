@@ -4,7 +4,7 @@
 //! [`PartSetHeader`], then per part its surface code (`f32 x dim_h`) followed by its Gaussian in
 //! the canonical order `[mu(3), P row-major(9), phi(1), lambda(3)]` (`f32 x 16`).
 
-use crate::data::samples::ShapeSamples;
+use crate::data::samples::{ShapeSamples, majority_labels};
 use crate::geometry::Gaussian;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -242,32 +242,24 @@ impl PartSet {
         if names.is_empty() || self.is_empty() {
             return;
         }
-        let mut votes = vec![vec![0usize; names.len()]; self.len()];
-        for (x, &label) in samples.interior.iter().zip(&samples.interior_parts) {
-            if usize::from(label) >= names.len() {
-                continue;
-            }
-            let score = |p: &Part| p.gaussian.log_density(*x) + p.gaussian.phi;
-            let best = (0..self.len())
-                .max_by(|&a, &b| score(&self.parts[a]).total_cmp(&score(&self.parts[b])))
-                .expect("a non-empty part set");
-            votes[best][usize::from(label)] += 1;
-        }
-        if let Some(twins) = self.mirror_twins() {
-            votes = (0..self.len())
-                .map(|i| {
-                    let twin = &votes[usize::from(twins[i])];
-                    votes[i].iter().zip(twin).map(|(a, b)| a + b).collect()
-                })
-                .collect();
-        }
-        for (part, v) in self.parts.iter_mut().zip(votes) {
-            let (top, &count) = v
-                .iter()
-                .enumerate()
-                .max_by_key(|&(_, c)| *c)
-                .expect("at least one name");
-            part.origin.label = (count > 0).then(|| names[top].clone());
+        let owned = samples
+            .interior
+            .iter()
+            .zip(&samples.interior_parts)
+            .filter(|&(_, &label)| usize::from(label) < names.len())
+            .map(|(x, &label)| {
+                let score = |p: &Part| p.gaussian.log_density(*x) + p.gaussian.phi;
+                let best = (0..self.len())
+                    .max_by(|&a, &b| score(&self.parts[a]).total_cmp(&score(&self.parts[b])))
+                    .expect("a non-empty part set");
+                (best, label)
+            });
+        let twins: Option<Vec<usize>> = self
+            .mirror_twins()
+            .map(|t| t.into_iter().map(usize::from).collect());
+        let labels = majority_labels(owned, self.len(), names.len(), twins.as_deref());
+        for (part, label) in self.parts.iter_mut().zip(labels) {
+            part.origin.label = label.map(|l| names[usize::from(l)].clone());
         }
     }
 

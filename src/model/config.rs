@@ -140,6 +140,14 @@ pub struct LossConfig {
     /// together.
     #[config(default = "None")]
     pub mix_fraction: Option<f64>,
+    /// The part-mixing pass on crossovers instead: each shape's parts but its legs decoded
+    /// with its donor's legs (parts chosen by the labels of the points they explain), against
+    /// the samples of the shape built on the donor's kind of legs (`data synth --crossovers`),
+    /// so that donated legs learn to meet the seat. Needs `mix_fraction` (the share of points)
+    /// and the crossover samples (`train --crossovers`). `None` or false: off (optional so
+    /// that configs written before it still load).
+    #[config(default = "None")]
+    pub mix_crossovers: Option<bool>,
     /// Random similarity augmentation: scale range `1 +/- scale`.
     #[config(default = 0.2)]
     pub augment_scale: f64,
@@ -152,6 +160,11 @@ pub struct LossConfig {
 }
 
 impl LossConfig {
+    /// Whether the part-mixing pass learns from crossovers.
+    pub fn mixes_crossovers(&self) -> bool {
+        self.mix_crossovers == Some(true)
+    }
+
     /// The part-move pass's largest shift per axis, when the pass is on.
     pub fn part_move_shift(&self) -> Option<f64> {
         self.move_shift.filter(|&t| t > 0.0)

@@ -6,7 +6,8 @@ use super::config::{DisentangleSubsets, LossConfig};
 use super::decoder::Chunking;
 use super::gaussians::{GaussianSet, Similarity};
 use super::kernels::Precision;
-use super::network::{Spaghetti, keep_bias};
+use super::network::{Parts, Spaghetti, keep_bias};
+use crate::data::samples::majority_labels;
 use crate::geometry::{Gaussian, SeededRng};
 use burn::tensor::{Int, Tensor, TensorData};
 use std::ops::Range;
@@ -20,6 +21,36 @@ pub struct Batch {
     pub points: Tensor<3>,
     /// Inside (1) or outside (0) per query point `[B, No]`.
     pub labels: Tensor<2>,
+    /// The part-mixing pass's crossovers, when it runs on them.
+    pub crossover: Option<CrossoverBatch>,
+}
+
+/// The crossover targets of a batch's part-mixing pass (see [`LossConfig::mix_crossovers`]).
+#[derive(Clone, Debug)]
+pub struct CrossoverBatch {
+    /// Each shape's donor's shape code `[B, dim_z]`.
+    pub donor_z: Tensor<2>,
+    /// Labelled interior points of each shape, to name its parts.
+    pub own_votes: LabelledPoints,
+    /// Labelled interior points of each donor.
+    pub donor_votes: LabelledPoints,
+    /// The label of the parts the donor gives (a chair's legs).
+    pub label: u8,
+    /// Points of each shape's crossover `[B, n, 3]`, in the shape's frame.
+    pub points: Tensor<3>,
+    /// Inside (1) or outside (0) of the crossover `[B, n]`.
+    pub labels: Tensor<2>,
+}
+
+/// Points `[B, k, 3]` with a part label each (row-major `[B * k]`), of `names` part names.
+#[derive(Clone, Debug)]
+pub struct LabelledPoints {
+    /// The points.
+    pub points: Tensor<3>,
+    /// Their part labels.
+    pub labels: Vec<u8>,
+    /// How many part names there are.
+    pub names: usize,
 }
 
 /// The loss terms of one step (each already weighted) and their sum.
@@ -296,7 +327,9 @@ pub fn losses(
     } else {
         Tensor::zeros([1], &device)
     };
-    let mix = if let Some(fraction) = c.mix_fraction {
+    let mix = if let Some(crossover) = &batch.crossover {
+        crossover_mix(model, &parts, &sim, &moved, crossover, precision)
+    } else if let Some(fraction) = c.mix_fraction {
         // After the disentanglement pass's points, so they differ from them.
         let all = points.dims()[1];
         let n = share(all, fraction);
@@ -369,15 +402,127 @@ fn part_mix(
         &points,
         labels,
     );
+    let partner_codes = codes.clone().select(0, next);
+    let logits = decode_joined(
+        model,
+        (codes, gaussians, own),
+        (&partner_codes, &partner_gaussians, partner),
+        points,
+        precision,
+    );
+    weighted_bce_with_logits(logits, labels, weights)
+}
+
+/// The part-mixing pass on crossovers (see [`LossConfig::mix_crossovers`]): each shape's
+/// parts but those labelled `crossover.label`, with its donor's parts of that label, both
+/// placed by the batch's similarity `sim` (`moved` are the shape's parts so placed), decoded
+/// at the crossover's points. A shape or donor with no part of the label counts for nothing.
+fn crossover_mix(
+    model: &Spaghetti,
+    parts: &Parts,
+    sim: &Similarity,
+    moved: &GaussianSet,
+    crossover: &CrossoverBatch,
+    precision: Precision,
+) -> Tensor<1> {
+    let [b, m] = moved.dims();
+    let device = moved.mu.device();
+    let donor = model.decompose(crossover.donor_z.clone());
+    let pairs = model.symmetric();
+    let (keep, take, counts) = crossover_masks(
+        &vote_labels(&parts.gaussians, &crossover.own_votes, pairs),
+        &vote_labels(&donor.gaussians, &crossover.donor_votes, pairs),
+        m,
+        crossover.label,
+    );
+    let mask = |k: Vec<f32>| Tensor::<2>::from_data(TensorData::new(k, [b, m]), &device);
+    let n = crossover.points.dims()[1];
+    let weights: Vec<f32> = counts
+        .iter()
+        .flat_map(|&c| std::iter::repeat_n(if c { 1.0 } else { 0.0 }, n))
+        .collect();
+    let logits = decode_joined(
+        model,
+        (&parts.codes, moved, mask(keep)),
+        (&donor.codes, &donor.gaussians.transformed(sim), mask(take)),
+        sim.apply(crossover.points.clone()),
+        precision,
+    );
+    weighted_bce_with_logits(
+        logits,
+        crossover.labels.clone(),
+        Tensor::from_data(TensorData::new(weights, [b, n]), &device),
+    )
+}
+
+/// Which parts a crossover decodes, from the part labels of each shape and of its donor
+/// (`[B * m]` each): `[B * m]` masks of the shape's parts kept (all but those labelled
+/// `label`) and of the donor's taken (those labelled `label`), and per shape whether it
+/// counts (both have a part of the label; otherwise there is nothing to swap).
+fn crossover_masks(
+    own: &[Option<u8>],
+    donor: &[Option<u8>],
+    m: usize,
+    label: u8,
+) -> (Vec<f32>, Vec<f32>, Vec<bool>) {
+    let is = |l: &Option<u8>| *l == Some(label);
+    let keep = own.iter().map(|l| if is(l) { 0.0 } else { 1.0 }).collect();
+    let take = donor
+        .iter()
+        .map(|l| if is(l) { 1.0 } else { 0.0 })
+        .collect();
+    let counts = own
+        .chunks(m)
+        .zip(donor.chunks(m))
+        .map(|(own, donor)| own.iter().any(is) && donor.iter().any(is))
+        .collect();
+    (keep, take, counts)
+}
+
+/// Each part's label by the majority of the labelled `points` it explains best
+/// ([`majority_labels`], mirror twins `j`, `j + m/2` pooled with `pairs`): `[B * m]`.
+fn vote_labels(gaussians: &GaussianSet, points: &LabelledPoints, pairs: bool) -> Vec<Option<u8>> {
+    let [b, m] = gaussians.dims();
+    let k = points.points.dims()[1];
+    let owners: Tensor<3, Int> = gaussians
+        .detach()
+        .log_weighted_density(points.points.clone())
+        .argmax(1);
+    let owners: Vec<i64> = owners
+        .into_data()
+        .convert::<i64>()
+        .try_into_vec::<i64>()
+        .expect("int owners");
+    let twins: Vec<usize> = (0..m).map(|j| (j + m / 2) % m).collect();
+    (0..b)
+        .flat_map(|s| {
+            let owned = owners[s * k..(s + 1) * k]
+                .iter()
+                .zip(&points.labels[s * k..(s + 1) * k])
+                .map(|(&o, &l)| (o as usize, l));
+            majority_labels(owned, m, points.names, pairs.then_some(&twins[..]))
+        })
+        .collect()
+}
+
+/// Occupancy logits `[B, n]` at `points` `[B, n, 3]` of each shape's parts chosen by a `[B, m]`
+/// mask, joined with its partner's parts chosen by theirs (each side its codes, Gaussians and
+/// mask), mixed and decoded together as one shape.
+fn decode_joined(
+    model: &Spaghetti,
+    (codes, gaussians, own): (&Tensor<3>, &GaussianSet, Tensor<2>),
+    (partner_codes, partner_gaussians, partner): (&Tensor<3>, &GaussianSet, Tensor<2>),
+    points: Tensor<3>,
+    precision: Precision,
+) -> Tensor<2> {
     let keep = Tensor::cat(vec![own, partner], 1);
-    let codes = Tensor::cat(vec![codes.clone(), codes.clone().select(0, next)], 1);
+    let codes = Tensor::cat(vec![codes.clone(), partner_codes.clone()], 1);
     let contextual = model.mix(
         codes,
-        &gaussians.joined(&partner_gaussians),
+        &gaussians.joined(partner_gaussians),
         Some(keep.clone()),
     );
-    let logits = model.occupancy(points, contextual, Some(keep), Chunking::Fixed, precision);
-    weighted_bce_with_logits(logits, labels, weights)
+    model.occupancy(points, contextual, Some(keep), Chunking::Fixed, precision)
 }
 
 /// Labels and weights `[B, 2n]` for the part-mixing pass's `points` `[B, 2n, 3]`, each shape's
@@ -563,7 +708,7 @@ fn at_owner(per_part: &Tensor<2>, density: Tensor<3>) -> Tensor<2> {
 }
 
 /// How many of `total` points a pass decoding `fraction` of them takes (at least one).
-fn share(total: usize, fraction: f64) -> usize {
+pub(super) fn share(total: usize, fraction: f64) -> usize {
     ((total as f64 * fraction).round() as usize).clamp(1, total)
 }
 
@@ -779,6 +924,7 @@ mod tests {
                 ),
                 &device,
             ),
+            crossover: None,
         };
         let z_a = Tensor::<2>::from_data(
             TensorData::new(uniform(b * config.dim_z), [b, config.dim_z]),
@@ -846,6 +992,125 @@ mod tests {
             let changes = kept.windows(2).filter(|w| w[0] != w[1]).count();
             assert_eq!(changes, 1, "not one run of kept parts: {kept:?}");
         }
+    }
+
+    #[test]
+    fn a_crossover_is_learnt_from_its_own_labels_and_only_where_there_is_a_swap() {
+        let device = Device::flex();
+        let config = crate::model::config::tiny_for_tests(None);
+        let model = Spaghetti::new(&config, &device);
+        let (b, n, k) = (2, 24, 64);
+        let mut rng = SeededRng::new(4);
+        let mut uniform =
+            |len: usize| -> Vec<f32> { (0..len).map(|_| rng.range(-0.5, 0.5)).collect() };
+        let tensor3 =
+            |v: Vec<f32>, n: usize| Tensor::<3>::from_data(TensorData::new(v, [b, n, 3]), &device);
+        let z = Tensor::<2>::from_data(
+            TensorData::new(uniform(2 * b * config.dim_z), [2 * b, config.dim_z]),
+            &device,
+        );
+        let parts = model.decompose(z.clone().narrow(0, 0, b));
+        let votes = |label: u8, points: Vec<f32>| LabelledPoints {
+            points: tensor3(points, k),
+            labels: vec![label; b * k],
+            names: 3,
+        };
+        let (own_points, donor_points, points) =
+            (uniform(b * k * 3), uniform(b * k * 3), uniform(b * n * 3));
+        let loss = |donor_label: u8, inside: f32| {
+            let crossover = CrossoverBatch {
+                donor_z: z.clone().narrow(0, b, b),
+                own_votes: votes(2, own_points.clone()),
+                donor_votes: votes(donor_label, donor_points.clone()),
+                label: 2,
+                points: tensor3(points.clone(), n),
+                labels: Tensor::full([b, n], inside, &device),
+            };
+            let sim = Similarity::from_parts(&vec![(0.0, 1.0, [0.0; 3]); b], &device);
+            crossover_mix(
+                &model,
+                &parts,
+                &sim,
+                &parts.gaussians,
+                &crossover,
+                Precision::F32,
+            )
+            .into_scalar::<f32>()
+        };
+        // Donors with no part of the label give nothing to swap in.
+        assert_eq!(loss(0, 1.0), 0.0);
+        // Otherwise the pass scores the decode against the crossover's own labels.
+        let (inside, outside) = (loss(2, 1.0), loss(2, 0.0));
+        assert!(inside.is_finite() && outside.is_finite() && inside > 0.0 && outside > 0.0);
+        assert!((inside - outside).abs() > 1e-3, "{inside} {outside}");
+    }
+
+    #[test]
+    fn a_crossover_keeps_all_but_the_label_and_takes_only_it() {
+        let legs = Some(2);
+        let own = [Some(0), legs, None, legs, Some(1), Some(0)];
+        let donor = [legs, Some(0), Some(1), Some(1), Some(1), None];
+        let (keep, take, counts) = crossover_masks(&own, &donor, 3, 2);
+        assert_eq!(keep, [1.0, 0.0, 1.0, 0.0, 1.0, 1.0]);
+        assert_eq!(take, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        // The second shape's donor has no legs to give: it counts for nothing.
+        assert_eq!(counts, [true, false]);
+    }
+
+    #[test]
+    fn parts_are_named_by_the_points_they_explain_and_twins_share_a_name() {
+        let device = Device::flex();
+        // Four parts on a line; with mirror pairs (0, 2) and (1, 3).
+        let centres = [
+            [-0.6f32, 0.0, 0.0],
+            [-0.2, 0.0, 0.0],
+            [0.2, 0.0, 0.0],
+            [0.6, 0.0, 0.0],
+        ];
+        let gaussians = GaussianSet::from_canonical(Tensor::<3>::from_data(
+            TensorData::new(
+                centres
+                    .iter()
+                    .flat_map(|c| {
+                        let mut g = [0.0f32; 16];
+                        g[..3].copy_from_slice(c);
+                        for (i, axis) in [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+                            .iter()
+                            .enumerate()
+                        {
+                            g[3 + 3 * i..6 + 3 * i].copy_from_slice(axis);
+                        }
+                        g[13..16].copy_from_slice(&[0.01, 0.01, 0.01]);
+                        g
+                    })
+                    .collect::<Vec<_>>(),
+                [1, 4, 16],
+            ),
+            &device,
+        ));
+        // Points at each centre: part 0's say 0 twice, part 1's and 2's 1, part 3's nothing
+        // it can name (2 is past the names).
+        let at = [(0, 0), (0, 0), (1, 1), (2, 1), (3, 2)];
+        let points = LabelledPoints {
+            points: Tensor::from_data(
+                TensorData::new(
+                    at.iter().flat_map(|&(j, _)| centres[j]).collect::<Vec<_>>(),
+                    [1, at.len(), 3],
+                ),
+                &device,
+            ),
+            labels: at.iter().map(|&(_, l)| l).collect(),
+            names: 2,
+        };
+        assert_eq!(
+            vote_labels(&gaussians, &points, false),
+            [Some(0), Some(1), Some(1), None]
+        );
+        // Twins pool their points: 0 and 2 have two 0s and a 1, 1 and 3 one 1.
+        assert_eq!(
+            vote_labels(&gaussians, &points, true),
+            [Some(0), Some(1), Some(0), Some(1)]
+        );
     }
 
     #[test]

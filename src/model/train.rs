@@ -3,7 +3,7 @@
 
 use super::config::{DisentangleSubsets, LossConfig, SpaghettiConfig};
 use super::kernels::Precision;
-use super::losses::{Batch, losses};
+use super::losses::{Batch, CrossoverBatch, LabelledPoints, losses, share};
 use super::network::Spaghetti;
 use crate::data::samples::ShapeSamples;
 use crate::geometry::SeededRng;
@@ -84,6 +84,9 @@ impl TrainConfig {
             if !fraction {
                 return Err(format!("{name} {f} is not in (0, 1]"));
             }
+        }
+        if self.loss.mixes_crossovers() && self.loss.mix_fraction.is_none() {
+            return Err("mix_crossovers needs the part-mixing pass: set mix_fraction".to_string());
         }
         if let Some(t) = self.loss.move_shift
             && (t < 0.0 || t.is_nan())
@@ -221,6 +224,74 @@ pub fn sample_batch(
         interior: Tensor::from_data(TensorData::new(inner, [b, interior, 3]), device),
         points: Tensor::from_data(TensorData::new(points, [b, occupancy, 3]), device),
         labels: Tensor::from_data(TensorData::new(labels, [b, occupancy]), device),
+        crossover: None,
+    }
+}
+
+/// The crossovers the part-mixing pass learns from (see [`LossConfig::mix_crossovers`]), per
+/// training shape (latent order): its donor and the samples of the shape on the donor's parts
+/// of `label`, in the shape's own sample frame.
+pub struct Crossovers {
+    /// Each shape's donor (a training shape index).
+    pub donors: Vec<usize>,
+    /// Each shape's crossover samples.
+    pub samples: Vec<ShapeSamples>,
+    /// The label of the parts a donor gives.
+    pub label: u8,
+}
+
+/// Labelled interior points drawn per shape to name parts by the points they explain.
+const VOTE_POINTS: usize = 512;
+
+impl Crossovers {
+    /// The pass's targets for the batch `shapes` of `data`: each donor's code from `latents`,
+    /// `n` crossover points per shape, and labelled interior points of shapes and donors.
+    fn batch(
+        &self,
+        data: &[ShapeSamples],
+        shapes: &[usize],
+        latents: &LatentTable,
+        n: usize,
+        rng: &mut SeededRng,
+        device: &Device,
+    ) -> CrossoverBatch {
+        let b = shapes.len();
+        let donors: Vec<usize> = shapes.iter().map(|&s| self.donors[s]).collect();
+        let (mut points, mut labels) = (Vec::with_capacity(b * n * 3), Vec::with_capacity(b * n));
+        for &s in shapes {
+            let x = &self.samples[s];
+            for _ in 0..n {
+                let i = rng.int(0, x.points.len() as u32 - 1) as usize;
+                points.extend_from_slice(&x.points[i]);
+                labels.push(f32::from(x.labels[i]));
+            }
+        }
+        let names = data[shapes[0]].header.part_names.len();
+        let mut votes = |of: &[usize]| {
+            let (mut points, mut labels) = (Vec::new(), Vec::new());
+            for &s in of {
+                let d = &data[s];
+                for _ in 0..VOTE_POINTS {
+                    let i = rng.int(0, d.interior.len() as u32 - 1) as usize;
+                    points.extend_from_slice(&d.interior[i]);
+                    labels.push(d.interior_parts[i]);
+                }
+            }
+            LabelledPoints {
+                points: Tensor::from_data(TensorData::new(points, [b, VOTE_POINTS, 3]), device),
+                labels,
+                names,
+            }
+        };
+        let (own_votes, donor_votes) = (votes(shapes), votes(&donors));
+        CrossoverBatch {
+            donor_z: latents.select(&donors, device),
+            own_votes,
+            donor_votes,
+            label: self.label,
+            points: Tensor::from_data(TensorData::new(points, [b, n, 3]), device),
+            labels: Tensor::from_data(TensorData::new(labels, [b, n]), device),
+        }
     }
 }
 
@@ -249,6 +320,7 @@ pub struct Trainer {
     latent_optimizer: ModuleOptimizer,
     rng: SeededRng,
     device: Device,
+    crossovers: Option<Crossovers>,
 }
 
 impl Trainer {
@@ -274,6 +346,7 @@ impl Trainer {
             rng: SeededRng::new(config.seed ^ 0x5eed),
             config,
             device: device.clone(),
+            crossovers: None,
         }
     }
 
@@ -295,6 +368,7 @@ impl Trainer {
             rng: state.rng,
             config,
             device: device.clone(),
+            crossovers: None,
         }
     }
 
@@ -306,6 +380,13 @@ impl Trainer {
             model_optimizer: self.model_optimizer.to_record(),
             latent_optimizer: self.latent_optimizer.to_record(),
         }
+    }
+
+    /// This run with the crossovers its part-mixing pass learns from (a config with
+    /// [`LossConfig::mix_crossovers`] needs them).
+    pub fn with_crossovers(mut self, crossovers: Crossovers) -> Self {
+        self.crossovers = Some(crossovers);
+        self
     }
 
     /// The configuration.
@@ -320,13 +401,28 @@ impl Trainer {
         let shapes: Vec<usize> = (0..c.batch_shapes.min(n))
             .map(|_| self.rng.int(0, n as u32 - 1) as usize)
             .collect();
-        let batch = sample_batch(
+        let mut batch = sample_batch(
             data,
             &shapes,
             BatchSizes::of(c),
             &mut self.rng,
             &self.device,
         );
+        if let (true, Some(fraction)) = (c.loss.mixes_crossovers(), c.loss.mix_fraction) {
+            let crossovers = self
+                .crossovers
+                .as_ref()
+                .expect("a run with mix_crossovers is given its crossovers (with_crossovers)");
+            let n = share(c.occupancy_points, fraction);
+            batch.crossover = Some(crossovers.batch(
+                data,
+                &shapes,
+                &self.latents,
+                n,
+                &mut self.rng,
+                &self.device,
+            ));
+        }
         let z = self.latents.select(&shapes, &self.device);
         let precision = c.precision.unwrap_or_default();
         let terms = losses(&self.model, z, &batch, &c.loss, precision, &mut self.rng);

@@ -99,7 +99,7 @@ pub fn tiny_samples(count: u64) -> Vec<ShapeSamples> {
         only: vec!["classic".into()],
         ..StyleFilter::default()
     };
-    write_dataset(Category::Chair, 0, count, 3, &classic, dir.path(), 0).unwrap();
+    write_dataset(Category::Chair, 0, count, 3, &classic, dir.path(), 0, false).unwrap();
     let options = PrepareOptions {
         interior: 2000,
         uniform: 3000,

@@ -11,30 +11,35 @@ pub(super) const STYLES: &[Style] = &[
         about: "a cylinder fuselage; straight, swept or delta wings; low or T tail; none to four engines",
         weight: 3,
         build: classic,
+        crossover: None,
     },
     Style {
         name: "airliner",
         about: "a long rounded fuselage, low swept wings with engines on pylons, a low tail",
         weight: 1,
         build: airliner,
+        crossover: None,
     },
     Style {
         name: "fighter",
         about: "a short fuselage, a cranked delta wing, twin canted fins, intakes beside the body",
         weight: 1,
         build: fighter,
+        crossover: None,
     },
     Style {
         name: "glider",
         about: "a slender pod and boom, very long straight wings, a T-tail, no engine",
         weight: 1,
         build: glider,
+        crossover: None,
     },
     Style {
         name: "prop",
         about: "a small high-wing airplane with a propeller at the nose and wing struts",
         weight: 1,
         build: prop,
+        crossover: None,
     },
 ];
 

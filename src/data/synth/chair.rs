@@ -11,42 +11,49 @@ pub(super) const STYLES: &[Style] = &[
         about: "slab or cushion seat; four, pedestal, sled or braced legs; panel, slatted or ladder back; arms or none",
         weight: 4,
         build: classic,
+        crossover: Some(classic_crossover),
     },
     Style {
         name: "armchair",
         about: "upholstered: thick cushions on a plinth or stubby feet, padded arms; wide ones are sofas",
         weight: 1,
         build: armchair,
+        crossover: None,
     },
     Style {
         name: "shell",
         about: "a moulded plastic shell bent from seat to back, on splayed rods or a pedestal",
         weight: 1,
         build: shell,
+        crossover: None,
     },
     Style {
         name: "office",
         about: "five-star base on casters, gas column, cushioned seat and back on a post, arms or none",
         weight: 1,
         build: office,
+        crossover: None,
     },
     Style {
         name: "cantilever",
         about: "a tubular frame running along the floor and bending up under the seat, no back legs",
         weight: 1,
         build: cantilever,
+        crossover: None,
     },
     Style {
         name: "stool",
         about: "a round or square seat on three or four splayed legs with a foot ring, no back",
         weight: 1,
         build: stool,
+        crossover: None,
     },
     Style {
         name: "spindle",
         about: "round legs, a curved top rail on thin spindles",
         weight: 1,
         build: spindle,
+        crossover: None,
     },
 ];
 
@@ -56,6 +63,35 @@ const LEGS: u16 = 2;
 const ARMS: u16 = 3;
 
 fn classic(b: &mut Builder, rng: &mut SeededRng) {
+    let seat = classic_seat(b, rng);
+    classic_legs(b, rng, &seat);
+    classic_top(b, rng, &seat);
+}
+
+/// The crossover of two classic chairs: the `base`'s seat, back and arms on the `donor`'s
+/// legs, drawn from the donor's stream where its own chair draws them (so they are its kind
+/// of legs, with its thickness, splay and taper) but built to the base's seat, so that they
+/// meet it. A chair crossed with itself is itself.
+fn classic_crossover(b: &mut Builder, base: &mut SeededRng, donor: &mut SeededRng) {
+    let seat = classic_seat(b, base);
+    classic_seat(&mut Builder::default(), donor);
+    classic_legs(b, donor, &seat);
+    // The base's own legs are drawn and dropped, so its back and arms are its own.
+    classic_legs(&mut Builder::default(), base, &seat);
+    classic_top(b, base, &seat);
+}
+
+/// What a classic chair's legs, back and arms are built to.
+struct Seat {
+    half_w: f32,
+    half_d: f32,
+    /// Height of the seat's top.
+    top: f32,
+    /// Height of its underside.
+    bottom: f32,
+}
+
+fn classic_seat(b: &mut Builder, rng: &mut SeededRng) -> Seat {
     let half_w = rng.range(0.20, 0.31);
     let half_d = rng.range(0.19, 0.28);
     let seat_h = rng.range(0.36, 0.50);
@@ -85,6 +121,21 @@ fn classic(b: &mut Builder, rng: &mut SeededRng) {
             ),
         );
     }
+    Seat {
+        half_w,
+        half_d,
+        top: seat_h,
+        bottom: seat_bottom,
+    }
+}
+
+fn classic_legs(b: &mut Builder, rng: &mut SeededRng, seat: &Seat) {
+    let &Seat {
+        half_w,
+        half_d,
+        bottom: seat_bottom,
+        ..
+    } = seat;
     let legs = *rng.pick(&["four", "four", "pedestal", "sled", "stretchers"]);
     b.style(format!("{legs} legs"));
     match legs {
@@ -92,6 +143,15 @@ fn classic(b: &mut Builder, rng: &mut SeededRng) {
         "sled" => sled(b, rng, seat_bottom, half_w, half_d),
         style => four_legs(b, rng, seat_bottom, half_w, half_d, style == "stretchers"),
     }
+}
+
+fn classic_top(b: &mut Builder, rng: &mut SeededRng, seat: &Seat) {
+    let &Seat {
+        half_w,
+        half_d,
+        top: seat_h,
+        ..
+    } = seat;
     back(b, rng, seat_h, half_w, half_d);
     if rng.chance(0.4) {
         b.style("arms");

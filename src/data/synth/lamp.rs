@@ -11,30 +11,35 @@ pub(super) const STYLES: &[Style] = &[
         about: "a disc, square or dome base, a straight or bent stem, a cone, drum, bell or globe shade",
         weight: 3,
         build: classic,
+        crossover: None,
     },
     Style {
         name: "arc",
         about: "a floor lamp: a heavy base, a tube arcing forward over, a shade hanging from its end",
         weight: 1,
         build: arc,
+        crossover: None,
     },
     Style {
         name: "desk",
         about: "a desk lamp: a base, two arm segments with joints, a tilted cone shade",
         weight: 1,
         build: desk,
+        crossover: None,
     },
     Style {
         name: "tripod",
         about: "three splayed legs joined under a drum shade",
         weight: 1,
         build: tripod,
+        crossover: None,
     },
     Style {
         name: "pendant",
         about: "hanging: a ceiling canopy, a cord, a dome, cone or globe shade",
         weight: 1,
         build: pendant,
+        crossover: None,
     },
 ];
 

@@ -97,6 +97,16 @@ pub struct Style {
     /// Relative frequency in a data set drawing from every style.
     pub weight: u32,
     build: fn(&mut Builder, &mut SeededRng),
+    /// Builds the crossover of two shapes of the style from their streams (base, donor):
+    /// the base with the donor's legs made to fit it.
+    crossover: Option<fn(&mut Builder, &mut SeededRng, &mut SeededRng)>,
+}
+
+impl Style {
+    /// Whether shapes of the style have crossovers ([`ProceduralShape::crossover`]).
+    pub fn crosses(&self) -> bool {
+        self.crossover.is_some()
+    }
 }
 
 /// Which styles a data set draws from: `only` these (every style when empty), less `exclude`.
@@ -161,6 +171,36 @@ pub struct ProceduralShape {
     pub style: String,
     /// The primitives, already normalised.
     pub solids: Vec<LabelledSolid>,
+}
+
+/// The similarity that normalises a built shape: its bounding box's centre (on the mirror
+/// plane) to the origin, its farthest corner at radius 0.9.
+struct Frame {
+    center: Vec3,
+    scale: f32,
+}
+
+impl Frame {
+    fn of(b: &Builder) -> Self {
+        let (lo, hi) = b
+            .solids
+            .iter()
+            .flat_map(|s| &s.solid.vertices)
+            .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), v| {
+                (lo.min(*v), hi.max(*v))
+            });
+        let center = Vec3::new(0.0, (lo.y + hi.y) * 0.5, (lo.z + hi.z) * 0.5);
+        let far = b
+            .solids
+            .iter()
+            .flat_map(|s| &s.solid.vertices)
+            .map(|v| (*v - center).length())
+            .fold(0.0f32, f32::max);
+        Self {
+            center,
+            scale: 0.9 / far,
+        }
+    }
 }
 
 /// Collects labelled solids while a category builds a shape.
@@ -290,31 +330,62 @@ impl ProceduralShape {
     }
 
     fn build(category: Category, seed: u64, index: u64, style: &Style) -> Self {
-        let mut rng = SeededRng::derived(seed ^ ((category as u64) << 56), index);
         let mut b = Builder::default();
-        (style.build)(&mut b, &mut rng);
-        // Normalise: bounding-box centre to the origin, farthest corner at radius 0.9.
-        let (lo, hi) = b
-            .solids
-            .iter()
-            .flat_map(|s| &s.solid.vertices)
-            .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), v| {
-                (lo.min(*v), hi.max(*v))
-            });
-        let center = Vec3::new(0.0, (lo.y + hi.y) * 0.5, (lo.z + hi.z) * 0.5);
-        let far = b
-            .solids
-            .iter()
-            .flat_map(|s| &s.solid.vertices)
-            .map(|v| (*v - center).length())
-            .fold(0.0f32, f32::max);
-        let scale = 0.9 / far;
+        (style.build)(&mut b, &mut Self::stream(category, seed, index));
+        let frame = Frame::of(&b);
+        Self::finish(category, seed, index, style, b, frame)
+    }
+
+    /// The shape's random stream.
+    fn stream(category: Category, seed: u64, index: u64) -> SeededRng {
+        SeededRng::derived(seed ^ ((category as u64) << 56), index)
+    }
+
+    /// This shape with `donor`'s legs built to fit it (drawn as the donor draws them, at this
+    /// shape's seat), in this shape's frame: the ground
+    /// truth of a part swap that attaches. `None` where the style has no crossover or the
+    /// shapes are of different styles or categories. A shape crossed with itself is itself.
+    pub fn crossover(&self, donor: &Self) -> Option<Self> {
+        if donor.category != self.category || donor.style_name != self.style_name {
+            return None;
+        }
+        let style = self.category.style(&self.style_name)?;
+        let cross = style.crossover?;
+        let mut own = Builder::default();
+        (style.build)(
+            &mut own,
+            &mut Self::stream(self.category, self.seed, self.index),
+        );
+        let mut b = Builder::default();
+        cross(
+            &mut b,
+            &mut Self::stream(self.category, self.seed, self.index),
+            &mut Self::stream(donor.category, donor.seed, donor.index),
+        );
+        Some(Self::finish(
+            self.category,
+            self.seed,
+            self.index,
+            style,
+            b,
+            Frame::of(&own),
+        ))
+    }
+
+    fn finish(
+        category: Category,
+        seed: u64,
+        index: u64,
+        style: &Style,
+        b: Builder,
+        frame: Frame,
+    ) -> Self {
         let solids = b
             .solids
             .into_iter()
             .map(|s| LabelledSolid {
                 part: s.part,
-                solid: s.solid.normalized(center, scale),
+                solid: s.solid.normalized(frame.center, frame.scale),
             })
             .collect();
         let details = b.style.join(", ");
@@ -393,15 +464,23 @@ mod tests {
     /// Closed, normalised, labelled and mirror-symmetric (on random points and on points
     /// near the surface, where an asymmetric polygon would show).
     fn check(shape: &ProceduralShape) {
-        let what = format!("{:?} {} ({})", shape.category, shape.index, shape.style);
-        let mesh = shape.mesh();
-        mesh.validate().unwrap();
-        let far = mesh
+        assert!((farthest(shape) - 0.9).abs() < 1e-4, "{}", shape.style);
+        check_closed_symmetric_labelled(shape);
+    }
+
+    fn farthest(shape: &ProceduralShape) -> f32 {
+        shape
+            .mesh()
             .positions
             .iter()
             .map(|p| Vec3::from(*p).length())
-            .fold(0.0f32, f32::max);
-        assert!((far - 0.9).abs() < 1e-4, "{what}");
+            .fold(0.0f32, f32::max)
+    }
+
+    fn check_closed_symmetric_labelled(shape: &ProceduralShape) {
+        let what = format!("{:?} {} ({})", shape.category, shape.index, shape.style);
+        let mesh = shape.mesh();
+        mesh.validate().unwrap();
         assert!(mesh.is_watertight(), "{what}: mesh not closed");
         let record = shape.record();
         let mut rng = SeededRng::new(shape.index);
@@ -433,6 +512,74 @@ mod tests {
                 .solids
                 .iter()
                 .all(|s| (s.part as usize) < shape.category.part_names().len())
+        );
+    }
+
+    #[test]
+    fn a_crossover_keeps_the_base_and_sits_it_on_the_donors_legs() {
+        const SEAT: u16 = 0;
+        const LEGS: u16 = 2;
+        let classic = |index| ProceduralShape::regenerate(Category::Chair, 7, index, "classic");
+        let base = classic(3).unwrap();
+        assert_eq!(base.crossover(&base).as_ref(), Some(&base));
+        let office = ProceduralShape::regenerate(Category::Chair, 7, 4, "office").unwrap();
+        assert_eq!(base.crossover(&office), None);
+        let legs = |s: &ProceduralShape| -> Vec<LabelledSolid> {
+            s.solids
+                .iter()
+                .filter(|s| s.part == LEGS)
+                .cloned()
+                .collect()
+        };
+        let rest = |s: &ProceduralShape| -> Vec<LabelledSolid> {
+            s.solids
+                .iter()
+                .filter(|s| s.part != LEGS)
+                .cloned()
+                .collect()
+        };
+        let height = |solids: &[LabelledSolid], pick: fn(f32, f32) -> f32, from: f32| {
+            solids
+                .iter()
+                .flat_map(|s| &s.solid.vertices)
+                .map(|v| v.y)
+                .fold(from, pick)
+        };
+        let seat_bottom = |s: &ProceduralShape| {
+            let seat: Vec<_> = s
+                .solids
+                .iter()
+                .filter(|s| s.part == SEAT)
+                .cloned()
+                .collect();
+            height(&seat, f32::min, f32::INFINITY)
+        };
+        let mut gaps = 0;
+        for index in 10..20 {
+            let donor = classic(index).unwrap();
+            let cross = base.crossover(&donor).unwrap();
+            // In the base's frame, so not normalised itself, but inside the unit cube.
+            check_closed_symmetric_labelled(&cross);
+            assert!(farthest(&cross) < 1.0, "donor {index}");
+            assert_eq!(rest(&cross), rest(&base), "the base's seat, back and arms");
+            assert_ne!(legs(&cross), legs(&base), "donor {index}");
+            // Its legs stand on the base's floor (a swivel base's casters dip a little below
+            // it) and reach the base's seat.
+            let (top, floor) = (
+                height(&legs(&cross), f32::max, f32::NEG_INFINITY),
+                height(&legs(&cross), f32::min, f32::INFINITY),
+            );
+            assert!(top >= seat_bottom(&base), "donor {index}");
+            let base_floor = height(&legs(&base), f32::min, f32::INFINITY);
+            assert!((floor - base_floor).abs() < 0.02, "donor {index}");
+            // The donor's own legs, where its frame puts them, would often not.
+            if height(&legs(&donor), f32::max, f32::NEG_INFINITY) < seat_bottom(&base) {
+                gaps += 1;
+            }
+        }
+        assert!(
+            gaps > 0,
+            "no donor leaves a gap under the base: a weak test"
         );
     }
 

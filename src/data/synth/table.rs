@@ -11,30 +11,35 @@ pub(super) const STYLES: &[Style] = &[
         about: "rectangular, round or oval top on four legs, a pedestal or trestles; a shelf or none",
         weight: 4,
         build: classic,
+        crossover: None,
     },
     Style {
         name: "desk",
         about: "a desk: a top on two drawer pedestals, a modesty panel between them",
         weight: 1,
         build: desk,
+        crossover: None,
     },
     Style {
         name: "glass",
         about: "a thin glass top set in a frame of rails on slender legs",
         weight: 1,
         build: glass,
+        crossover: None,
     },
     Style {
         name: "side",
         about: "a small round side table on three splayed tubes with a lower disc",
         weight: 1,
         build: side,
+        crossover: None,
     },
     Style {
         name: "coffee",
         about: "a low, wide coffee table with a rounded top on stubby feet or a plinth",
         weight: 1,
         build: coffee,
+        crossover: None,
     },
 ];
 
