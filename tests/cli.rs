@@ -789,6 +789,22 @@ fn training_on_crossovers_takes_them_from_their_own_folder() {
         &args(&train(&config, Some(&partial))),
         "no crossover of chair_0000",
     );
+    // And only one.
+    let name = first.file_name().unwrap().to_str().unwrap();
+    let (base, donor) = name.trim_end_matches(".spgs").split_once('+').unwrap();
+    let other = (0..3)
+        .map(|i| format!("chair_{i:05}"))
+        .find(|c| c != base && c != donor)
+        .unwrap();
+    std::fs::copy(
+        &first,
+        Path::new(&partial).join(format!("{base}+{other}.spgs")),
+    )
+    .unwrap();
+    fails(
+        &args(&train(&config, Some(&partial))),
+        "a second crossover of",
+    );
     let stdout = ok(&args(&train(&config, Some(&px))));
     assert!(stdout.contains("trained 6 steps on 3 shapes"), "{stdout}");
     // A fresh model names none of its parts legs yet, so the pass has nothing to swap (the

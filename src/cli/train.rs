@@ -108,6 +108,9 @@ fn read_crossovers(dir: &Path, names: &[String], data: &[ShapeSamples]) -> Resul
         for p in x.points.iter_mut().chain(x.interior.iter_mut()) {
             *p = to.apply(from.invert(*p));
         }
+        if crossed[b].is_some() {
+            bail!("{}: a second crossover of {base}", path.display());
+        }
         donors[b] = Some(d);
         crossed[b] = Some(x);
     }
