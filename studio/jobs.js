@@ -158,7 +158,6 @@ function lineageTree(l) {
 
 /** `#/jobs/ID`. */
 export async function jobView(root, id) {
-  const viewers = [];
   const header = el('div', { class: 'job-header' });
   const events = el('tbody');
   const artifacts = el('div', { class: 'artifacts', id: 'artifacts' });
@@ -170,7 +169,14 @@ export async function jobView(root, id) {
     el('h2', {}, 'Events'), el('table', { class: 'events', id: 'events' },
       el('thead', {}, el('tr', {}, ['#', 'Time', 'Kind', ''].map((h) => el('th', {}, h)))), events));
 
-  let shown = '';
+  // Artifacts on the page by name and content: one that is still listed keeps its figure and
+  // viewer when another arrives, so a drawn mesh is not reloaded.
+  const shown = new Map();
+  const dispose = (figure) => {
+    figure.gone = true;
+    figure.viewer?.dispose();
+  };
+  let shownKey = '';
   const refresh = async () => {
     const job = await getJson(`/jobs/${id}`);
     header.replaceChildren(el('h1', {}, `Job #${job.id} `, badge(job.state)),
@@ -183,16 +189,25 @@ export async function jobView(root, id) {
       el('section', {}, el('h2', {}, 'Recipe ', recipeButtons(job.recipe_text, job.recipe_name)),
       el('pre', { class: 'recipe', id: 'recipe' }, job.recipe_text)));
     const list = await getJson(`/jobs/${id}/artifacts`);
-    const key = list.map((a) => a.sha256).join();
-    if (key !== shown) {
-      shown = key;
-      viewers.splice(0).forEach((v) => v.dispose());
-      artifacts.replaceChildren(...list.map((a) => {
-        const box = el('figure', { dataset: { artifact: a.name } });
-        box.append(el('figcaption', {}, el('code', {}, a.name), ` ${formatBytes(a.bytes)} `,
-          el('button', { class: 'small', onclick: async () => saveAs(await blobUrl(`/jobs/${id}/artifacts/${encodeURIComponent(a.name)}`), a.name) }, 'Download')));
-        showArtifact(job, a, box).then((v) => v && viewers.push(v)).catch((e) => box.append(el('p', { class: 'error' }, e.message)));
-        return box;
+    const keys = list.map((a) => `${a.name} ${a.sha256}`);
+    if (keys.join() !== shownKey) {
+      shownKey = keys.join();
+      for (const [key, figure] of shown) {
+        if (!keys.includes(key)) {
+          dispose(figure);
+          shown.delete(key);
+        }
+      }
+      artifacts.replaceChildren(...list.map((a, i) => {
+        if (!shown.has(keys[i])) {
+          const box = el('figure', { dataset: { artifact: a.name } });
+          box.append(el('figcaption', {}, el('code', {}, a.name), ` ${formatBytes(a.bytes)} `,
+            el('button', { class: 'small', onclick: async () => saveAs(await blobUrl(`/jobs/${id}/artifacts/${encodeURIComponent(a.name)}`), a.name) }, 'Download')));
+          const figure = { box, viewer: null, gone: false };
+          showArtifact(job, a, box).then((v) => { figure.viewer = v; if (figure.gone) v?.dispose(); }).catch((e) => box.append(el('p', { class: 'error' }, e.message)));
+          shown.set(keys[i], figure);
+        }
+        return shown.get(keys[i]).box;
       }));
       if (!list.length) artifacts.append(el('p', { class: 'muted' }, TERMINAL.has(job.state) ? 'None.' : 'None yet.'));
     }
@@ -216,7 +231,7 @@ export async function jobView(root, id) {
   return () => {
     stop();
     clearTimeout(pending);
-    viewers.forEach((v) => v.dispose());
+    shown.forEach(dispose);
   };
 }
 

@@ -81,8 +81,7 @@ fn the_dashboard_submits_follows_and_shows_jobs_with_their_meshes_and_lineage() 
 
     // An empty queue.
     browser.goto(&format!("{base}/"));
-    let table = browser.wait("#jobs tbody tr", SECONDS_30);
-    assert_eq!(browser.text(&table), "No jobs match.");
+    assert_eq!(browser.text("#jobs tbody tr", SECONDS_30), "No jobs match.");
     save_screenshot(&browser, "01-empty-dashboard.png");
 
     // Submit a recipe through the form: a bundled recipe's text, edited.
@@ -123,8 +122,7 @@ fn the_dashboard_submits_follows_and_shows_jobs_with_their_meshes_and_lineage() 
             .ends_with("-edited.rhai"),
         "{job}"
     );
-    let recipe = browser.wait("#recipe", SECONDS_30);
-    assert_eq!(browser.text(&recipe), CHAIR_RECIPE);
+    assert_eq!(browser.text("#recipe", SECONDS_30), CHAIR_RECIPE);
 
     // Its GLB is drawn in the viewer and its preview shown.
     browser.wait_until(
@@ -158,7 +156,7 @@ fn the_dashboard_submits_follows_and_shows_jobs_with_their_meshes_and_lineage() 
     for kind in ["state", "operation", "artifact"] {
         assert!(kinds.contains(&kind), "no {kind} event in {kinds:?}");
     }
-    let lineage = browser.text(&browser.wait("#lineage", SECONDS_30));
+    let lineage = browser.text("#lineage", SECONDS_30);
     assert!(
         lineage.contains(&format!("job #{first}")) && lineage.contains("chair.glb"),
         "{lineage}"
@@ -178,13 +176,16 @@ fn the_dashboard_submits_follows_and_shows_jobs_with_their_meshes_and_lineage() 
 
     // Its lineage leads to the job that saved the shape it loaded.
     browser.goto(&format!("{base}/#/jobs/{second}"));
-    let lineage = browser.wait("#lineage", SECONDS_30);
     browser.wait_until(
         "the loaded shape in the lineage",
-        "return document.getElementById('lineage').textContent.includes('studio-chair');",
+        "return (document.getElementById('lineage')?.textContent ?? '').includes('studio-chair');",
         SECONDS_30,
     );
-    assert!(browser.text(&lineage).contains(&format!("job #{first}")));
+    assert!(
+        browser
+            .text("#lineage", SECONDS_30)
+            .contains(&format!("job #{first}"))
+    );
     browser.click_on(
         &format!("#lineage ul a[href=\"#/jobs/{first}\"]"),
         SECONDS_30,
@@ -291,8 +292,7 @@ fn the_studio_is_served_without_a_token_and_its_calls_need_one() {
         "arguments[0].requestSubmit();",
         json!([Browser::arg(&form)]),
     );
-    let row = browser.wait("#jobs tbody tr", SECONDS_30);
-    assert_eq!(browser.text(&row), "No jobs match.");
+    assert_eq!(browser.text("#jobs tbody tr", SECONDS_30), "No jobs match.");
 }
 
 fn wait_succeeded(addr: &str, id: i64) {
@@ -507,7 +507,7 @@ fn the_editor_picks_a_part_moves_it_and_keeps_the_edit_as_a_job() {
     );
     assert!(
         browser
-            .text(&browser.wait("#selection", SECONDS_30))
+            .text("#selection", SECONDS_30)
             .starts_with(&format!("Selected: {part}"))
     );
     save_screenshot(&browser, "06-editor-selected.png");
@@ -525,7 +525,7 @@ fn the_editor_picks_a_part_moves_it_and_keeps_the_edit_as_a_job() {
         (0.05..0.15).contains(&dy),
         "the part's surface moved {dy} in y: {before} -> {after}"
     );
-    let edits = browser.text(&browser.wait("#edit-list", SECONDS_30));
+    let edits = browser.text("#edit-list", SECONDS_30);
     assert!(edits.contains(&format!("move [{part}]")), "{edits}");
     save_screenshot(&browser, "07-editor-moved.png");
 
@@ -558,7 +558,7 @@ fn the_editor_picks_a_part_moves_it_and_keeps_the_edit_as_a_job() {
         "return document.querySelectorAll('#edit-list li[data-edit]').length === 2;",
         JOB_TIMEOUT,
     );
-    let edits = browser.text(&browser.wait("#edit-list", SECONDS_30));
+    let edits = browser.text("#edit-list", SECONDS_30);
     let second = edits.lines().nth(1).unwrap_or_default().to_string();
     assert!(
         second.starts_with(&format!("move [{part}] + twins by (0, 0.")),
@@ -595,7 +595,7 @@ fn the_editor_picks_a_part_moves_it_and_keeps_the_edit_as_a_job() {
         SECONDS_30,
     );
     click_and_wait_for_decodes(&browser, "#swap", 3, 2);
-    let edits = browser.text(&browser.wait("#edit-list", SECONDS_30));
+    let edits = browser.text("#edit-list", SECONDS_30);
     assert!(
         edits.contains(&format!(
             "swap [{part}] for [{donor_part}] of training shape 5"
@@ -610,19 +610,18 @@ fn the_editor_picks_a_part_moves_it_and_keeps_the_edit_as_a_job() {
         json!([]),
     );
     browser.click_on("#keep", SECONDS_30);
-    let link = browser.wait("#kept-job", JOB_TIMEOUT);
-    let recipe = browser.text(&browser.wait("#kept-recipe", SECONDS_30));
+    let id: i64 = browser
+        .text("#kept-job", JOB_TIMEOUT)
+        .trim_start_matches("job #")
+        .parse()
+        .unwrap();
+    let recipe = browser.text("#kept-recipe", SECONDS_30);
     assert!(
         recipe.contains(&format!(
             "shape = shape.translate([{part}], [0.0, 0.1, 0.0], #{{ mirror: true }});"
         )) && recipe.contains("save_shape(shape, \"moved-chair\");"),
         "{recipe}"
     );
-    let id: i64 = browser
-        .text(&link)
-        .trim_start_matches("job #")
-        .parse()
-        .unwrap();
     wait_succeeded(&daemon.addr, id);
     let (_, job) = http(&daemon.addr, "GET", &format!("/jobs/{id}"), &[], "");
     // An element's text as the driver reads it loses the final newline.
@@ -630,7 +629,7 @@ fn the_editor_picks_a_part_moves_it_and_keeps_the_edit_as_a_job() {
         json_of(&job)["recipe_text"].as_str().unwrap().trim_end(),
         recipe
     );
-    browser.click(&link);
+    browser.click_on("#kept-job", SECONDS_30);
     browser.wait_until(
         "the kept job's lineage",
         "const l = document.getElementById('lineage'); return !!l && l.textContent.includes('edited.glb');",

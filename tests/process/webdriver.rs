@@ -133,10 +133,6 @@ impl Browser {
         wait_for(what, timeout, || self.run(script, json!([])) == json!(true));
     }
 
-    pub fn click(&self, element: &str) {
-        self.session_command("POST", &format!("/element/{element}/click"), json!({}));
-    }
-
     /// Waits up to `timeout` for an element matching `selector` and clicks it, finding it again
     /// when the page replaced it between the two (a list that re-renders as jobs move on).
     pub fn click_on(&self, selector: &str, timeout: Duration) {
@@ -185,9 +181,21 @@ impl Browser {
         self.session_command("POST", "/actions", json!({ "actions": [mouse] }));
     }
 
-    pub fn text(&self, element: &str) -> String {
-        let text = self.session_command("GET", &format!("/element/{element}/text"), json!({}));
-        text.as_str().unwrap_or_default().to_string()
+    /// Waits up to `timeout` for an element matching `selector` and reads its rendered text,
+    /// finding it again when the page replaced it between the two (a page that re-renders as
+    /// its job's events arrive).
+    pub fn text(&self, selector: &str, timeout: Duration) -> String {
+        let mut text = None;
+        wait_for(selector, timeout, || {
+            text = self.find(selector).and_then(|element| {
+                let path = format!("/session/{}/element/{element}/text", self.session);
+                let (status, reply) = http(&self.addr, "GET", &path, &[], "");
+                let reply: Value = serde_json::from_str(&reply).ok()?;
+                (status == 200).then(|| reply["value"].as_str().unwrap_or_default().to_string())
+            });
+            text.is_some()
+        });
+        text.unwrap()
     }
 
     /// An element as a script argument.
