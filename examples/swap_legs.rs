@@ -14,7 +14,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // Parts whose Gaussians are centred low are the legs.
     let legs = |set: &edit::PartSet| edit::select_where(set, |g| g.mu[1] < -0.35);
     let (own, theirs) = (legs(&chair), legs(&donor));
-    edit::replace(&mut chair, &own, &donor, &theirs)?;
+    edit::replace(&mut chair, &own, &donor, &theirs, None)?;
     let (mesh, _) = model.mesh(
         &model.prepare(&chair)?,
         &RefineOptions::default(),

@@ -961,20 +961,22 @@ fn generate_invert_and_edit_write_meshes_and_previews() {
     assert_exported(&dir.path().join("by-label"), "edited");
     // The bundled model's training shapes carry labels too, so their legs swap by name, the
     // mirror pairs whole.
-    let train_label_dir = d("train-by-label");
-    let mut args = vec![
-        "edit",
-        "train:0",
-        "--donor",
-        "train:1",
-        "--swap-label",
-        "legs",
-        "--out",
-        &train_label_dir,
-        "--json",
-    ];
-    args.extend(small);
-    let stdout = ok(&args);
+    let swap_legs = |out: &str, extra: &[&str]| {
+        let mut args = vec![
+            "edit",
+            "train:0",
+            "--donor",
+            "train:1",
+            "--swap-label",
+            "legs",
+            "--out",
+        ];
+        args.push(out);
+        args.extend(extra);
+        args.extend(small);
+        ok(&args)
+    };
+    let stdout = swap_legs(&d("train-by-label"), &["--json"]);
     let edited =
         spaghetti::edit::PartSet::read(&dir.path().join("train-by-label/edited.spgp")).unwrap();
     let legs = spaghetti::edit::select_labelled(&edited, "legs");
@@ -991,6 +993,27 @@ fn generate_invert_and_edit_write_meshes_and_previews() {
     assert!(
         !seat.is_empty() && legs.iter().all(|i| height(i) < lowest_seat),
         "{stdout}"
+    );
+    // Fitted in height, the same legs keep their footprint and move to the base's legs'
+    // heights; a fit with nothing to fit is refused.
+    let stdout = swap_legs(&d("train-fitted"), &["--fit", "height"]);
+    assert!(stdout.contains("fitted to their region"), "{stdout}");
+    let fitted =
+        spaghetti::edit::PartSet::read(&dir.path().join("train-fitted/edited.spgp")).unwrap();
+    let fitted_legs = spaghetti::edit::select_labelled(&fitted, "legs");
+    assert_eq!(fitted_legs, legs);
+    let mu = |s: &spaghetti::edit::PartSet, i: usize| s.parts[i].gaussian.mu;
+    assert!(legs.iter().all(|&i| {
+        let (a, b) = (mu(&edited, i), mu(&fitted, i));
+        a[0] == b[0] && a[2] == b[2]
+    }));
+    assert!(
+        legs.iter().any(|&i| mu(&edited, i)[1] != mu(&fitted, i)[1]),
+        "{stdout}"
+    );
+    fails(
+        &["edit", "train:0", "--fit", "box", "--out", &d("bad")],
+        "--fit fits the parts a swap takes",
     );
     // A generated shape has no labels: said, not silently swapped for nothing.
     fails(

@@ -16,7 +16,7 @@ use spaghetti::edit::{
     self, Affine, Coloring, PartSet, PreparedShape, ShapeModel, select_labelled, select_where,
 };
 use spaghetti::eval::inversion::occupancy_iou;
-use spaghetti::geometry::{MAX_VERTEX_STEPS, RefineOptions};
+use spaghetti::geometry::{FitAxes, MAX_VERTEX_STEPS, RefineOptions};
 use spaghetti::limits::CancelToken;
 use spaghetti::mesh_io::{write_atomically, write_mesh};
 use spaghetti::render;
@@ -32,6 +32,24 @@ pub enum ExportFormat {
     Ply,
     /// Wavefront OBJ, one group per part.
     Obj,
+}
+
+/// How `edit --fit` fits swapped-in parts to the region of the parts they replace.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum SwapFit {
+    /// Their Gaussians' box onto the replaced parts' box, along every axis.
+    Box,
+    /// In height only: a donor's legs reach the base's seat and floor at their own footprint.
+    Height,
+}
+
+impl From<SwapFit> for FitAxes {
+    fn from(fit: SwapFit) -> Self {
+        match fit {
+            SwapFit::Box => FitAxes::All,
+            SwapFit::Height => FitAxes::Height,
+        }
+    }
 }
 
 /// Where shapes come from and how meshes are written (shared by the shape commands).
@@ -318,6 +336,11 @@ pub struct EditArgs {
     /// label follows a part where one height does not fit both seats.
     #[arg(long)]
     swap_label: Option<String>,
+    /// Fit the swapped-in parts to the region of the parts they replace (a per-axis scale
+    /// and shift of their Gaussians' box, at most 2x either way), so a donor's legs reach the
+    /// base's seat and floor; `eval edits` measures both against the plain swap.
+    #[arg(long, value_enum)]
+    fit: Option<SwapFit>,
     /// Stretch the parts centred below this height vertically, away from this plane.
     #[arg(long, allow_hyphen_values = true, value_parser = finite_f32)]
     stretch_below: Option<f32>,
@@ -342,21 +365,26 @@ fn load_shape(model: &ShapeModel, spec: &str) -> Result<PartSet> {
     Ok(PartSet::read(Path::new(spec))?)
 }
 
-/// Replaces the parts `own` of `set` by the parts `taken` of `donor` and says so (unless
-/// `quiet`).
+/// Replaces the parts `own` of `set` by the parts `taken` of `donor` (fitted to their region
+/// with `fit`) and says so (unless `quiet`).
 fn swap(
     set: &mut PartSet,
     own: &[usize],
-    donor: &PartSet,
-    taken: &[usize],
+    (donor, taken): (&PartSet, &[usize]),
+    fit: Option<SwapFit>,
     quiet: bool,
 ) -> Result<()> {
-    edit::replace(set, own, donor, taken)?;
+    edit::replace(set, own, donor, taken, fit.map(FitAxes::from))?;
     if !quiet {
         println!(
-            "swapped {} parts for {} of the donor",
+            "swapped {} parts for {} of the donor{}",
             own.len(),
-            taken.len()
+            taken.len(),
+            if fit.is_some() {
+                ", fitted to their region"
+            } else {
+                ""
+            }
         );
     }
     Ok(())
@@ -372,7 +400,11 @@ pub fn edit(a: EditArgs) -> Result<()> {
         .as_deref()
         .map(|d| load_shape(&model, d))
         .transpose()?;
-    let need_donor = a.swap_below.is_some() || a.swap_label.is_some() || a.interpolate.is_some();
+    let swaps = a.swap_below.is_some() || a.swap_label.is_some();
+    if a.fit.is_some() && !swaps {
+        bail!("--fit fits the parts a swap takes: give --swap-label or --swap-below");
+    }
+    let need_donor = swaps || a.interpolate.is_some();
     let donor = match (donor, need_donor) {
         (None, true) => bail!("--swap-below, --swap-label and --interpolate need --donor"),
         (d, _) => d,
@@ -385,7 +417,7 @@ pub fn edit(a: EditArgs) -> Result<()> {
         if taken.is_empty() {
             bail!("--swap-below {y}: the donor has no parts centred below {y}");
         }
-        swap(&mut set, &own, d, &taken, o.json)?;
+        swap(&mut set, &own, (d, &taken), a.fit, o.json)?;
     }
     if let (Some(label), Some(d)) = (&a.swap_label, &donor) {
         let labelled = |s: &PartSet, who: &str| {
@@ -403,7 +435,7 @@ pub fn edit(a: EditArgs) -> Result<()> {
             Ok(chosen)
         };
         let (own, taken) = (labelled(&set, "base")?, labelled(d, "donor")?);
-        swap(&mut set, &own, d, &taken, o.json)?;
+        swap(&mut set, &own, (d, &taken), a.fit, o.json)?;
     }
     if let Some(y) = a.stretch_below {
         let chosen = select_where(&set, |g| g.mu[1] < y);

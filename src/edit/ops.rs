@@ -3,7 +3,7 @@
 
 use super::error::EditError;
 use super::part_set::{Part, PartSet};
-use crate::geometry::Gaussian;
+use crate::geometry::{BoxFit, FitAxes, Gaussian};
 use glam::{Mat3, Vec3};
 
 /// An affine map `x -> A x + t` applied to part Gaussians.
@@ -212,17 +212,30 @@ pub fn add(set: &mut PartSet, donor: &PartSet, indices: &[usize]) -> Result<(), 
 }
 
 /// Replaces the parts `own` of `set` by the parts `taken` of `donor`: the result has `set`'s
-/// other parts followed by the donor's.
+/// other parts followed by the donor's. With `fit`, the donor's parts are first mapped by the
+/// [`BoxFit`] of their Gaussians onto those of the parts they replace along those axes, so
+/// they fill the region those filled (a donor's legs reach the base's seat and floor).
 pub fn replace(
     set: &mut PartSet,
     own: &[usize],
     donor: &PartSet,
     taken: &[usize],
+    fit: Option<FitAxes>,
 ) -> Result<(), EditError> {
     check_indices(set, own)?;
     let mut result = set.clone();
     add(&mut result, donor, taken)?;
     let n = set.len();
+    let gaussians = |s: &PartSet, indices: &[usize]| -> Vec<Gaussian> {
+        indices.iter().map(|&i| s.parts[i].gaussian).collect()
+    };
+    if let Some(fit) =
+        fit.and_then(|axes| BoxFit::between(&gaussians(donor, taken), &gaussians(set, own), axes))
+    {
+        for part in &mut result.parts[n..] {
+            part.gaussian = fit.apply(&part.gaussian);
+        }
+    }
     let mut i = 0;
     result.parts.retain(|_| {
         let keep = i >= n || !own.contains(&i);
@@ -358,17 +371,29 @@ mod tests {
         let mut a = set(&[[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.2, 0.0, 0.0]]);
         let mut b = set(&[[1.0, 0.0, 0.0], [1.1, 0.0, 0.0]]);
         b.parts[1].origin.shape = "donor".into();
-        replace(&mut a, &[0, 2], &b, &[1]).unwrap();
+        replace(&mut a, &[0, 2], &b, &[1], None).unwrap();
         assert_eq!(a.len(), 2);
         assert!(close(a.parts[0].gaussian.mu, [0.1, 0.0, 0.0]));
         assert_eq!(a.parts[1].origin.shape, "donor");
         assert!(a.parts[1].edited && !a.parts[0].edited);
-        assert!(replace(&mut a, &[5], &b, &[0]).is_err());
+        assert!(replace(&mut a, &[5], &b, &[0], None).is_err());
         b.model = "other".into();
         assert!(matches!(
             add(&mut a, &b, &[0]),
             Err(EditError::ModelMismatch { .. })
         ));
+    }
+
+    #[test]
+    fn a_fitted_replace_moves_the_donor_parts_onto_the_region_they_replace() {
+        let mut a = set(&[[0.0, 0.0, 0.0], [0.1, 0.5, 0.0], [0.2, 0.0, 0.0]]);
+        let b = set(&[[1.0, 0.0, 0.0], [1.1, 0.0, 0.0]]);
+        replace(&mut a, &[0, 2], &b, &[1], Some(FitAxes::All)).unwrap();
+        // Centred where parts 0 and 2 were, and wider in x to span both.
+        assert!(close(a.parts[1].gaussian.mu, [0.1, 0.0, 0.0]));
+        let widened = a.parts[1].gaussian.covariance()[0][0];
+        assert!(widened > 1.5 * b.parts[1].gaussian.covariance()[0][0]);
+        assert!(close(a.parts[0].gaussian.mu, [0.1, 0.5, 0.0]));
     }
 
     #[test]

@@ -16,7 +16,7 @@ use crate::edit::{
     select_labelled, transform,
 };
 use crate::geometry::closest::TriangleTree;
-use crate::geometry::{OrientedPoints, RefineOptions, SeededRng, TriMesh};
+use crate::geometry::{FitAxes, OrientedPoints, RefineOptions, SeededRng, TriMesh};
 use glam::Vec3;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -159,6 +159,15 @@ impl EditPlan {
 
     fn swap_edit(&self) -> String {
         format!("swap {}", self.swapped)
+    }
+
+    /// The swap's name, marked when the donated parts are fitted to the region they replace.
+    fn swap_edit_fitted(&self, fit: Option<FitAxes>) -> String {
+        match fit {
+            None => self.swap_edit(),
+            Some(FitAxes::All) => format!("{}, fitted", self.swap_edit()),
+            Some(FitAxes::Height) => format!("{}, fitted in height", self.swap_edit()),
+        }
     }
 
     fn stretch_edit(&self) -> String {
@@ -413,6 +422,9 @@ pub fn part_consistency(sets: &[PartSet]) -> PartConsistency {
     }
 }
 
+/// The swaps made of each pair: as taken, and fitted to the region they replace.
+const SWAP_FITS: [Option<FitAxes>; 3] = [None, Some(FitAxes::All), Some(FitAxes::Height)];
+
 /// The row of the training shapes decoded as they are, beside the edits made from them.
 const UNEDITED: &str = "unedited";
 
@@ -498,9 +510,6 @@ pub fn evaluate_edits(
             if own.is_empty() || taken.is_empty() {
                 continue;
             }
-            let mut mixed = base.clone();
-            replace(&mut mixed, &own, donor, &taken)?;
-            let mesh = decode(&model.prepare(&mixed)?)?;
             // The input parts: the base's decode without its swapped parts, the donor's.
             let swapped = Some(plan.swapped.to_string());
             let mut expected = area_by_label(&originals[a], base);
@@ -508,15 +517,24 @@ pub fn evaluate_edits(
             if let Some(area) = area_by_label(&originals[b], donor).get(&swapped) {
                 expected.insert(swapped, *area);
             }
-            let (seg, area) = mixing_measures(&area_by_label(&mesh.0, &mixed), &expected);
-            if a % 2 == 0 {
-                show(a / 2, 2, &plan.swap_edit().to_uppercase(), &mesh.0);
+            for fit in SWAP_FITS {
+                let mut mixed = base.clone();
+                replace(&mut mixed, &own, donor, &taken, fit)?;
+                let mesh = decode(&model.prepare(&mixed)?)?;
+                let (seg, area) = mixing_measures(&area_by_label(&mesh.0, &mixed), &expected);
+                if a % 2 == 0 && fit.is_none() {
+                    show(a / 2, 2, &plan.swap_edit().to_uppercase(), &mesh.0);
+                }
+                shapes.push(EditedShape {
+                    seg_x1e2: Some(seg),
+                    area_error_percent: Some(area),
+                    ..measure(
+                        &plan.swap_edit_fitted(fit),
+                        vec![name(base), name(donor)],
+                        &mesh,
+                    )
+                });
             }
-            shapes.push(EditedShape {
-                seg_x1e2: Some(seg),
-                area_error_percent: Some(area),
-                ..measure(&plan.swap_edit(), vec![name(base), name(donor)], &mesh)
-            });
         }
     }
     progress("stretches and moves");
@@ -564,6 +582,8 @@ pub fn evaluate_edits(
     let summary = [
         UNEDITED.into(),
         plan.swap_edit(),
+        plan.swap_edit_fitted(SWAP_FITS[1]),
+        plan.swap_edit_fitted(SWAP_FITS[2]),
         plan.stretch_edit(),
         "move back".into(),
         "interpolate 0.5".into(),

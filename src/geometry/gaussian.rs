@@ -136,6 +136,82 @@ impl Gaussian {
     }
 }
 
+/// Which world axes a [`BoxFit`] fits; along the others the parts stay as they are. Named
+/// `box` and `height` in recipes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FitAxes {
+    /// All three: the box onto the box.
+    #[serde(rename = "box")]
+    All,
+    /// Height (y) only: a donor's legs reach the base's seat and floor at their own footprint.
+    Height,
+}
+
+impl FitAxes {
+    fn fits(self, axis: usize) -> bool {
+        self == FitAxes::All || axis == 1
+    }
+}
+
+/// The per-axis map `x -> scale * x + shift` that takes the box one group of Gaussians fills
+/// onto the box another fills (along the chosen [`FitAxes`]): how donated parts are fitted to the region of the parts they
+/// replace (a donor's legs to the seat and floor of the chair they go under). A group's box
+/// spans its centres +- `sqrt(3)` standard deviations along each world axis, the half-width of
+/// a uniform slab of that spread; scales stay within `[1 / MAX_SCALE, MAX_SCALE]`, the boxes'
+/// centres meeting.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BoxFit {
+    /// Factor per world axis.
+    pub scale: [f32; 3],
+    /// Translation after the scale.
+    pub shift: [f32; 3],
+}
+
+impl BoxFit {
+    /// Largest factor a fit scales by, either way: past it the donated parts are no longer
+    /// the donor's.
+    pub const MAX_SCALE: f32 = 2.0;
+
+    /// The fit of `from` onto `onto` along `axes`; `None` when either group is empty.
+    pub fn between(from: &[Gaussian], onto: &[Gaussian], axes: FitAxes) -> Option<Self> {
+        let (from, onto) = (Self::extent(from)?, Self::extent(onto)?);
+        let mut fit = Self {
+            scale: [1.0; 3],
+            shift: [0.0; 3],
+        };
+        for d in (0..3).filter(|&d| axes.fits(d)) {
+            let width = |(lo, hi): ([f32; 3], [f32; 3])| (hi[d] - lo[d]).max(1e-6);
+            let centre = |(lo, hi): ([f32; 3], [f32; 3])| 0.5 * (lo[d] + hi[d]);
+            fit.scale[d] =
+                (width(onto) / width(from)).clamp(1.0 / Self::MAX_SCALE, Self::MAX_SCALE);
+            fit.shift[d] = centre(onto) - fit.scale[d] * centre(from);
+        }
+        Some(fit)
+    }
+
+    /// The box (lowest and highest corner) `gaussians` fill; `None` for none.
+    fn extent(gaussians: &[Gaussian]) -> Option<([f32; 3], [f32; 3])> {
+        let half = 3f32.sqrt();
+        gaussians.iter().fold(None, |bounds, g| {
+            let sigma = g.covariance();
+            let (mut lo, mut hi) = bounds.unwrap_or(([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]));
+            for d in 0..3 {
+                let reach = half * sigma[d][d].max(0.0).sqrt();
+                lo[d] = lo[d].min(g.mu[d] - reach);
+                hi[d] = hi[d].max(g.mu[d] + reach);
+            }
+            Some((lo, hi))
+        })
+    }
+
+    /// `g` under the fit.
+    pub fn apply(&self, g: &Gaussian) -> Gaussian {
+        let [x, y, z] = self.scale;
+        g.transformed([[x, 0.0, 0.0], [0.0, y, 0.0], [0.0, 0.0, z]], self.shift)
+    }
+}
+
 /// Mean log-likelihood of `points` under the mixture of `gaussians` with weights
 /// `softmax(phi)`; negative infinity for an empty mixture.
 pub fn mixture_log_likelihood(gaussians: &[Gaussian], points: &[[f32; 3]]) -> f64 {
@@ -244,6 +320,46 @@ mod tests {
         assert!((g.lambda[0] - (0.09 + 1e-4)).abs() < 1e-7);
         assert_eq!(Gaussian::from_canonical(&g.to_canonical()), g);
         assert_eq!(g.to_canonical()[..3], [0.1, -0.2, 0.3]);
+    }
+
+    #[test]
+    fn a_box_fit_takes_one_group_onto_the_other_and_keeps_its_scales_bounded() {
+        let slab = |mu: [f32; 3], lambda: [f32; 3]| Gaussian {
+            mu,
+            axes: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            phi: 0.0,
+            lambda,
+        };
+        // Two legs of a short, narrow chair onto two legs of a tall, wide one.
+        let from = [
+            slab([-0.1, 0.15, 0.0], [1e-4, 0.0075, 1e-4]),
+            slab([0.1, 0.15, 0.0], [1e-4, 0.0075, 1e-4]),
+        ];
+        let onto = [
+            slab([-0.2, 0.2, 0.1], [1e-4, 0.0133, 1e-4]),
+            slab([0.2, 0.2, 0.1], [1e-4, 0.0133, 1e-4]),
+        ];
+        let fit = BoxFit::between(&from, &onto, FitAxes::All).unwrap();
+        let fitted: Vec<Gaussian> = from.iter().map(|g| fit.apply(g)).collect();
+        let (lo, hi) = BoxFit::extent(&fitted).unwrap();
+        let (want_lo, want_hi) = BoxFit::extent(&onto).unwrap();
+        for d in 0..3 {
+            assert!((lo[d] - want_lo[d]).abs() < 1e-3, "{lo:?} {want_lo:?}");
+            assert!((hi[d] - want_hi[d]).abs() < 1e-3, "{hi:?} {want_hi:?}");
+        }
+        // A group four times as deep is only halved, about the box's centre.
+        let deep = [slab([0.0, 0.3, 0.1], [1e-4, 1e-4, 16e-4])];
+        let fit = BoxFit::between(&deep, &onto[..1], FitAxes::All).unwrap();
+        assert_eq!(fit.scale[2], 1.0 / BoxFit::MAX_SCALE);
+        assert!((fit.apply(&deep[0]).mu[2] - 0.1).abs() < 1e-6);
+        assert_eq!(BoxFit::between(&[], &onto, FitAxes::All), None);
+        // In height only, the footprint stays.
+        let fit = BoxFit::between(&from, &onto, FitAxes::Height).unwrap();
+        assert_eq!(
+            (fit.scale[0], fit.shift[0], fit.scale[2], fit.shift[2]),
+            (1.0, 0.0, 1.0, 0.0)
+        );
+        assert!((fit.apply(&from[0]).mu[1] - 0.2).abs() < 1e-4);
     }
 
     #[test]

@@ -19,7 +19,7 @@ pub use extraction::{
     ExtractionStats, MAX_VERTEX_STEPS, RefineOptions, extract_coarse_to_fine,
     extract_labelled_coarse_to_fine,
 };
-pub use gaussian::{Gaussian, mixture_log_likelihood};
+pub use gaussian::{BoxFit, FitAxes, Gaussian, mixture_log_likelihood};
 pub use marching_cubes::{GridSpec, extract_cells, marching_cubes};
 pub use mesh::{MeshError, Normalization, TriMesh, part_color};
 pub use rng::SeededRng;

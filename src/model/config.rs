@@ -141,7 +141,8 @@ pub struct LossConfig {
     #[config(default = "None")]
     pub mix_fraction: Option<f64>,
     /// The part-mixing pass on crossovers instead: each shape's parts but its legs decoded
-    /// with its donor's legs (parts chosen by the labels of the points they explain), against
+    /// with its donor's legs fitted to the region of its own (parts chosen by the labels of
+    /// the points they explain; the fit is a fitted swap's, `geometry::BoxFit`), against
     /// the samples of the shape built on the donor's kind of legs (`data synth --crossovers`),
     /// so that donated legs learn to meet the seat. Needs `mix_fraction` (the share of points)
     /// and the crossover samples (`train --crossovers`). `None` or false: off (optional so

@@ -8,7 +8,7 @@ use super::gaussians::{GaussianSet, Similarity};
 use super::kernels::Precision;
 use super::network::{Parts, Spaghetti, keep_bias};
 use crate::data::samples::majority_labels;
-use crate::geometry::{Gaussian, SeededRng};
+use crate::geometry::{BoxFit, FitAxes, Gaussian, SeededRng};
 use burn::tensor::{Int, Tensor, TensorData};
 use std::ops::Range;
 
@@ -414,9 +414,10 @@ fn part_mix(
 }
 
 /// The part-mixing pass on crossovers (see [`LossConfig::mix_crossovers`]): each shape's
-/// parts but those labelled `crossover.label`, with its donor's parts of that label, both
-/// placed by the batch's similarity `sim` (`moved` are the shape's parts so placed), decoded
-/// at the crossover's points. A shape or donor with no part of the label counts for nothing.
+/// parts but those labelled `crossover.label`, with its donor's parts of that label fitted to
+/// the region of the parts they replace (the [`BoxFit`] a fitted swap makes), both placed by
+/// the batch's similarity `sim` (`moved` are the shape's parts so placed), decoded at the
+/// crossover's points. A shape or donor with no part of the label counts for nothing.
 fn crossover_mix(
     model: &Spaghetti,
     parts: &Parts,
@@ -435,6 +436,7 @@ fn crossover_mix(
         m,
         crossover.label,
     );
+    let donated = fitted_donations(&parts.gaussians, &donor.gaussians, &keep, &take);
     let mask = |k: Vec<f32>| Tensor::<2>::from_data(TensorData::new(k, [b, m]), &device);
     let n = crossover.points.dims()[1];
     let weights: Vec<f32> = counts
@@ -444,7 +446,7 @@ fn crossover_mix(
     let logits = decode_joined(
         model,
         (&parts.codes, moved, mask(keep)),
-        (&donor.codes, &donor.gaussians.transformed(sim), mask(take)),
+        (&donor.codes, &donated.transformed(sim), mask(take)),
         sim.apply(crossover.points.clone()),
         precision,
     );
@@ -453,6 +455,50 @@ fn crossover_mix(
         crossover.labels.clone(),
         Tensor::from_data(TensorData::new(weights, [b, n]), &device),
     )
+}
+
+/// The donor's `take`n Gaussians (`[B * m]` masks) mapped per shape by the [`BoxFit`] of
+/// them onto the shape's Gaussians not in `keep`, the ones they replace; the others as they
+/// are. Built on the host: the mixing input is detached, so no gradient is lost.
+fn fitted_donations(
+    own: &GaussianSet,
+    donor: &GaussianSet,
+    keep: &[f32],
+    take: &[f32],
+) -> GaussianSet {
+    let [b, m] = own.dims();
+    let read = |set: &GaussianSet| -> Vec<Gaussian> {
+        host(&set.canonical())
+            .chunks_exact(16)
+            .map(|c| Gaussian::from_canonical(c.try_into().expect("16 floats")))
+            .collect()
+    };
+    let (own, mut donated) = (read(own), read(donor));
+    for s in 0..b {
+        let parts = s * m..(s + 1) * m;
+        let pick = |set: &[Gaussian], mask: &[f32], on: bool| -> Vec<Gaussian> {
+            parts
+                .clone()
+                .filter(|&k| (mask[k] > 0.5) == on)
+                .map(|k| set[k])
+                .collect()
+        };
+        let fit = BoxFit::between(
+            &pick(&donated, take, true),
+            &pick(&own, keep, false),
+            FitAxes::All,
+        );
+        for k in parts.clone().filter(|&k| take[k] > 0.5) {
+            if let Some(fit) = &fit {
+                donated[k] = fit.apply(&donated[k]);
+            }
+        }
+    }
+    let flat: Vec<f32> = donated.iter().flat_map(Gaussian::to_canonical).collect();
+    GaussianSet::from_canonical(Tensor::from_data(
+        TensorData::new(flat, [b, m, 16]),
+        &donor.mu.device(),
+    ))
 }
 
 /// Which parts a crossover decodes, from the part labels of each shape and of its donor
@@ -1043,6 +1089,48 @@ mod tests {
         let (inside, outside) = (loss(2, 1.0), loss(2, 0.0));
         assert!(inside.is_finite() && outside.is_finite() && inside > 0.0 && outside > 0.0);
         assert!((inside - outside).abs() > 1e-3, "{inside} {outside}");
+    }
+
+    #[test]
+    fn donated_gaussians_are_fitted_onto_the_ones_they_replace_and_the_rest_stay() {
+        let device = Device::flex();
+        let gaussian = |mu: [f32; 3], spread: f32| Gaussian {
+            mu,
+            axes: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            phi: 0.0,
+            lambda: [spread; 3],
+        };
+        let set = |gs: &[Gaussian]| {
+            let flat: Vec<f32> = gs.iter().flat_map(Gaussian::to_canonical).collect();
+            GaussianSet::from_canonical(Tensor::from_data(
+                TensorData::new(flat, [1, 3, 16]),
+                &device,
+            ))
+        };
+        let own = [
+            gaussian([0.0, 0.5, 0.0], 0.01),
+            gaussian([-0.2, 0.1, 0.0], 0.004),
+            gaussian([0.2, 0.1, 0.0], 0.004),
+        ];
+        let donor = [
+            gaussian([-0.1, 0.3, 0.1], 0.004),
+            gaussian([0.1, 0.3, 0.1], 0.004),
+            gaussian([0.0, 0.9, 0.0], 0.02),
+        ];
+        // The shape keeps its first part; the donor gives its first two.
+        let donated =
+            fitted_donations(&set(&own), &set(&donor), &[1.0, 0.0, 0.0], &[1.0, 1.0, 0.0]);
+        let mu = host(&donated.mu);
+        let fit = BoxFit::between(&donor[..2], &own[1..], FitAxes::All).unwrap();
+        for (j, g) in donor.iter().enumerate() {
+            let want = if j < 2 { fit.apply(g).mu } else { g.mu };
+            for d in 0..3 {
+                assert!((mu[3 * j + d] - want[d]).abs() < 1e-5, "{mu:?}");
+            }
+        }
+        // The donated legs stand at the height and depth of the shape's, and wider apart.
+        assert!((mu[1] - 0.1).abs() < 1e-5 && mu[2].abs() < 1e-5, "{mu:?}");
+        assert!(mu[0] < -0.14 && mu[3] > 0.14, "{mu:?}");
     }
 
     #[test]

@@ -438,6 +438,10 @@ mod tests {
                 "let s = generate(1); s.translate([0], [0, 1, 0], #{ pivot: [0, 0, 0] });",
                 "unknown field `pivot`",
             ),
+            (
+                "let s = generate(1); s.replace([0], s, [1], #{ fit: \"wide\" });",
+                "replace: unknown variant `wide`",
+            ),
         ] {
             let e = run_with(text, None);
             assert_eq!(e.kind, RecipeErrorKind::Runtime, "{text}: {e}");

@@ -7,7 +7,7 @@ use super::host::{Artifact, HostError, Operation, RecipeHost, StoredShape};
 use super::sandbox::Sandbox;
 use crate::data::prepare::{PrepareOptions, prepare_one};
 use crate::edit::{self, Affine, Coloring, ModelWorker, PartSet, PreparedShape};
-use crate::geometry::{MAX_VERTEX_STEPS, RefineOptions};
+use crate::geometry::{FitAxes, MAX_VERTEX_STEPS, RefineOptions};
 use crate::limits::{Budget, CancelToken, Limit};
 use crate::mesh_io::{MeshFormat, encode_mesh, read_regular_file, write_atomically};
 use crate::model::InversionConfig;
@@ -321,17 +321,20 @@ impl Api {
     pub(super) fn replace(
         &self,
         shape: &Shape,
-        own: &Array,
-        donor: &Shape,
-        taken: &Array,
+        (own, donor, taken): (&Array, &Shape, &Array),
+        options: &Map,
     ) -> Res<Shape> {
         let start = Instant::now();
+        let o: ReplaceOptions = super::coerce::options(options, "replace")?;
         let mut set = shape.set("replace")?.clone();
         let (own, taken) = (indices(own, "replace")?, indices(taken, "replace")?);
-        edit::replace(&mut set, &own, donor.set("replace")?, &taken)
+        edit::replace(&mut set, &own, donor.set("replace")?, &taken, o.fit)
             .map_err(|e| fail(format!("replace: {e}")))?;
         let out = Shape::parts(shape.name.clone(), set);
-        let args = json!({ "parts": own, "donor": donor.name, "donor_parts": taken });
+        let mut args = json!({ "parts": own, "donor": donor.name, "donor_parts": taken });
+        if let Some(fit) = o.fit {
+            args["fit"] = json!(fit);
+        }
         self.edited("replace", args, &[shape, donor], out, start)
     }
 
@@ -611,6 +614,14 @@ struct TransformOptions {
     /// Apply the mirror image to each chosen part's twin as well.
     #[serde(default)]
     mirror: bool,
+}
+
+/// `replace` options.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ReplaceOptions {
+    /// Fit the donor's parts to the region of the parts they replace.
+    fit: Option<FitAxes>,
 }
 
 #[derive(Clone, Copy, Debug, Default, Deserialize)]

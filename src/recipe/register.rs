@@ -234,7 +234,14 @@ pub(super) fn register(engine: &mut Engine, ctx: &RecipeContext) {
     engine.register_fn(
         "replace",
         move |s: &mut Shape, own: Array, donor: Shape, taken: Array| {
-            a.replace(s, &own, &donor, &taken)
+            a.replace(s, (&own, &donor, &taken), &Map::new())
+        },
+    );
+    let a = api.clone();
+    engine.register_fn(
+        "replace",
+        move |s: &mut Shape, own: Array, donor: Shape, taken: Array, o: Map| {
+            a.replace(s, (&own, &donor, &taken), &o)
         },
     );
     let a = api.clone();

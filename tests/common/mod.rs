@@ -139,7 +139,7 @@ pub fn swap_legs() -> LegSwap {
     let (legs_a, legs_b) = (below(&a), below(&b));
     assert!(!legs_a.is_empty() && !legs_b.is_empty());
     let mut mixed = a.clone();
-    edit::replace(&mut mixed, &legs_a, &b, &legs_b).unwrap();
+    edit::replace(&mut mixed, &legs_a, &b, &legs_b, None).unwrap();
     assert_eq!(mixed.len(), a.len() - legs_a.len() + legs_b.len());
     let kept_in_mixed: Vec<usize> = (0..a.len() - legs_a.len()).collect();
     let donor_in_mixed: Vec<usize> = (a.len() - legs_a.len()..mixed.len()).collect();
