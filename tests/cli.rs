@@ -1470,6 +1470,8 @@ fn eval_edits_measures_the_battery_and_part_consistency() {
     for edit in [
         "unedited",
         "swap legs",
+        "swap legs, fitted",
+        "swap legs, fitted in height",
         "stretch legs",
         "interpolate 0.5",
         "generate",

@@ -579,20 +579,17 @@ pub fn evaluate_edits(
         let mesh = decode(&model.prepare(&set)?)?;
         shapes.push(measure("generate", vec![name(&set)], &mesh));
     }
-    let summary = [
-        UNEDITED.into(),
-        plan.swap_edit(),
-        plan.swap_edit_fitted(SWAP_FITS[1]),
-        plan.swap_edit_fitted(SWAP_FITS[2]),
-        plan.stretch_edit(),
-        "move back".into(),
-        "interpolate 0.5".into(),
-        "generate".into(),
-    ]
-    .iter()
-    .map(|edit| summarise(edit, &shapes))
-    .filter(|s| s.count > 0)
-    .collect();
+    let summary = std::iter::once(UNEDITED.to_string())
+        .chain(SWAP_FITS.map(|fit| plan.swap_edit_fitted(fit)))
+        .chain([
+            plan.stretch_edit(),
+            "move back".into(),
+            "interpolate 0.5".into(),
+            "generate".into(),
+        ])
+        .map(|edit| summarise(&edit, &shapes))
+        .filter(|s| s.count > 0)
+        .collect();
     let mut tiles = EditSheet::default();
     for (k, tile) in sheet.into_iter().enumerate() {
         let (pair, column) = (k / EditSheet::COLUMNS, k % EditSheet::COLUMNS);

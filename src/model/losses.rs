@@ -467,13 +467,7 @@ fn fitted_donations(
     take: &[f32],
 ) -> GaussianSet {
     let [b, m] = own.dims();
-    let read = |set: &GaussianSet| -> Vec<Gaussian> {
-        host(&set.canonical())
-            .chunks_exact(16)
-            .map(|c| Gaussian::from_canonical(c.try_into().expect("16 floats")))
-            .collect()
-    };
-    let (own, mut donated) = (read(own), read(donor));
+    let (own, mut donated) = (on_host(own), on_host(donor));
     for s in 0..b {
         let parts = s * m..(s + 1) * m;
         let pick = |set: &[Gaussian], mask: &[f32], on: bool| -> Vec<Gaussian> {
@@ -488,17 +482,13 @@ fn fitted_donations(
             &pick(&own, keep, false),
             FitAxes::All,
         );
-        for k in parts.clone().filter(|&k| take[k] > 0.5) {
-            if let Some(fit) = &fit {
+        if let Some(fit) = fit {
+            for k in parts.filter(|&k| take[k] > 0.5) {
                 donated[k] = fit.apply(&donated[k]);
             }
         }
     }
-    let flat: Vec<f32> = donated.iter().flat_map(Gaussian::to_canonical).collect();
-    GaussianSet::from_canonical(Tensor::from_data(
-        TensorData::new(flat, [b, m, 16]),
-        &donor.mu.device(),
-    ))
+    on_device(&donated, [b, m], &donor.mu.device())
 }
 
 /// Which parts a crossover decodes, from the part labels of each shape and of its donor
@@ -682,8 +672,8 @@ impl PartMoves {
             shifted.mu = gaussians.mu.clone() + moving.clone().reshape([b, m, 1]) * shift;
             return shifted;
         };
-        let (mut flat, moving) = (host(&gaussians.canonical()), host(moving));
-        for (k, canonical) in flat.chunks_exact_mut(16).enumerate() {
+        let (mut all, moving) = (on_host(gaussians), host(moving));
+        for (k, g) in all.iter_mut().enumerate() {
             if moving[k] < 0.5 {
                 continue;
             }
@@ -694,15 +684,28 @@ impl PartMoves {
                 [0.0, 0.0, scale[2]],
             ];
             let t = [0, 1, 2].map(|d| anchor[d] + shift[d] - scale[d] * anchor[d]);
-            let g =
-                Gaussian::from_canonical(&<[f32; 16]>::try_from(&*canonical).expect("16 floats"));
-            canonical.copy_from_slice(&g.transformed(a, t).to_canonical());
+            *g = g.transformed(a, t);
         }
-        GaussianSet::from_canonical(Tensor::from_data(
-            TensorData::new(flat, [b, m, 16]),
-            &gaussians.mu.device(),
-        ))
+        on_device(&all, [b, m], &gaussians.mu.device())
     }
+}
+
+/// The Gaussians of a set, row-major `[B * m]`, on the host.
+fn on_host(set: &GaussianSet) -> Vec<Gaussian> {
+    host(&set.canonical())
+        .chunks_exact(16)
+        .map(|c| Gaussian::from_canonical(c.try_into().expect("16 floats")))
+        .collect()
+}
+
+/// `[B * m]` host Gaussians as a set of `B` shapes of `m`.
+fn on_device(
+    gaussians: &[Gaussian],
+    [b, m]: [usize; 2],
+    device: &burn::tensor::Device,
+) -> GaussianSet {
+    let flat: Vec<f32> = gaussians.iter().flat_map(Gaussian::to_canonical).collect();
+    GaussianSet::from_canonical(Tensor::from_data(TensorData::new(flat, [b, m, 16]), device))
 }
 
 /// One row of three per shape, `[B, 1, 3]`, to broadcast over a shape's points or parts.
